@@ -1,0 +1,350 @@
+"""Falloff kernels: field contribution as a function of normalized distance.
+
+Every kernel is a decreasing function ``k(s)`` of the normalized distance
+``s = r / R`` (``r`` the distance to the skeleton, ``R`` the primitive's
+radius), with ``k'(0) = 0`` so gradients vanish smoothly on the skeleton.
+A primitive of weight ``w`` contributes ``w * k(r / R)``; negative weights
+subtract.
+
+Compact kernels are exactly zero for ``s >= 1``. Global kernels (Gaussian,
+inverse power, Cauchy) never reach zero; they are truncated at
+``support = s_c`` where ``k(s_c) = CUTOFF * k(0)`` (``CUTOFF = 1e-4``), and
+set to 0 beyond it, so every primitive has a finite bounding box. This is the
+cut-off Blinn himself recommends ("cut off after r > R", seed 001).
+
+Sources (``shared/seeds``): Blinn's blobby molecule, Nishimura's metaball and
+the Wyvills' soft object are in the lecture notes 001 ("Blobby Molecules by
+Blinn", "Metaball by Nishimura", "Field Function for Soft Object"); the cubic
+``1 - 3s^2 + 2s^3``, the sixth-order ``(1-s^2)^3`` and the inverse power
+``1/(1+(r/R)^k)`` are in the survey 004 ("Metaballs"); the Cauchy kernel is
+McCormack & Sherstyuk, "Creating and rendering convolution surfaces",
+Computer Graphics Forum 17(2), 1998, ``h(r) = 1 / (1 + s^2 r^2)^2``.
+"""
+
+import math
+
+import numpy as np
+
+#: Relative value at which global kernels are truncated.
+CUTOFF = 1e-4
+
+
+class Kernel:
+    """Base class. Subclasses implement :meth:`value` and :meth:`derivative`.
+
+    Attributes
+    ----------
+    name : str
+        Identifier used in scene files.
+    support : float
+        Normalized radius beyond which the kernel is (or is cut to) zero.
+    """
+
+    name = ""
+    support = 1.0
+
+    def params(self):
+        """Parameters as a JSON-able dict (kernel name excluded)."""
+        return {}
+
+    def value(self, s):
+        """Kernel value at normalized distance ``s`` (array, ``s >= 0``)."""
+        raise NotImplementedError
+
+    def derivative(self, s):
+        """``dk/ds`` at normalized distance ``s``."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------
+    @property
+    def peak(self):
+        """``k(0)``, the largest value the kernel takes."""
+        return float(self.value(np.zeros(1))[0])
+
+    @property
+    def max_slope(self):
+        """An upper bound of ``|k'(s)|`` (Lipschitz constant in ``s``).
+
+        Computed once by dense sampling with a 2 % margin; the kernels are
+        smooth and their slope varies slowly, so the margin covers the
+        sampling error.
+        """
+        cached = getattr(self, "_max_slope", None)
+        if cached is None:
+            s = np.linspace(0.0, self.support, 20001)
+            cached = float(np.abs(self.derivative(s)).max()) * 1.02
+            self._max_slope = cached
+        return cached
+
+    def inverse(self, y):
+        """Normalized distance ``s`` with ``k(s) = y`` (scalar).
+
+        Returns 0 for ``y >= k(0)`` and ``support`` for ``y <= 0``. The
+        kernels are monotone, so bisection is exact to double precision;
+        subclasses override it with a closed form where one exists.
+        """
+        y = float(y)
+        if y >= self.peak:
+            return 0.0
+        if y <= 0.0:
+            return float(self.support)
+        lo, hi = 0.0, float(self.support)
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            if self.value(np.array([mid]))[0] > y:
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    def bind(self, iso):
+        """Return the kernel calibrated for threshold ``iso`` (default: itself)."""
+        return self
+
+    def __eq__(self, other):
+        return type(self) is type(other) and self.params() == other.params()
+
+    def __hash__(self):
+        return hash((self.name, tuple(sorted(self.params().items()))))
+
+    def __repr__(self):
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params().items())
+        return f"{type(self).__name__}({args})"
+
+
+def _compact(s, expr):
+    """Evaluate ``expr`` where ``s < 1`` and 0 elsewhere."""
+    s = np.asarray(s, dtype=np.float64)
+    return np.where(s < 1.0, expr(np.minimum(s, 1.0)), 0.0)
+
+
+class BlenderKernel(Kernel):
+    """Modified Wyvill ``(1 - s^2)^3``: Blender's Metaball falloff.
+
+    Blender's metaball field is ``stiffness * (1 - r^2/R^2)^3`` summed over
+    elements (``source/blender/blenkernel/intern/mball_tessellate.cc``,
+    ``densfunc``); the stiffness is the primitive's weight here, so a model
+    with these kernels and the same threshold reproduces a Blender metaball
+    family. Survey 004 lists the same polynomial as the sixth-order soft
+    object.
+    """
+
+    name = "blender"
+
+    def value(self, s):
+        return _compact(s, lambda s: (1.0 - s * s) ** 3)
+
+    def derivative(self, s):
+        return _compact(s, lambda s: -6.0 * s * (1.0 - s * s) ** 2)
+
+    def inverse(self, y):
+        if y >= 1.0:
+            return 0.0
+        if y <= 0.0:
+            return 1.0
+        return math.sqrt(1.0 - y ** (1.0 / 3.0))
+
+
+class WyvillKernel(Kernel):
+    """Wyvill soft object ``1 - 4/9 s^6 + 17/9 s^4 - 22/9 s^2``.
+
+    Wyvill, McPheeters & Wyvill, "Data structure for soft objects", The
+    Visual Computer 2(4), 1986 (seed 001, "Field Function for Soft Object"):
+    ``D(0) = 1``, ``D(R) = 0``, ``D(R/2) = 1/2``, ``D'(0) = D'(R) = 0``.
+    """
+
+    name = "wyvill"
+
+    def value(self, s):
+        def f(s):
+            s2 = s * s
+            return 1.0 + s2 * (-22.0 / 9.0 + s2 * (17.0 / 9.0 - 4.0 / 9.0 * s2))
+
+        return _compact(s, f)
+
+    def derivative(self, s):
+        def f(s):
+            s2 = s * s
+            return s * (-44.0 / 9.0 + s2 * (68.0 / 9.0 - 24.0 / 9.0 * s2))
+
+        return _compact(s, f)
+
+
+class NishimuraKernel(Kernel):
+    """Nishimura's piecewise-quadratic metaball.
+
+    ``1 - 3 s^2`` for ``s <= 1/3`` and ``3/2 (1 - s)^2`` for ``1/3 <= s <= 1``
+    (Nishimura et al. 1985, seed 001 "Metaball by Nishimura", with ``a = 1``
+    and ``b = R``). C1 at ``s = 1/3`` and at ``s = 1``.
+    """
+
+    name = "nishimura"
+
+    def value(self, s):
+        return _compact(s, lambda s: np.where(s <= 1.0 / 3.0, 1.0 - 3.0 * s * s, 1.5 * (1.0 - s) ** 2))
+
+    def derivative(self, s):
+        return _compact(s, lambda s: np.where(s <= 1.0 / 3.0, -6.0 * s, -3.0 * (1.0 - s)))
+
+    def inverse(self, y):
+        if y >= 1.0:
+            return 0.0
+        if y <= 0.0:
+            return 1.0
+        if y >= 2.0 / 3.0:
+            return math.sqrt((1.0 - y) / 3.0)
+        return 1.0 - math.sqrt(y / 1.5)
+
+
+class CubicKernel(Kernel):
+    """Cubic ``1 - 3 s^2 + 2 s^3`` (survey 004, "Metaballs"; C1 at 0 and 1)."""
+
+    name = "cubic"
+
+    def value(self, s):
+        return _compact(s, lambda s: 1.0 - 3.0 * s * s + 2.0 * s ** 3)
+
+    def derivative(self, s):
+        return _compact(s, lambda s: -6.0 * s + 6.0 * s * s)
+
+
+class GaussianKernel(Kernel):
+    """Blinn's blobby molecule ``b exp(-a r^2)``, calibrated to the threshold.
+
+    Blinn, "A generalization of algebraic surface drawing", ACM TOG 1(3),
+    1982 (seed 001 "Blobby Molecules"; survey 004 gives the calibration
+    ``a = ln(b / T) / R^2``). With ``b = T e^beta`` (``beta`` = *blobbiness*)
+    the kernel is ``k(s) = T exp(beta (1 - s^2))``, so a lone blob of weight
+    1 has its surface exactly at ``r = R`` for threshold ``T``. Truncated at
+    ``k = CUTOFF k(0)``.
+
+    Parameters
+    ----------
+    blobbiness : float
+        ``beta > 0``; larger values give a sharper falloff around ``R``.
+    iso : float
+        Threshold the radius is calibrated to (set by the model).
+    """
+
+    name = "gaussian"
+
+    def __init__(self, blobbiness=1.0, iso=0.5):
+        if not (blobbiness > 0 and math.isfinite(blobbiness)):
+            raise ValueError("blobbiness must be > 0")
+        if not (iso > 0 and math.isfinite(iso)):
+            raise ValueError("the Gaussian kernel needs a threshold > 0")
+        self.blobbiness = float(blobbiness)
+        self.iso = float(iso)
+        self.support = math.sqrt(1.0 + math.log(1.0 / CUTOFF) / self.blobbiness)
+
+    def params(self):
+        return {"blobbiness": self.blobbiness}
+
+    def bind(self, iso):
+        return GaussianKernel(self.blobbiness, iso)
+
+    def value(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        v = self.iso * np.exp(self.blobbiness * (1.0 - s * s))
+        return np.where(s < self.support, v, 0.0)
+
+    def derivative(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        v = -2.0 * self.blobbiness * s * self.iso * np.exp(self.blobbiness * (1.0 - s * s))
+        return np.where(s < self.support, v, 0.0)
+
+    def inverse(self, y):
+        if y >= self.peak:
+            return 0.0
+        if y <= self.peak * CUTOFF:
+            return self.support
+        return math.sqrt(1.0 - math.log(y / self.iso) / self.blobbiness)
+
+
+class InversePowerKernel(Kernel):
+    """Inverse power ``1 / (1 + s^k)`` (survey 004, "Metaballs"); ``k > 1``."""
+
+    name = "inverse_power"
+
+    def __init__(self, exponent=2.0):
+        if not (exponent > 1 and math.isfinite(exponent)):
+            raise ValueError("exponent must be > 1")
+        self.exponent = float(exponent)
+        self.support = (1.0 / CUTOFF - 1.0) ** (1.0 / self.exponent)
+
+    def params(self):
+        return {"exponent": self.exponent}
+
+    def value(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        return np.where(s < self.support, 1.0 / (1.0 + s ** self.exponent), 0.0)
+
+    def derivative(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        k = self.exponent
+        d = -k * s ** (k - 1.0) / (1.0 + s ** k) ** 2
+        return np.where(s < self.support, d, 0.0)
+
+    def inverse(self, y):
+        if y >= 1.0:
+            return 0.0
+        if y <= CUTOFF:
+            return self.support
+        return (1.0 / y - 1.0) ** (1.0 / self.exponent)
+
+
+class CauchyKernel(Kernel):
+    """Cauchy kernel ``1 / (1 + s^2)^2`` (McCormack & Sherstyuk 1998).
+
+    Their ``h(r) = 1 / (1 + s^2 r^2)^2`` with width ``s = 1 / R``. Its
+    integral along segments and over triangles has a closed form, which is
+    why it is the kernel of choice for convolution surfaces.
+    """
+
+    name = "cauchy"
+    support = math.sqrt(1.0 / math.sqrt(CUTOFF) - 1.0)
+
+    def value(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        return np.where(s < self.support, 1.0 / (1.0 + s * s) ** 2, 0.0)
+
+    def derivative(self, s):
+        s = np.asarray(s, dtype=np.float64)
+        return np.where(s < self.support, -4.0 * s / (1.0 + s * s) ** 3, 0.0)
+
+    def inverse(self, y):
+        if y >= 1.0:
+            return 0.0
+        if y <= CUTOFF:
+            return self.support
+        return math.sqrt(1.0 / math.sqrt(y) - 1.0)
+
+
+KERNELS = {
+    k.name: k
+    for k in (
+        BlenderKernel,
+        WyvillKernel,
+        NishimuraKernel,
+        CubicKernel,
+        GaussianKernel,
+        InversePowerKernel,
+        CauchyKernel,
+    )
+}
+
+
+def make_kernel(name, **params):
+    """Build a kernel from its scene-file name and parameters.
+
+    Raises
+    ------
+    KeyError
+        Unknown kernel name.
+    ValueError, TypeError
+        Bad parameters.
+    """
+    if isinstance(name, Kernel):
+        return name
+    cls = KERNELS[name]
+    return cls(**params)

@@ -1,0 +1,57 @@
+"""Triangle meshes produced by the polygonizer.
+
+:class:`Mesh` is the engine's output and the only thing the Blender layer
+turns into a Blender mesh. Vertices are welded (each shared once), faces are
+triangles oriented outward (counter-clockwise seen from outside).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Mesh:
+    """A welded triangle mesh with per-vertex data.
+
+    Attributes
+    ----------
+    vertices : ndarray (V, 3) float64
+        World-space positions.
+    faces : ndarray (F, 3) int64
+        Vertex indices of each triangle, outward orientation.
+    normals : ndarray (V, 3) float64
+        Unit outward normals from the field's analytic gradient.
+    vertex_attributes : dict of str -> ndarray (V, ...)
+        ``"color"`` (V, 4) blended element colors, ``"material"`` (V,) the
+        dominant element's material slot, ``"element"`` (V,) the dominant
+        element's index, ``"mean_curvature"`` and ``"gaussian_curvature"``
+        (V,) when requested, ``"velocity"`` (V, 3) when computed.
+    face_attributes : dict of str -> ndarray (F, ...)
+        ``"material"`` (F,) material slot per face (majority of its corners).
+    element_names : list of str
+        Names indexed by ``vertex_attributes["element"]``.
+    stats : dict
+        Timings and counters of the run that made the mesh (``mesher``,
+        ``voxel_size``, ``seconds``...).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray = None
+    vertex_attributes: dict = field(default_factory=dict)
+    face_attributes: dict = field(default_factory=dict)
+    element_names: list = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls):
+        return cls(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3)))
+
+    @property
+    def vertex_count(self):
+        return len(self.vertices)
+
+    @property
+    def face_count(self):
+        return len(self.faces)

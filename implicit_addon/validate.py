@@ -1,0 +1,190 @@
+"""Checked reads of model descriptions (scene-file dicts).
+
+Every reader takes the dict, the key and the *path* of the dict in the
+scene (``"root.children[3]"``) and raises :class:`~.errors.ModelError` naming
+the full path of the bad value (``root.children[3].radius: must be > 0``).
+Node classes use these in their ``from_dict``; the scene loader registers
+node types with :func:`register` and builds them with :func:`build_node`.
+"""
+
+import math
+
+import numpy as np
+
+from .errors import ModelError
+
+_MISSING = object()
+
+#: Scene ``type`` -> node class; filled by :func:`register`.
+NODE_TYPES = {}
+
+
+def register(cls):
+    """Class decorator: make ``cls`` loadable under ``cls.type_name``.
+
+    The class must define ``from_dict(cls, d, path)`` (a classmethod) and
+    ``to_dict(self)``.
+    """
+    if cls.type_name in NODE_TYPES and NODE_TYPES[cls.type_name] is not cls:
+        raise RuntimeError(f"node type {cls.type_name!r} registered twice")
+    NODE_TYPES[cls.type_name] = cls
+    return cls
+
+
+def join(path, key):
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else str(key)
+
+
+def build_node(d, path):
+    """Build a node from its dict ``d`` found at ``path``."""
+    if not isinstance(d, dict):
+        raise ModelError(path, f"must be an object with a 'type', got {type_name(d)}")
+    t = d.get("type", _MISSING)
+    if t is _MISSING:
+        raise ModelError(join(path, "type"), "missing")
+    if not isinstance(t, str):
+        raise ModelError(join(path, "type"), f"must be a string, got {type_name(t)}")
+    cls = NODE_TYPES.get(t)
+    if cls is None:
+        known = ", ".join(sorted(NODE_TYPES))
+        raise ModelError(join(path, "type"), f"unknown node type {t!r} (known: {known})")
+    try:
+        return cls.from_dict(d, path)
+    except ModelError:
+        raise
+    except (ValueError, TypeError) as e:  # constructor-level checks
+        raise ModelError(path, str(e)) from None
+
+
+def type_name(v):
+    return {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}.get(
+        type(v), "number" if isinstance(v, (int, float)) else type(v).__name__
+    )
+
+
+def get(d, key, path, default=_MISSING):
+    if key in d:
+        return d[key]
+    if default is _MISSING:
+        raise ModelError(join(path, key), "missing")
+    return default
+
+
+def check_keys(d, path, allowed):
+    """Reject keys a node does not know (catches typos like ``radious``)."""
+    extra = sorted(set(d) - set(allowed) - {"type", "name", "comment"})
+    if extra:
+        raise ModelError(join(path, extra[0]), f"unknown field (allowed: {', '.join(sorted(allowed))})")
+
+
+def number(v, path, *, positive=False, nonnegative=False, min=None, max=None, integer=False):
+    """Check ``v`` is a finite number within the given limits."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ModelError(path, f"must be a number, got {type_name(v)}")
+    if not math.isfinite(v):
+        raise ModelError(path, "must be finite (got NaN or infinity)")
+    if integer and int(v) != v:
+        raise ModelError(path, "must be an integer")
+    if positive and not v > 0:
+        raise ModelError(path, "must be > 0")
+    if nonnegative and not v >= 0:
+        raise ModelError(path, "must be >= 0")
+    if min is not None and v < min:
+        raise ModelError(path, f"must be >= {min}")
+    if max is not None and v > max:
+        raise ModelError(path, f"must be <= {max}")
+    return int(v) if integer else float(v)
+
+
+def get_number(d, key, path, default=_MISSING, **limits):
+    v = get(d, key, path, default)
+    if v is default and default is not _MISSING:
+        return v
+    return number(v, join(path, key), **limits)
+
+
+def get_string(d, key, path, default=_MISSING, choices=None):
+    v = get(d, key, path, default)
+    if v is default and default is not _MISSING:
+        return v
+    p = join(path, key)
+    if not isinstance(v, str):
+        raise ModelError(p, f"must be a string, got {type_name(v)}")
+    if choices is not None and v not in choices:
+        raise ModelError(p, f"must be one of {', '.join(sorted(choices))}, got {v!r}")
+    return v
+
+
+def array(v, path, shape, *, positive=False, nonnegative=False):
+    """Check ``v`` is a finite numeric array of ``shape`` (-1 = any length >= 1)."""
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise ModelError(path, f"must be a numeric array of shape {_shape(shape)}") from None
+    if a.dtype == object or a.ndim != len(shape) or any(
+        s != -1 and s != n for s, n in zip(shape, a.shape)
+    ) or a.size == 0 and -1 in shape:
+        raise ModelError(path, f"must be an array of shape {_shape(shape)}, got shape {list(a.shape)}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        raise ModelError(_elem(path, bad), "must be finite (got NaN or infinity)")
+    if positive and (a <= 0).any():
+        raise ModelError(_elem(path, a <= 0), "must be > 0")
+    if nonnegative and (a < 0).any():
+        raise ModelError(_elem(path, a < 0), "must be >= 0")
+    return a
+
+
+def get_array(d, key, path, shape, default=_MISSING, **limits):
+    v = get(d, key, path, default)
+    if v is default and default is not _MISSING:
+        return v
+    return array(v, join(path, key), shape, **limits)
+
+
+def get_vec3(d, key, path, default=_MISSING):
+    return get_array(d, key, path, (3,), default)
+
+
+def get_matrix4(d, key, path, default=None):
+    """A 4x4 row-major matrix (list of 4 rows), invertible."""
+    m = get_array(d, key, path, (4, 4), default)
+    if m is None:
+        return None
+    if abs(np.linalg.det(m[:3, :3])) < 1e-12:
+        raise ModelError(join(path, key), "must be invertible (zero scale?)")
+    return m
+
+
+def get_color(d, key, path, default=(0.8, 0.8, 0.8, 1.0)):
+    v = get(d, key, path, default)
+    if v is default:
+        return tuple(default)
+    a = array(v, join(path, key), (-1,), nonnegative=True)
+    if len(a) not in (3, 4):
+        raise ModelError(join(path, key), "must have 3 or 4 components (RGB or RGBA)")
+    return tuple(a.tolist()) + ((1.0,) if len(a) == 3 else ())
+
+
+def get_children(d, key, path, min_count=1, max_count=None):
+    """Build the child nodes listed under ``key``."""
+    v = get(d, key, path)
+    p = join(path, key)
+    if not isinstance(v, list):
+        raise ModelError(p, f"must be an array of nodes, got {type_name(v)}")
+    if len(v) < min_count:
+        raise ModelError(p, f"needs at least {min_count} child node(s), got {len(v)}")
+    if max_count is not None and len(v) > max_count:
+        raise ModelError(p, f"takes at most {max_count} child node(s), got {len(v)}")
+    return [build_node(c, join(p, i)) for i, c in enumerate(v)]
+
+
+def _shape(shape):
+    return "[" + ", ".join("N" if s == -1 else str(s) for s in shape) + "]"
+
+
+def _elem(path, mask):
+    idx = np.argwhere(mask)[0]
+    return path + "".join(f"[{int(i)}]" for i in idx)
