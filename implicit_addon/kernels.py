@@ -235,7 +235,8 @@ class GaussianKernel(Kernel):
             raise ValueError("the Gaussian kernel needs a threshold > 0")
         self.blobbiness = float(blobbiness)
         self.iso = float(iso)
-        self.support = math.sqrt(1.0 + math.log(1.0 / CUTOFF) / self.blobbiness)
+        # k(s) / k(0) = exp(-beta s^2) = CUTOFF
+        self.support = math.sqrt(math.log(1.0 / CUTOFF) / self.blobbiness)
 
     def params(self):
         return {"blobbiness": self.blobbiness}
