@@ -1,0 +1,146 @@
+"""Spatial culling: which points (or boxes) touch which element boxes.
+
+Every skeletal primitive has a compact (or truncated) support, so a field
+sum over ``M`` elements at ``N`` points needs only the (point, element)
+pairs where the point lies in the element's support box. This module finds
+those pairs with a uniform hash grid, fully vectorized (no Python loop over
+points or elements):
+
+1. pick a cell size ``c`` close to the typical element box size;
+2. expand every element box into the grid cells it overlaps
+   (``(cell key, element)`` pairs, sorted by key);
+3. look every point's cell key up in that sorted table (``searchsorted``);
+4. keep the pairs whose point is really inside the element box.
+
+The cost is ``O((N + P) log P)`` for ``P`` cell/element pairs, independent
+of ``N * M``.
+"""
+
+import numpy as np
+
+_EMPTY = np.zeros(0, dtype=np.int64)
+
+
+def candidate_pairs(points, lo, hi, cell_size=None):
+    """Every ``(point, element)`` pair with the point inside the element box.
+
+    Parameters
+    ----------
+    points : array_like (N, 3)
+        Query points. Non-finite points match nothing.
+    lo, hi : array_like (M, 3)
+        Closed element boxes ``lo <= p <= hi``; a box with ``lo > hi`` on
+        any axis is empty and matches nothing.
+    cell_size : float, optional
+        Hash-grid cell size; default: the median element box size, grown
+        until the number of (cell, element) pairs stays bounded.
+
+    Returns
+    -------
+    point_idx, elem_idx : ndarray (K,) int64
+        The pairs, sorted by point index (then by element index).
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
+    hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
+    if lo.shape != hi.shape:
+        raise ValueError(f"lo and hi must have the same shape, got {lo.shape} and {hi.shape}")
+    valid = np.all(hi >= lo, axis=1) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+    if len(p) == 0 or not valid.any():
+        return _EMPTY, _EMPTY
+    elems = np.flatnonzero(valid)
+    elo, ehi = lo[elems], hi[elems]
+    origin = elo.min(axis=0)
+    top = ehi.max(axis=0)
+
+    c = _cell_size(elo, ehi, len(p), origin, top, cell_size)
+    ilo = np.floor((elo - origin) / c).astype(np.int64)
+    ihi = np.floor((ehi - origin) / c).astype(np.int64)
+    dims = ihi.max(axis=0) + 1
+    counts = ihi - ilo + 1
+    per_elem = counts.prod(axis=1)
+
+    # (cell key, element) table: each element expanded into its cells.
+    owner = np.repeat(np.arange(len(elems)), per_elem)
+    local = np.arange(len(owner)) - np.repeat(np.cumsum(per_elem) - per_elem, per_elem)
+    cz = counts[owner, 2]
+    cy = counts[owner, 1]
+    iz = local % cz
+    iy = (local // cz) % cy
+    ix = local // (cz * cy)
+    base = ilo[owner]
+    keys = ((ix + base[:, 0]) * dims[1] + (iy + base[:, 1])) * dims[2] + (iz + base[:, 2])
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    owner = owner[order]
+
+    # Look the points' cells up.
+    inside = np.all((p >= origin) & (p <= top), axis=1)
+    pts = np.flatnonzero(inside)
+    if len(pts) == 0:
+        return _EMPTY, _EMPTY
+    pc = np.minimum(np.floor((p[pts] - origin) / c).astype(np.int64), dims - 1)
+    pkey = (pc[:, 0] * dims[1] + pc[:, 1]) * dims[2] + pc[:, 2]
+    left = np.searchsorted(keys, pkey, side="left")
+    right = np.searchsorted(keys, pkey, side="right")
+    n = right - left
+    point_idx = np.repeat(pts, n)
+    pos = np.arange(len(point_idx)) - np.repeat(np.cumsum(n) - n, n) + np.repeat(left, n)
+    e = owner[pos]
+
+    # Exact test (a cell is coarser than a box).
+    q = p[point_idx]
+    keep = np.all((q >= elo[e]) & (q <= ehi[e]), axis=1)
+    point_idx = point_idx[keep]
+    elem_idx = elems[e[keep]]
+    # Sort by (point, element) for a deterministic order.
+    order = np.lexsort((elem_idx, point_idx))
+    return point_idx[order].astype(np.int64), elem_idx[order].astype(np.int64)
+
+
+def _cell_size(elo, ehi, n_points, origin, top, cell_size):
+    """Cell size: typical element size, grown while the cell table explodes."""
+    span = float(np.max(top - origin))
+    if cell_size is not None:
+        c = float(cell_size)
+        if not (c > 0 and np.isfinite(c)):
+            raise ValueError("cell_size must be > 0")
+    else:
+        ext = (ehi - elo).max(axis=1)
+        c = float(np.median(ext))
+        if not c > 0:
+            c = max(float(ext.max()), span / 64.0, 1e-12)
+    limit = max(8 * len(elo), 4 * n_points, 1024)
+    for _ in range(64):
+        dims = np.floor((top - origin) / c) + 1
+        cells = np.prod(np.floor(ehi / c) - np.floor(elo / c) + 2, axis=1).sum()
+        if cells <= limit and np.prod(dims) < 2.0**62:
+            break
+        c *= 2.0
+    return c
+
+
+def box_pairs(lo_a, hi_a, lo_b, hi_b):
+    """Every pair ``(i, j)`` of overlapping closed boxes ``A_i`` and ``B_j``.
+
+    Uses :func:`candidate_pairs` on the centers of the ``A`` boxes against
+    the ``B`` boxes grown by the largest half-size of the ``A`` boxes, then
+    an exact overlap test. Efficient when the ``A`` boxes have similar sizes
+    (grid blocks).
+
+    Returns
+    -------
+    a_idx, b_idx : ndarray (K,) int64
+    """
+    lo_a = np.asarray(lo_a, dtype=np.float64).reshape(-1, 3)
+    hi_a = np.asarray(hi_a, dtype=np.float64).reshape(-1, 3)
+    lo_b = np.asarray(lo_b, dtype=np.float64).reshape(-1, 3)
+    hi_b = np.asarray(hi_b, dtype=np.float64).reshape(-1, 3)
+    if len(lo_a) == 0 or len(lo_b) == 0:
+        return _EMPTY, _EMPTY
+    half = 0.5 * (hi_a - lo_a)
+    grow = np.maximum(half.max(axis=0), 0.0)
+    ai, bj = candidate_pairs(0.5 * (lo_a + hi_a), lo_b - grow, hi_b + grow)
+    keep = np.all((lo_a[ai] <= hi_b[bj]) & (hi_a[ai] >= lo_b[bj]), axis=1)
+    keep &= np.all(hi_a[ai] >= lo_a[ai], axis=1)
+    return ai[keep], bj[keep]
