@@ -1,0 +1,331 @@
+"""RNA settings of Implicit Modeling, stored on objects (``Object.implicit``).
+
+Every setting is a real RNA property, so it can be keyframed, driven and
+edited on many selected objects at once (Alt-click / Alt-drag). One pointer
+``Object.implicit`` holds a :class:`ImplicitObjectSettings` whose ``role``
+says what the object is:
+
+- ``MODEL``: an ordinary mesh object whose mesh the add-on writes; its
+  settings are in ``implicit.model`` and its own children are combined by
+  ``implicit.group`` (the model is the root group).
+- ``SOURCE``: a skeleton below a model (empty, curve, mesh, armature);
+  ``implicit.source``.
+- ``GROUP``: an empty whose children are blended by ``implicit.group``.
+- ``WARP``: an empty (twist / bend / taper about its local axis) or a
+  lattice (free-form deformation) deforming its children; ``implicit.warp``.
+
+Enum identifiers are stable (explicit numbers) so saved files keep their
+meaning when items are added.
+"""
+
+import bpy
+from bpy.props import (
+    BoolProperty,
+    EnumProperty,
+    FloatProperty,
+    FloatVectorProperty,
+    IntProperty,
+    PointerProperty,
+    StringProperty,
+)
+
+# ---------------------------------------------------------------------------
+# enum items: (identifier, name, description, number)
+
+ROLE_ITEMS = [
+    ("NONE", "None", "Not part of an implicit model", 0),
+    ("MODEL", "Model", "Implicit model: this mesh is the polygonized surface", 1),
+    ("SOURCE", "Source", "Skeleton of the field (point, curve, mesh, bones, primitive)", 2),
+    ("GROUP", "Group", "Blends its children with one blend / CSG / morph rule", 3),
+    ("WARP", "Warp", "Deforms the space of its children (twist, bend, taper, lattice)", 4),
+]
+
+UPDATE_MODE_ITEMS = [
+    ("LIVE", "Live", "Re-mesh while sources are being edited (debounced)", 0),
+    ("RELEASE", "On Release", "Re-mesh once editing pauses (heavy models)", 1),
+    ("MANUAL", "Manual", "Re-mesh only with Update Now", 2),
+]
+
+MESHER_ITEMS = [
+    ("AUTO", "Auto", "Best available mesher", 0),
+    ("NUMPY", "NumPy", "Built-in marching cubes (always available)", 1),
+    ("SKIMAGE", "scikit-image", "scikit-image marching cubes", 2),
+    ("OPENVDB", "OpenVDB", "OpenVDB volume to mesh, supports adaptivity", 3),
+]
+
+KERNEL_ITEMS = [
+    ("BLENDER", "Blender", "Blender metaball falloff (1 - s^2)^3, stiffness = weight", 0),
+    ("WYVILL", "Wyvill", "Wyvill soft object polynomial", 1),
+    ("NISHIMURA", "Nishimura", "Nishimura piecewise quadratic metaball", 2),
+    ("CUBIC", "Cubic", "Cubic 1 - 3s^2 + 2s^3", 3),
+    ("GAUSSIAN", "Gaussian", "Blinn's blobby molecule exp(-b s^2) (global, truncated)", 4),
+    ("INVERSE_POWER", "Inverse Power", "1 / (1 + s^k) (global, truncated)", 5),
+    ("CAUCHY", "Cauchy", "Cauchy kernel 1 / (1 + s^2)^2 (global, truncated)", 6),
+]
+
+SURFACE_ITEMS = [
+    ("DISTANCE", "Distance", "Kernel of the distance to the skeleton (sharp joins)", 0),
+    ("CONVOLUTION", "Convolution", "Kernel integrated along the skeleton (seamless joins)", 1),
+]
+
+SHAPE_ITEMS = [
+    ("POINT", "Point", "Point blob; non-uniform scale and rotation make an ellipsoid", 0),
+    ("BOX", "Box", "Box of the empty's scale (signed distance, rounded by Rounding)", 1),
+    ("PLANE", "Plane", "Half space below the empty's local XY plane", 2),
+    ("TORUS", "Torus", "Torus about the empty's local Z axis", 3),
+    ("QUADRIC", "Quadric", "General quadric x^T A x + b.x + c from the coefficients", 4),
+    ("SUPERQUADRIC", "Superquadric", "Barr superellipsoid with exponents e1, e2", 5),
+]
+
+MESH_ELEMENT_ITEMS = [
+    ("VERTICES", "Vertices", "One point blob per vertex (point clouds, particles)", 0),
+    ("EDGES", "Edges", "One segment per edge", 1),
+    ("FACES", "Faces", "One triangle per (triangulated) face", 2),
+]
+
+THICKNESS_ITEMS = [
+    ("CONSTANT", "Constant", "Every element has the source's radius", 0),
+    ("VERTEX_GROUP", "Vertex Group", "Radius times the vertex group's weight", 1),
+    ("ATTRIBUTE", "Attribute", "Radius times a float point attribute", 2),
+]
+
+#: Group blend types; the engine node each maps to is in scene_from_blender.
+BLEND_ITEMS = [
+    ("SUM", "Sum", "Classic metaball sum: fields add (negative weights subtract)", 0),
+    ("UNION", "Union", "Hard union: max of the fields (sharp crease)", 1),
+    ("INTERSECTION", "Intersection", "Hard intersection: min of the fields", 2),
+    ("DIFFERENCE", "Difference", "First child minus the others (hard)", 3),
+    ("SMOOTH_UNION", "Smooth Union", "Union with a rounded fillet of Blend Radius", 4),
+    ("SMOOTH_INTERSECTION", "Smooth Intersection", "Intersection with a rounded edge", 5),
+    ("SMOOTH_DIFFERENCE", "Smooth Difference", "Difference with a rounded edge", 6),
+    ("RICCI", "Ricci", "Ricci super-elliptic blend (exponent n: 1 = sum, inf = union)", 7),
+    ("MORPH", "Morph", "Metamorphosis between the first two children by Factor", 8),
+    ("BARTHE", "Barthe", "Barthe's controlled blend", 9),
+]
+
+MORPH_CURVE_ITEMS = [
+    ("LINEAR", "Linear", "(1 - t) F0 + t F1", 0),
+    ("COSINE", "Cosine", "cos^2(pi t / 2) F0 + sin^2(pi t / 2) F1", 1),
+]
+
+WARP_ITEMS = [
+    ("TWIST", "Twist", "Rotate about the empty's axis by Amount radians per unit length", 0),
+    ("BEND", "Bend", "Bend about the empty's axis with curvature Amount (1 / radius)", 1),
+    ("TAPER", "Taper", "Scale across the empty's axis by 1 + Amount * height", 2),
+    ("FFD", "Lattice (FFD)", "Free-form deformation by a Lattice object", 3),
+]
+
+AXIS_ITEMS = [("X", "X", "", 0), ("Y", "Y", "", 1), ("Z", "Z", "", 2)]
+
+
+def _tag_update(self, context):
+    """Property edits do not always reach the depsgraph (ID properties of a
+    pointer group do); flag the owning object so live models re-mesh."""
+    owner = self.id_data
+    if owner is not None:
+        owner.update_tag()
+
+
+# ---------------------------------------------------------------------------
+
+
+class ImplicitModelSettings(bpy.types.PropertyGroup):
+    """Settings of an implicit model (on the model's mesh object)."""
+
+    threshold: FloatProperty(
+        name="Threshold", default=0.5, min=1e-6, soft_max=5.0, precision=3,
+        description="Iso-value T of the surface F = T (inside is F > T)", update=_tag_update,
+    )
+    voxel_size: FloatProperty(
+        name="Viewport Voxel Size", default=0.05, min=1e-4, soft_max=1.0, precision=4,
+        subtype="DISTANCE", unit="LENGTH", update=_tag_update,
+        description="Grid spacing of the mesh in the viewport (smaller = finer, slower)",
+    )
+    render_voxel_size: FloatProperty(
+        name="Render Voxel Size", default=0.02, min=1e-4, soft_max=1.0, precision=4,
+        subtype="DISTANCE", unit="LENGTH",
+        description="Grid spacing used when rendering (final frames)",
+    )
+    mesher: EnumProperty(name="Mesher", items=MESHER_ITEMS, default="AUTO", update=_tag_update)
+    adaptivity: FloatProperty(
+        name="Adaptivity", default=0.0, min=0.0, max=1.0, update=_tag_update,
+        description="Merge flat regions into larger faces (OpenVDB mesher only)",
+    )
+    update_mode: EnumProperty(name="Update", items=UPDATE_MODE_ITEMS, default="LIVE")
+    smooth_shading: BoolProperty(
+        name="Smooth Shading", default=True, update=_tag_update,
+        description="Shade smooth with normals from the field gradient (else flat)",
+    )
+    memory_limit: IntProperty(
+        name="Memory Limit (MB)", default=1024, min=16, soft_max=8192,
+        description="Refuse (with a message) any update that would need more memory",
+    )
+    show_overlay: BoolProperty(
+        name="Show Skeletons", default=True,
+        description="Draw source skeletons and radii of influence in the viewport",
+    )
+    # -- last update (written by the add-on) ------------------------------
+    last_error: StringProperty(name="Last Error", default="")
+    last_seconds: FloatProperty(name="Last Update Time", default=0.0, unit="TIME_ABSOLUTE")
+    last_vertices: IntProperty(name="Vertices", default=0)
+    last_faces: IntProperty(name="Faces", default=0)
+    last_elements: IntProperty(name="Elements", default=0)
+    last_mesher: StringProperty(name="Mesher Used", default="")
+    active_source_index: IntProperty(name="Active Source", default=0)
+
+
+class ImplicitSourceSettings(bpy.types.PropertyGroup):
+    """A skeleton of the field (on an empty, curve, mesh or armature)."""
+
+    enabled: BoolProperty(name="Enabled", default=True, update=_tag_update)
+    shape: EnumProperty(
+        name="Shape", items=SHAPE_ITEMS, default="POINT", update=_tag_update,
+        description="What an empty source stands for",
+    )
+    kernel: EnumProperty(name="Kernel", items=KERNEL_ITEMS, default="WYVILL", update=_tag_update)
+    blobbiness: FloatProperty(
+        name="Blobbiness", default=1.0, min=0.01, soft_max=10.0, update=_tag_update,
+        description="Gaussian kernel: how soft the falloff is",
+    )
+    exponent: FloatProperty(
+        name="Exponent", default=2.0, min=0.1, soft_max=8.0, update=_tag_update,
+        description="Inverse power kernel exponent",
+    )
+    surface: EnumProperty(name="Surface", items=SURFACE_ITEMS, default="DISTANCE", update=_tag_update)
+    radius: FloatProperty(
+        name="Radius", default=1.0, min=1e-4, soft_max=10.0, subtype="DISTANCE", unit="LENGTH",
+        update=_tag_update,
+        description="Radius of influence (empties); scale of the per-point radii (curves, meshes, bones)",
+    )
+    weight: FloatProperty(
+        name="Weight", default=1.0, soft_min=-5.0, soft_max=5.0, update=_tag_update,
+        description="Strength of the field; negative subtracts matter",
+    )
+    color: FloatVectorProperty(
+        name="Color", subtype="COLOR", size=4, min=0.0, max=1.0, default=(0.8, 0.8, 0.8, 1.0),
+        update=_tag_update, description="Color blended onto the mesh's color attribute",
+    )
+    material_slot: IntProperty(
+        name="Material Slot", default=0, min=0, max=32766, update=_tag_update,
+        description="Material slot of the model used where this source dominates",
+    )
+    # -- mesh sources -----------------------------------------------------
+    mesh_elements: EnumProperty(
+        name="Elements", items=MESH_ELEMENT_ITEMS, default="VERTICES", update=_tag_update
+    )
+    thickness: EnumProperty(name="Thickness", items=THICKNESS_ITEMS, default="CONSTANT", update=_tag_update)
+    vertex_group: StringProperty(name="Vertex Group", default="", update=_tag_update)
+    attribute: StringProperty(name="Attribute", default="radius", update=_tag_update)
+    # -- armatures --------------------------------------------------------
+    deform_bones_only: BoolProperty(name="Deform Bones Only", default=True, update=_tag_update)
+    # -- curves -----------------------------------------------------------
+    curve_resolution: IntProperty(
+        name="Curve Resolution", default=0, min=0, max=256, update=_tag_update,
+        description="Samples per segment (0 = the curve's own resolution)",
+    )
+    # -- primitive parameters ---------------------------------------------
+    rounding: FloatProperty(
+        name="Rounding", default=0.0, min=0.0, soft_max=1.0, subtype="DISTANCE", update=_tag_update,
+        description="Box: corner rounding radius",
+    )
+    minor_radius: FloatProperty(
+        name="Minor Radius", default=0.25, min=1e-4, soft_max=5.0, subtype="DISTANCE", update=_tag_update,
+        description="Torus: tube radius (the major radius is Radius)",
+    )
+    exponent_1: FloatProperty(
+        name="Exponent 1", default=1.0, min=0.05, soft_max=4.0, update=_tag_update,
+        description="Superquadric: north-south squareness e1",
+    )
+    exponent_2: FloatProperty(
+        name="Exponent 2", default=1.0, min=0.05, soft_max=4.0, update=_tag_update,
+        description="Superquadric: east-west squareness e2",
+    )
+    quadric_diagonal: FloatVectorProperty(
+        name="Quadric x^2 y^2 z^2", size=3, default=(1.0, 1.0, 1.0), update=_tag_update,
+        description="Quadric: coefficients of x^2, y^2, z^2",
+    )
+    quadric_cross: FloatVectorProperty(
+        name="Quadric xy yz zx", size=3, default=(0.0, 0.0, 0.0), update=_tag_update,
+        description="Quadric: coefficients of xy, yz, zx",
+    )
+    quadric_linear: FloatVectorProperty(
+        name="Quadric x y z", size=3, default=(0.0, 0.0, 0.0), update=_tag_update,
+        description="Quadric: coefficients of x, y, z",
+    )
+    quadric_constant: FloatProperty(
+        name="Quadric Constant", default=-1.0, update=_tag_update, description="Quadric: constant term"
+    )
+
+
+class ImplicitGroupSettings(bpy.types.PropertyGroup):
+    """How a group (or the model's root) blends its children."""
+
+    blend: EnumProperty(name="Blend", items=BLEND_ITEMS, default="SUM", update=_tag_update)
+    blend_radius: FloatProperty(
+        name="Blend Radius", default=0.2, min=0.0, soft_max=2.0, subtype="DISTANCE", update=_tag_update,
+        description="Smooth CSG / Barthe: width of the rounded transition (a length)",
+    )
+    ricci_exponent: FloatProperty(
+        name="Ricci Exponent", default=2.0, min=1e-3, soft_max=32.0, update=_tag_update,
+        description="Ricci blend exponent n (1 = sum, large = hard union)",
+    )
+    morph_factor: FloatProperty(
+        name="Factor", default=0.0, min=0.0, max=1.0, update=_tag_update,
+        description="Morph: 0 = first child, 1 = second child",
+    )
+    morph_curve: EnumProperty(name="Interpolation", items=MORPH_CURVE_ITEMS, default="LINEAR",
+                              update=_tag_update)
+    weight: FloatProperty(
+        name="Weight", default=1.0, soft_min=-5.0, soft_max=5.0, update=_tag_update,
+        description="Scale of this group's field inside its parent's sum; negative subtracts",
+    )
+    enabled: BoolProperty(name="Enabled", default=True, update=_tag_update)
+
+
+class ImplicitWarpSettings(bpy.types.PropertyGroup):
+    """A space deformation applied to the warp's children."""
+
+    warp: EnumProperty(name="Warp", items=WARP_ITEMS, default="TWIST", update=_tag_update)
+    axis: EnumProperty(name="Axis", items=AXIS_ITEMS, default="Z", update=_tag_update)
+    amount: FloatProperty(
+        name="Amount", default=0.5, soft_min=-10.0, soft_max=10.0, update=_tag_update,
+        description="Twist: radians per unit; Bend: curvature (1/radius); Taper: scale change per unit",
+    )
+    lattice: PointerProperty(
+        name="Lattice", type=bpy.types.Object, update=_tag_update,
+        poll=lambda self, obj: obj.type == "LATTICE",
+        description="Lattice object for free-form deformation (when the warp is an empty)",
+    )
+    enabled: BoolProperty(name="Enabled", default=True, update=_tag_update)
+
+
+class ImplicitObjectSettings(bpy.types.PropertyGroup):
+    """``Object.implicit``: the object's role and its settings for that role."""
+
+    role: EnumProperty(name="Role", items=ROLE_ITEMS, default="NONE", update=_tag_update)
+    model: PointerProperty(type=ImplicitModelSettings)
+    source: PointerProperty(type=ImplicitSourceSettings)
+    group: PointerProperty(type=ImplicitGroupSettings)
+    warp: PointerProperty(type=ImplicitWarpSettings)
+
+
+CLASSES = (
+    ImplicitModelSettings,
+    ImplicitSourceSettings,
+    ImplicitGroupSettings,
+    ImplicitWarpSettings,
+    ImplicitObjectSettings,
+)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Object.implicit = PointerProperty(type=ImplicitObjectSettings, name="Implicit Modeling")
+
+
+def unregister():
+    if hasattr(bpy.types.Object, "implicit"):
+        del bpy.types.Object.implicit
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
