@@ -1,0 +1,8 @@
+"""``python -m implicit_addon``: the command line (see :mod:`implicit_addon.cli`)."""
+
+import sys
+
+from .cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())
