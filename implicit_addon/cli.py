@@ -167,7 +167,8 @@ def _load(path, frame=None):
     try:
         return read_scene(Path(path), frame), None
     except ModelError as e:
-        return None, _fail(path, e)
+        # Errors reading the file already name it; errors inside it carry .source.
+        return None, _fail(path if hasattr(e, "source") else "", e)
 
 
 def cmd_mesh(args):

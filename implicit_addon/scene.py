@@ -385,9 +385,8 @@ def _check_materials(d, path, count):
                     for j, mj in enumerate(vals):
                         if isinstance(mj, int) and not isinstance(mj, bool) and not 0 <= mj < count:
                             p = validate.join(path, key) + ("" if key == "material" else f"[{j}]")
-                            raise ModelError(
-                                p, f"slot {mj} does not exist (the scene lists {count} materials: 0..{count - 1})"
-                            )
+                            raise ModelError(p, f"slot {mj} does not exist (the scene lists {count} "
+                                                f"materials: 0..{count - 1})")
             stack.extend((c, validate.join(path, k)) for k, c in v.items() if isinstance(c, (dict, list)))
         elif isinstance(v, list):
             stack.extend((c, validate.join(path, i)) for i, c in enumerate(v))
