@@ -1,0 +1,553 @@
+"""Balls: many point (and ellipsoid) primitives in one vectorized node.
+
+The field of ``M`` balls is the classic metaball sum (Blinn 1982, Wyvill et
+al. 1986; seed 001 "Blobby Molecules", "Field Function for Soft Object")::
+
+    F(p) = sum_i  w_i * k( |A_i (p - c_i)| / R_i )
+
+with centers ``c_i``, radii ``R_i``, weights ``w_i`` (negative subtracts) and
+one falloff kernel ``k`` (:mod:`.kernels`). ``A_i`` is the inverse of the
+ball's local-to-world linear map ``L_i`` (identity for a sphere): a
+non-uniform scale and rotation make the ball an ellipsoid whose semi-axes
+are the columns of ``R_i L_i``. With the ``blender`` kernel and the weight
+as stiffness this is Blender's Metaball field for ball and ellipsoid
+elements, ``s * (1 - r^2/R^2)^3`` (``mball_tessellate.cc``, ``densfunc``).
+
+Every evaluation touches only the (point, ball) pairs where the point lies
+in the ball's support box (:func:`.spatial.candidate_pairs`), so 1000 balls
+cost what their overlap costs, not ``N * M``.
+
+Scene types: ``"balls"`` (many), ``"ball"`` (one point) and
+``"ellipsoid"`` (one point with per-axis scale and a rotation).
+"""
+
+import numpy as np
+
+from . import validate as V
+from .bounds import Box
+from .errors import ModelError
+from .field import Node, as_points
+from .kernels import KERNELS, make_kernel
+from .spatial import box_pairs, candidate_pairs
+
+_GREY = (0.8, 0.8, 0.8, 1.0)
+
+
+def _kernel_from(d, path):
+    name = V.get_string(d, "kernel", path, "blender", choices=set(KERNELS))
+    params = V.get(d, "kernel_params", path, {})
+    if not isinstance(params, dict):
+        raise ModelError(V.join(path, "kernel_params"), f"must be an object, got {V.type_name(params)}")
+    try:
+        return make_kernel(name, **params)
+    except (TypeError, ValueError) as e:
+        raise ModelError(V.join(path, "kernel_params"), str(e)) from None
+
+
+def _kernel_dict(kernel):
+    out = {"kernel": kernel.name}
+    if kernel.params():
+        out["kernel_params"] = kernel.params()
+    return out
+
+
+def quaternion_matrix(q):
+    """3x3 rotation of a unit quaternion ``(w, x, y, z)`` (Blender's order)."""
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+class Balls(Node):
+    """``M`` balls or ellipsoids summed with one kernel.
+
+    Parameters
+    ----------
+    centers : array_like (M, 3)
+    radii : array_like (M,)
+        Kernel radii ``R_i > 0`` (the support radius of compact kernels).
+    weights : array_like (M,), optional
+        ``w_i`` (default 1); negative weights subtract. For the ``blender``
+        kernel this is Blender's stiffness.
+    matrices : array_like (M, 3, 3) or (M, 4, 4), optional
+        Local-to-world linear map of each ball (rotation times scale); a
+        4x4's translation is added to the center.
+    kernel : Kernel or str
+        Falloff (default ``"blender"``); calibrated by :meth:`bind`.
+    colors : array_like (M, 4) or (M, 3), optional
+    materials : array_like (M,) of int, optional
+    names : list of str, optional
+    transform : array_like (4, 4), optional
+        Applied to every ball (centers and matrices) at construction.
+    """
+
+    type_name = "balls"
+
+    def __init__(self, centers, radii, weights=None, matrices=None, kernel="blender",
+                 colors=None, materials=None, names=None, transform=None):
+        c = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+        m = len(c)
+        r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (m,)).copy()
+        w = np.ones(m) if weights is None else np.broadcast_to(
+            np.asarray(weights, dtype=np.float64), (m,)).copy()
+        if m == 0:
+            raise ValueError("balls: needs at least one ball")
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r)) and np.all(np.isfinite(w))):
+            raise ValueError("balls: centers, radii and weights must be finite")
+        if np.any(r <= 0):
+            raise ValueError(f"balls: radius {int(np.argmax(r <= 0))} must be > 0")
+        self._input = dict(centers=c.copy(), matrices=None if matrices is None else np.array(matrices, float),
+                           transform=None if transform is None else np.array(transform, float))
+        lin = None
+        if matrices is not None:
+            mats = np.asarray(matrices, dtype=np.float64)
+            if mats.shape == (m, 4, 4):
+                c = c + mats[:, :3, 3]
+                mats = mats[:, :3, :3]
+            if mats.shape != (m, 3, 3) or not np.all(np.isfinite(mats)):
+                raise ValueError(f"balls: matrices must be finite with shape ({m}, 3, 3) or ({m}, 4, 4)")
+            lin = mats.copy()
+        if transform is not None:
+            t = np.asarray(transform, dtype=np.float64)
+            if t.shape != (4, 4) or not np.all(np.isfinite(t)):
+                raise ValueError("balls: transform must be a finite 4x4 matrix")
+            c = c @ t[:3, :3].T + t[:3, 3]
+            tl = t[:3, :3]
+            lin = np.broadcast_to(tl, (m, 3, 3)) if lin is None else np.einsum("ij,mjk->mik", tl, lin)
+        if lin is not None and np.allclose(lin, np.eye(3)):
+            lin = None
+        if lin is not None:
+            det = np.abs(np.linalg.det(lin))
+            if np.any(det < 1e-12):
+                bad = int(np.argmax(det < 1e-12))
+                raise ValueError(f"balls: matrix {bad} is not invertible (zero scale?)")
+        self.centers = c
+        self.radii = r
+        self.weights = w
+        self.linear = lin  # local-to-world (M,3,3) or None
+        self.inv = None if lin is None else np.linalg.inv(lin)
+        self.kernel = make_kernel(kernel) if isinstance(kernel, str) else kernel
+        self.colors = np.tile(_GREY, (m, 1)) if colors is None else _rgba(colors, m)
+        self.materials = np.zeros(m, np.int64) if materials is None else np.broadcast_to(
+            np.asarray(materials, dtype=np.int64), (m,)).copy()
+        self.names = [f"ball{i}" for i in range(m)] if names is None else [str(s) for s in names]
+        if len(self.names) != m:
+            raise ValueError(f"balls: {len(self.names)} names for {m} balls")
+        self._support_cache = None
+
+    # -- tree -------------------------------------------------------------
+    def bind(self, iso):
+        self.iso = float(iso)
+        self.kernel = self.kernel.bind(iso)
+        self._support_cache = None
+        return self
+
+    def element_count(self):
+        return len(self.centers)
+
+    def describe(self):
+        kind = "ellipsoids" if self.linear is not None else "balls"
+        return f"{self.type_name} ({len(self.centers)} {kind}, kernel {self.kernel.name})"
+
+    # -- geometry helpers -------------------------------------------------------
+    def _half_extent(self, rho):
+        """World half-size of each ball's region ``|A (p-c)| <= rho`` (M, 3)."""
+        rho = np.asarray(rho, dtype=np.float64).reshape(-1, 1)
+        if self.linear is None:
+            return np.broadcast_to(rho, (len(self.centers), 3))
+        # {c + L u : |u| <= rho}: half-size along axis j is rho * |row j of L|.
+        return rho * np.linalg.norm(self.linear, axis=2)
+
+    def support_boxes(self):
+        """Per-ball support boxes ``(lo (M,3), hi (M,3))``: the field is 0 outside."""
+        if self._support_cache is None:
+            h = self._half_extent(self.radii * self.kernel.support)
+            self._support_cache = (self.centers - h, self.centers + h)
+        return self._support_cache
+
+    def _local(self, points, pi, ei):
+        """``q = A_i (p - c_i)`` for pairs, shape (K, 3)."""
+        d = points[pi] - self.centers[ei]
+        if self.inv is None:
+            return d
+        return np.einsum("kij,kj->ki", self.inv[ei], d)
+
+    def _pairs(self, points):
+        lo, hi = self.support_boxes()
+        return candidate_pairs(points, lo, hi)
+
+    # -- evaluation ----------------------------------------------------------
+    def values(self, points):
+        p = as_points(points)
+        pi, ei = self._pairs(p)
+        q = self._local(p, pi, ei)
+        s = np.sqrt(np.einsum("ki,ki->k", q, q)) / self.radii[ei]
+        return np.bincount(pi, self.weights[ei] * self.kernel.value(s), minlength=len(p))
+
+    def evaluate(self, points):
+        p = as_points(points)
+        pi, ei = self._pairs(p)
+        q = self._local(p, pi, ei)
+        r = np.sqrt(np.einsum("ki,ki->k", q, q))
+        rad = self.radii[ei]
+        s = r / rad
+        w = self.weights[ei]
+        v = np.bincount(pi, w * self.kernel.value(s), minlength=len(p))
+        # grad_p k(|A(p-c)|/R) = k'(s) A^T q / (|q| R)
+        coef = w * self.kernel.derivative(s) / (np.where(r > 0, r, 1.0) * rad)
+        gl = q * coef[:, None]
+        if self.inv is not None:
+            gl = np.einsum("kji,kj->ki", self.inv[ei], gl)
+        g = np.zeros((len(p), 3))
+        for axis in range(3):
+            g[:, axis] = np.bincount(pi, gl[:, axis], minlength=len(p))
+        return v, g
+
+    def block_values(self, origins, step, n, dtype=np.float32):
+        """Field on ``n^3`` lattices ``origins[b] + step * (i, j, k)``.
+
+        The polygonizer's fast path: separable per-axis offsets, one
+        (block, ball) pair at a time in vectorized chunks, no point array.
+
+        Returns
+        -------
+        ndarray (B, n, n, n) of ``dtype``, indexed ``[b, i, j, k]``.
+        """
+        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        nb = len(origins)
+        out = np.zeros((nb, n, n, n), dtype=dtype)
+        if nb == 0:
+            return out
+        slo, shi = self.support_boxes()
+        bi, ei = box_pairs(origins, origins + step * (n - 1), slo, shi)
+        if len(bi) == 0:
+            return out
+        order = np.argsort(bi, kind="stable")
+        bi, ei = bi[order], ei[order]
+        ramp = (np.arange(n) * step).astype(dtype)
+        blender = self.kernel.name == "blender"
+        chunk = max(1, 2_000_000 // (n ** 3))
+        flat = out.reshape(nb, -1)
+        for start in range(0, len(bi), chunk):
+            b, e = bi[start:start + chunk], ei[start:start + chunk]
+            d0 = (origins[b] - self.centers[e]).astype(dtype)  # (P, 3)
+            inv_r2 = (1.0 / self.radii[e] ** 2).astype(dtype)
+            if self.inv is None:
+                dx = d0[:, 0, None] + ramp
+                dy = d0[:, 1, None] + ramp
+                dz = d0[:, 2, None] + ramp
+                r2 = (dx * dx)[:, :, None, None] + (dy * dy)[:, None, :, None] + (dz * dz)[:, None, None, :]
+            else:
+                a = self.inv[e].astype(dtype)  # (P, 3, 3)
+                base = np.einsum("pij,pj->pi", a, d0)  # (P, 3)
+                r2 = None
+                for comp in range(3):
+                    q = (base[:, comp, None, None, None]
+                         + (a[:, comp, 0, None] * ramp)[:, :, None, None]
+                         + (a[:, comp, 1, None] * ramp)[:, None, :, None]
+                         + (a[:, comp, 2, None] * ramp)[:, None, None, :])
+                    r2 = q * q if r2 is None else r2 + q * q
+            r2 *= inv_r2[:, None, None, None]
+            if blender:
+                t = np.maximum(1.0 - r2, 0.0, dtype=dtype)
+                v = t * t * t
+            else:
+                v = self.kernel.value(np.sqrt(r2)).astype(dtype)
+            v *= self.weights[e].astype(dtype)[:, None, None, None]
+            v = v.reshape(len(b), -1)
+            ub, first = np.unique(b, return_index=True)
+            flat[ub] += np.add.reduceat(v, first, axis=0)
+        return out
+
+    # -- culling ---------------------------------------------------------------
+    def support(self):
+        lo, hi = self.support_boxes()
+        return Box(lo.min(axis=0), hi.max(axis=0))
+
+    def ball_bounds(self, level=None):
+        """Per-ball boxes ``(lo, hi, keep)`` whose union holds ``{F > level}``.
+
+        For ``level > 0``: at a point where ``F > level`` the largest
+        positive contribution exceeds ``level / n``, ``n`` the number of
+        positive balls whose support contains the point; all those supports
+        overlap the dominant ball's, so ``n <= K_i`` (the positive balls whose
+        support box meets ball ``i``'s). Hence the point lies within
+        ``R_i k^-1(level / (w_i K_i))`` of ball ``i`` in its own metric. A lone
+        ball gets the exact ``R k^-1(level / w)``. Negative balls only lower
+        ``F`` and are ignored.
+        """
+        level = self.iso if level is None else float(level)
+        pos = self.weights > 0
+        lo, hi = self.support_boxes()
+        if level <= 0:
+            return lo, hi, pos
+        idx = np.flatnonzero(pos)
+        a, b = box_pairs(lo[idx], hi[idx], lo[idx], hi[idx])
+        k = np.bincount(a, minlength=len(idx)).astype(np.float64)
+        rho = np.zeros(len(self.centers))
+        keep = np.zeros(len(self.centers), bool)
+        peak = self.kernel.peak
+        for j, i in enumerate(idx):  # scalar inverse per positive ball
+            y = level / (self.weights[i] * k[j])
+            if y < peak:
+                rho[i] = self.radii[i] * self.kernel.inverse(y)
+                keep[i] = True
+        h = self._half_extent(rho)
+        return self.centers - h, self.centers + h, keep
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else float(level)
+        if level < 0 and np.any(self.weights < 0):
+            return None  # F < 0 near negative balls, F = 0 elsewhere: {F > level} is everything
+        if level < 0:
+            return None
+        lo, hi, keep = self.ball_bounds(level)
+        if not keep.any():
+            return Box.empty()
+        return Box(lo[keep].min(axis=0), hi[keep].max(axis=0))
+
+    def interval(self, lo, hi):
+        """Conservative ``(fmin, fmax)`` of ``F`` over boxes, vectorized.
+
+        For each (box, ball) pair the box is mapped to the ball's frame and
+        bounded by an axis-aligned box there (exact for spheres); the
+        nearest and farthest distances of that box to the center bound
+        ``s``, and the decreasing kernel turns them into value bounds.
+        """
+        lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
+        hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
+        nb = len(lo)
+        slo, shi = self.support_boxes()
+        bi, ei = box_pairs(lo, hi, slo, shi)
+        qc = 0.5 * (lo[bi] + hi[bi]) - self.centers[ei]
+        qh = 0.5 * (hi[bi] - lo[bi])
+        if self.inv is not None:
+            a = self.inv[ei]
+            qc = np.einsum("kij,kj->ki", a, qc)
+            qh = np.einsum("kij,kj->ki", np.abs(a), qh)
+        near = np.maximum(np.abs(qc) - qh, 0.0)
+        far = np.abs(qc) + qh
+        rad = self.radii[ei]
+        smin = np.sqrt(np.einsum("ki,ki->k", near, near)) / rad
+        smax = np.sqrt(np.einsum("ki,ki->k", far, far)) / rad
+        w = self.weights[ei]
+        khi = w * self.kernel.value(smin)
+        klo = w * self.kernel.value(smax)
+        fmin = np.bincount(bi, np.minimum(khi, klo), minlength=nb)
+        fmax = np.bincount(bi, np.maximum(khi, klo), minlength=nb)
+        return fmin, fmax
+
+    # -- attributes --------------------------------------------------------------
+    def accumulate_attributes(self, points, acc, index=None):
+        first = acc.new_elements(self.names)
+        p = as_points(points)
+        pi, ei = self._pairs(p)
+        q = self._local(p, pi, ei)
+        v = self.weights[ei] * self.kernel.value(np.sqrt(np.einsum("ki,ki->k", q, q)) / self.radii[ei])
+        hit = v > 0
+        rows = pi if index is None else np.asarray(index)[pi]
+        acc.add(rows[hit], v[hit], self.colors[ei[hit]], self.materials[ei[hit]], first + ei[hit])
+
+    # -- scene files -----------------------------------------------------------------
+    def to_dict(self):
+        d = {
+            "type": "balls",
+            "centers": self._input["centers"].tolist(),
+            "radii": self.radii.tolist(),
+            "weights": self.weights.tolist(),
+        }
+        if self._input["matrices"] is not None:
+            d["matrices"] = self._input["matrices"].tolist()
+        if self._input["transform"] is not None:
+            d["transform"] = self._input["transform"].tolist()
+        d.update(_kernel_dict(self.kernel))
+        d["colors"] = self.colors.tolist()
+        d["materials"] = self.materials.tolist()
+        d["names"] = list(self.names)
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, {"centers", "radii", "weights", "matrices", "transform", "kernel",
+                               "kernel_params", "colors", "materials", "names"})
+        c = V.get_array(d, "centers", path, (-1, 3))
+        m = len(c)
+        radii = _per_ball(d, "radii", path, m, None, positive=True)
+        weights = _per_ball(d, "weights", path, m, 1.0)
+        mats = None
+        if "matrices" in d:
+            p = V.join(path, "matrices")
+            a = np.asarray(d["matrices"], dtype=object)
+            shape = (m, 4, 4) if a.ndim == 3 and a.shape[1:] == (4, 4) else (m, 3, 3)
+            mats = V.array(d["matrices"], p, shape)
+            det = np.abs(np.linalg.det(mats[:, :3, :3]))
+            if np.any(det < 1e-12):
+                raise ModelError(f"{p}[{int(np.argmax(det < 1e-12))}]", "must be invertible (zero scale?)")
+        transform = V.get_matrix4(d, "transform", path)
+        kernel = _kernel_from(d, path)
+        colors = None
+        if "colors" in d:
+            p = V.join(path, "colors")
+            a = V.array(d["colors"], p, (m, -1), nonnegative=True)
+            if a.shape[1] not in (3, 4):
+                raise ModelError(p, "each color must have 3 or 4 components (RGB or RGBA)")
+            colors = a
+        materials = None
+        if "materials" in d:
+            materials = V.array(d["materials"], V.join(path, "materials"), (m,), nonnegative=True)
+            bad = materials != np.round(materials)
+            if bad.any():
+                raise ModelError(f"{V.join(path, 'materials')}[{int(np.argmax(bad))}]", "must be an integer")
+        names = None
+        if "names" in d:
+            p = V.join(path, "names")
+            names = d["names"]
+            if not isinstance(names, list) or len(names) != m:
+                raise ModelError(p, f"must be an array of {m} strings")
+            for i, s in enumerate(names):
+                if not isinstance(s, str):
+                    raise ModelError(f"{p}[{i}]", f"must be a string, got {V.type_name(s)}")
+        try:
+            return cls(c, radii, weights, mats, kernel, colors, materials, names, transform)
+        except ValueError as e:
+            raise ModelError(path, str(e)) from None
+
+
+def _per_ball(d, key, path, m, default, **limits):
+    """A per-ball number list of length ``m``, or one number for all."""
+    if key not in d:
+        if default is None:
+            raise ModelError(V.join(path, key), "missing")
+        return np.full(m, default)
+    v = d[key]
+    p = V.join(path, key)
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return np.full(m, V.number(v, p, **limits))
+    return V.array(v, p, (m,), **limits)
+
+
+def _rgba(colors, m):
+    a = np.asarray(colors, dtype=np.float64)
+    if a.ndim == 1:
+        a = np.broadcast_to(a, (m, len(a)))
+    if a.shape[0] != m or a.shape[1] not in (3, 4):
+        raise ValueError(f"balls: colors must have shape ({m}, 3) or ({m}, 4)")
+    if a.shape[1] == 3:
+        a = np.concatenate([a, np.ones((m, 1))], axis=1)
+    return a.copy()
+
+
+class Ball(Balls):
+    """One point primitive: ``w * k(|p - c| / R)`` (``"ball"`` in scene files).
+
+    ``transform`` (4x4) places the ball; a non-uniform scale makes it an
+    ellipsoid.
+    """
+
+    type_name = "ball"
+
+    def __init__(self, center=(0.0, 0.0, 0.0), radius=1.0, weight=1.0, kernel="blender",
+                 color=_GREY, material=0, name="", transform=None):
+        super().__init__([center], [radius], [weight], None, kernel, [color], [material],
+                         [name or "ball"], transform)
+        self.name = name
+
+    def to_dict(self):
+        d = {"type": self.type_name, "center": self._input["centers"][0].tolist(),
+             "radius": float(self.radii[0]), "weight": float(self.weights[0])}
+        d.update(_kernel_dict(self.kernel))
+        d.update(color=self.colors[0].tolist(), material=int(self.materials[0]))
+        if self.name:
+            d["name"] = self.name
+        if self._input["transform"] is not None:
+            d["transform"] = self._input["transform"].tolist()
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, {"center", "radius", "weight", "kernel", "kernel_params", "color",
+                               "material", "transform"})
+        kw = _single_fields(d, path)
+        try:
+            return cls(transform=V.get_matrix4(d, "transform", path), **kw)
+        except ValueError as e:
+            raise ModelError(path, str(e)) from None
+
+
+def _single_fields(d, path):
+    return dict(
+        center=V.get_vec3(d, "center", path, np.zeros(3)),
+        radius=V.get_number(d, "radius", path, 1.0, positive=True),
+        weight=V.get_number(d, "weight", path, 1.0),
+        kernel=_kernel_from(d, path),
+        color=V.get_color(d, "color", path),
+        material=V.get_number(d, "material", path, 0, nonnegative=True, integer=True),
+        name=V.get_string(d, "name", path, ""),
+    )
+
+
+class Ellipsoid(Balls):
+    """A point primitive stretched by per-axis ``scale`` and turned by ``rotation``.
+
+    Semi-axes of the kernel support are ``R * scale`` along the rotated
+    axes; the field is ``w * k(|S^-1 Q^T (p - c)| / R)`` (Blender's
+    ellipsoid element: ``densfunc`` divides the local offset by ``exp*``).
+
+    Parameters
+    ----------
+    scale : (3,) positive floats
+    rotation : quaternion ``(w, x, y, z)``, optional
+    """
+
+    type_name = "ellipsoid"
+
+    def __init__(self, center=(0.0, 0.0, 0.0), radius=1.0, scale=(1.0, 1.0, 1.0),
+                 rotation=(1.0, 0.0, 0.0, 0.0), weight=1.0, kernel="blender", color=_GREY,
+                 material=0, name="", transform=None):
+        scale = np.asarray(scale, dtype=np.float64)
+        if scale.shape != (3,) or np.any(~np.isfinite(scale)) or np.any(scale <= 0):
+            raise ValueError("ellipsoid: scale must be 3 numbers > 0")
+        rotation = np.asarray(rotation, dtype=np.float64)
+        if rotation.shape != (4,) or not np.all(np.isfinite(rotation)) or np.linalg.norm(rotation) == 0:
+            raise ValueError("ellipsoid: rotation must be a non-zero quaternion (w, x, y, z)")
+        lin = quaternion_matrix(rotation) * scale[None, :]
+        super().__init__([center], [radius], [weight], lin[None], kernel, [color], [material],
+                         [name or "ellipsoid"], transform)
+        self.scale, self.rotation, self.name = scale, rotation, name
+
+    def to_dict(self):
+        d = {"type": self.type_name, "center": self._input["centers"][0].tolist(),
+             "radius": float(self.radii[0]), "scale": self.scale.tolist(),
+             "rotation": self.rotation.tolist(), "weight": float(self.weights[0])}
+        d.update(_kernel_dict(self.kernel))
+        d.update(color=self.colors[0].tolist(), material=int(self.materials[0]))
+        if self.name:
+            d["name"] = self.name
+        if self._input["transform"] is not None:
+            d["transform"] = self._input["transform"].tolist()
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, {"center", "radius", "scale", "rotation", "weight", "kernel",
+                               "kernel_params", "color", "material", "transform"})
+        kw = _single_fields(d, path)
+        scale = V.get_array(d, "scale", path, (3,), np.ones(3), positive=True)
+        rot = V.get_array(d, "rotation", path, (4,), np.array([1.0, 0, 0, 0]))
+        if np.linalg.norm(rot) == 0:
+            raise ModelError(V.join(path, "rotation"), "must be a non-zero quaternion (w, x, y, z)")
+        try:
+            return cls(scale=scale, rotation=rot, transform=V.get_matrix4(d, "transform", path), **kw)
+        except ValueError as e:
+            raise ModelError(path, str(e)) from None
+
+
+for _cls in (Balls, Ball, Ellipsoid):
+    V.register(_cls)
+
+__all__ = ["Balls", "Ball", "Ellipsoid", "quaternion_matrix"]
