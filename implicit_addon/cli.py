@@ -172,8 +172,6 @@ def _load(path, frame=None):
 
 
 def cmd_mesh(args):
-    from .polygonize import polygonize  # heavy imports only when meshing
-
     out = Path(args.output)
     try:
         fmt = meshio.mesh_format(out)
@@ -206,6 +204,8 @@ def cmd_mesh(args):
         settings["mesher"] = args.mesher
     if args.adaptivity is not None:
         settings["adaptivity"] = args.adaptivity
+
+    from .polygonize import polygonize  # imported late: bad scenes are reported without it
 
     start = time.perf_counter()
     try:

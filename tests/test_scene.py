@@ -1,0 +1,269 @@
+"""Scene files: loading, path-precise errors, saving, round trips, mesh files."""
+
+import io
+import json
+import os
+
+import numpy as np
+import pytest
+
+from implicit_addon import ModelError, meshio
+from implicit_addon.mesh import Mesh
+from implicit_addon.scene import (
+    FORMAT,
+    atomic_write,
+    dump_scene,
+    load_scene,
+    read_scene,
+    register_node_types,
+    save_scene,
+    scene_to_dict,
+)
+
+T = 0.5
+
+
+def scene_text(root, **top):
+    return json.dumps({"format": FORMAT, "version": 1, "threshold": T, "root": root, **top})
+
+
+def error_of(text):
+    with pytest.raises(ModelError) as e:
+        read_scene(text)
+    return e.value
+
+
+BALLS = {"type": "balls", "centers": [[0, 0, 0], [1.2, 0, 0], [0, 1.2, 0]], "radii": [1, 1, 0.8],
+         "weights": [1, 1, 1]}
+
+
+# ----------------------------------------------------------------------
+# loading
+# ----------------------------------------------------------------------
+def test_lone_blender_ball_surface_radius():
+    # Blender kernel s (1 - r^2/R^2)^3 = T  ->  r = R sqrt(1 - (T/s)^(1/3)).
+    m = load_scene(scene_text({"type": "ball", "center": [1, 2, 3], "radius": 2.0, "weight": 2.0}))
+    r = 2.0 * np.sqrt(1 - (T / 2.0) ** (1 / 3))
+    p = np.array([[1 + r, 2, 3], [1, 2 - r, 3], [1, 2, 3 + r]])
+    np.testing.assert_allclose(m.values(p), T, atol=1e-12)
+    assert m.threshold == T
+
+
+def test_defaults_and_settings():
+    s = read_scene(scene_text(BALLS, name="blobs", materials=["skin", "eyes"], voxel_size=0.05,
+                              bounds=[[-2, -2, -2], [3, 3, 3]], mesher="numpy", adaptivity=0.25,
+                              metadata={"asset": "A-17"}))
+    assert s.name == "blobs" and s.model.name == "blobs"
+    assert s.materials == ["skin", "eyes"]
+    assert s.voxel_size == 0.05 and s.resolution is None
+    np.testing.assert_array_equal(s.bounds.lo, [-2, -2, -2])
+    assert s.mesh_settings()["mesher"] == "numpy" and s.adaptivity == 0.25
+    assert s.metadata == {"asset": "A-17"}
+    assert s.model.scene is s
+    # Only "root" is required.
+    assert read_scene(json.dumps({"root": BALLS})).model.threshold == 0.5
+
+
+def test_load_from_path_and_bytes(tmp_path):
+    f = tmp_path / "s.json"
+    f.write_text(scene_text(BALLS))
+    assert read_scene(f).source == str(f)
+    assert read_scene(str(f)).model.root.element_count() == 3
+    assert read_scene(scene_text(BALLS).encode()).model.root.element_count() == 3
+
+
+@pytest.mark.parametrize(
+    "text, path, words",
+    [
+        ('{"root": {"type": "ball",\n "radius": 1,\n "center": [0, 0 0]}}', "", "line 3, column"),
+        ('{"root": {"type": "ball", "radius": NaN}}', "root.radius", "NaN"),
+        ('{"root": {"type": "ball", "center": [0, Infinity, 0]}}', "root.center[1]", "Infinity"),
+        ('{"root": {"type": "ball", "center": [0, 0, -Infinity]}}', "root.center[2]", "-Infinity"),
+        ('{"root": {"type": "ball", "radius": 1e999}}', "root.radius", "too large"),
+        ('{"root": {"type": "ball", "radius": 0}}', "root.radius", "must be > 0"),
+        ('{"root": {"type": "ball", "radius": -2.5}}', "root.radius", "must be > 0"),
+        ('{"root": {"type": "ball", "radius": "big"}}', "root.radius", "must be a number"),
+        ('{"root": {"type": "balls", "centers": [[0, 0, 0], [1, 0, 0]], "radii": [1, 0]}}',
+         "root.radii[1]", "must be > 0"),
+        ('{"root": {"type": "balls", "radii": [1]}}', "root.centers", "missing"),
+        ('{"root": {"type": "blobby"}}', "root.type", "unknown node type 'blobby'"),
+        ('{"root": {"radius": 1}}', "root.type", "missing"),
+        ('{"root": {"type": "ball", "radious": 1}}', "root.radious", "unknown field"),
+        ('{"root": {"type": "ball", "radius": 1, "radius": 2}}', "root.radius", "duplicate key"),
+        ('{"root": {"type": "ball"}, "threshold": "high"}', "threshold", "must be a number"),
+        ('{"root": {"type": "ball"}, "resolution": 1000000000}', "resolution", "must be <="),
+        ('{"root": {"type": "ball"}, "resolution": 64.5}', "resolution", "integer"),
+        ('{"root": {"type": "ball"}, "voxel_size": -0.1}', "voxel_size", "must be > 0"),
+        ('{"root": {"type": "ball"}, "voxel_size": 0.1, "resolution": 64}', "resolution", "not both"),
+        ('{"root": {"type": "ball"}, "bounds": [[0, 0, 0], [1, 1, 0]]}', "bounds[1][2]", "must be >"),
+        ('{"root": {"type": "ball"}, "bounds": [0, 0, 0]}', "bounds", "shape"),
+        ('{"root": {"type": "ball"}, "materials": ["a", "a"]}', "materials[1]", "duplicate"),
+        ('{"root": {"type": "ball", "material": 2}, "materials": ["a", "b"]}', "root.material",
+         "slot 2 does not exist"),
+        ('{"root": {"type": "ball"}, "format": "obj"}', "format", "implicit-modeling-scene"),
+        ('{"root": {"type": "ball"}, "version": 7}', "version", "newer"),
+        ('{"root": {"type": "ball"}, "roots": 1}', "roots", "unknown top-level key"),
+        ('{"type": "ball", "radius": 1}', "root", "bare node"),
+        ('{"threshold": 0.5}', "root", "missing"),
+        ('[{"type": "ball"}]', "", "must be a JSON object"),
+        ('{"root": [1, 2]}', "root", "must be an object"),
+        ('{"root": {"type": "ball", "kernel": "gaussian"}, "threshold": 0}', "threshold", "> 0"),
+    ],
+)
+def test_bad_input_names_the_exact_path(text, path, words):
+    e = error_of(text)
+    assert e.path == path, str(e)
+    assert words in str(e)
+    assert "\n" not in str(e)
+
+
+def test_non_utf8_and_missing_files(tmp_path):
+    assert "UTF-8" in str(error_of(b"\xff\xfe{"))
+    assert "no such file" in str(error_of(str(tmp_path / "nope.json")))
+    assert "directory" in str(error_of(str(tmp_path)))
+
+
+def test_every_node_module_registers():
+    types = register_node_types()
+    assert {"ball", "balls", "ellipsoid"} <= set(types)
+
+
+# ----------------------------------------------------------------------
+# saving and round trips
+# ----------------------------------------------------------------------
+def random_points(box, n=2000, seed=3):
+    rng = np.random.default_rng(seed)
+    lo, hi = box.lo - 0.3, box.hi + 0.3
+    return lo + rng.random((n, 3)) * (hi - lo)
+
+
+def assert_round_trip(scene):
+    text = dump_scene(scene)
+    again = read_scene(text)
+    p = random_points(scene.model.bounds())
+    np.testing.assert_array_equal(again.model.values(p), scene.model.values(p))
+    np.testing.assert_array_equal(again.model.gradients(p), scene.model.gradients(p))
+    assert dump_scene(again) == text  # dump is a fixed point
+    return again
+
+
+def test_round_trip_keeps_field_and_settings():
+    s = read_scene(scene_text(BALLS, name="trio", materials=["a", "b"], resolution=80,
+                              metadata={"k": [1, 2]}))
+    again = assert_round_trip(s)
+    assert (again.name, again.materials, again.resolution, again.metadata) == (
+        "trio", ["a", "b"], 80, {"k": [1, 2]})
+
+
+def test_round_trip_of_a_model_without_scene():
+    from implicit_addon import Model
+    from implicit_addon.balls import Ellipsoid
+
+    m = Model(Ellipsoid(center=(1, 0, 0), radius=1.5, scale=(1, 2, 0.5), rotation=(0.9, 0.1, 0.3, 0)), 0.4)
+    again = load_scene(dump_scene(m))
+    p = random_points(m.bounds())
+    np.testing.assert_array_equal(again.values(p), m.values(p))
+    assert again.threshold == 0.4
+
+
+def test_dump_is_readable_json():
+    text = dump_scene(read_scene(scene_text(BALLS)))
+    d = json.loads(text)
+    assert d["format"] == FORMAT and d["version"] == 1 and d["root"]["type"] == "balls"
+    assert '"radii": [1.0, 1.0, 0.8]' in text  # numeric arrays on one line
+    assert "materials" not in d  # defaults are left out
+
+
+def test_save_refuses_non_finite_and_leaves_file(tmp_path):
+    s = read_scene(scene_text(BALLS))
+    f = tmp_path / "s.json"
+    f.write_text("precious")
+    s.model.root.weights[1] = np.nan  # corrupt the model behind the loader's back
+    with pytest.raises(ModelError) as e:
+        save_scene(s, f)
+    assert e.value.path == "root.weights[1]"
+    assert f.read_text() == "precious"
+    assert os.listdir(tmp_path) == ["s.json"]
+
+
+def test_scene_to_dict_settings_override():
+    d = scene_to_dict(read_scene(scene_text(BALLS)), name="x", voxel_size=0.2)
+    assert d["name"] == "x" and d["voxel_size"] == 0.2
+    with pytest.raises(TypeError):
+        scene_to_dict(read_scene(scene_text(BALLS)), voxelsize=0.2)
+
+
+def test_atomic_write_failure_keeps_old_file(tmp_path):
+    f = tmp_path / "out.ply"
+    f.write_bytes(b"old")
+
+    def boom(fh):
+        fh.write(b"half")
+        raise RuntimeError("disk on fire")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(f, boom)
+    assert f.read_bytes() == b"old"
+    assert os.listdir(tmp_path) == ["out.ply"]
+    atomic_write(f, b"new")
+    assert f.read_bytes() == b"new"
+    umask = os.umask(0)
+    os.umask(umask)
+    assert f.stat().st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
+
+
+# ----------------------------------------------------------------------
+# mesh files
+# ----------------------------------------------------------------------
+def octahedron():
+    v = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    f = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
+                  [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    color = np.column_stack([np.linspace(0, 1, 6), np.full(6, 0.5), np.zeros(6), np.ones(6)])
+    return Mesh(v, f, v.copy(), {"color": color, "material": np.array([0, 0, 1, 1, 0, 1])},
+                {"material": np.array([0, 0, 0, 0, 1, 1, 1, 1])})
+
+
+@pytest.mark.parametrize("fmt", ["ply", "ply-ascii", "obj"])
+def test_mesh_writers_round_trip(fmt):
+    m = octahedron()
+    buf = io.BytesIO()
+    meshio.write_mesh(buf, m, fmt, **({"material_names": ["a", "b"]} if fmt == "obj" else {}))
+    buf.seek(0)
+    back = meshio.read_obj(buf) if fmt == "obj" else meshio.read_ply(buf)
+    np.testing.assert_allclose(back.vertices, m.vertices, atol=1e-6)
+    np.testing.assert_allclose(back.normals, m.normals, atol=1e-6)
+    np.testing.assert_allclose(back.vertex_attributes["color"][:, :3], m.vertex_attributes["color"][:, :3],
+                               atol=1 / 255 if fmt != "obj" else 1e-6)
+    if fmt == "obj":  # faces regrouped by material
+        assert sorted(map(tuple, back.faces)) == sorted(map(tuple, m.faces))
+        assert back.element_names == ["a", "b"]
+    else:
+        np.testing.assert_array_equal(back.faces, m.faces)
+        np.testing.assert_array_equal(back.face_attributes["material"], m.face_attributes["material"])
+        np.testing.assert_array_equal(back.vertex_attributes["material"], m.vertex_attributes["material"])
+    assert meshio.is_closed(back.faces)
+
+
+def test_ply_header_is_what_blender_reads():
+    buf = io.BytesIO()
+    meshio.write_ply(buf, octahedron())
+    head = buf.getvalue().split(b"end_header")[0].decode()
+    for line in ("format binary_little_endian 1.0", "element vertex 6", "property float nx",
+                 "property uchar red", "element face 8", "property list uchar int vertex_indices"):
+        assert line in head
+
+
+def test_is_closed():
+    m = octahedron()
+    assert meshio.is_closed(m.faces)
+    assert not meshio.is_closed(m.faces[:-1])  # a hole
+    flipped = m.faces.copy()
+    flipped[0] = flipped[0, ::-1]
+    assert not meshio.is_closed(flipped)  # inconsistent orientation
+
+
+def test_mesh_format_from_suffix():
+    assert meshio.mesh_format("a/b.PLY") == "ply" and meshio.mesh_format("x.obj") == "obj"
+    with pytest.raises(ValueError):
+        meshio.mesh_format("x.stl")
