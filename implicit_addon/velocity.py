@@ -1,0 +1,236 @@
+"""Per-vertex velocity of an animated implicit surface (for motion blur).
+
+The mesh of an animated model is rebuilt every frame, so its topology
+changes and a renderer cannot match vertices between frames. Instead each
+vertex carries the velocity of the surface through it.
+
+Normal speed from the field (level-set motion)
+----------------------------------------------
+A point ``p(t)`` that stays on the surface ``F(p, t) = T`` satisfies
+``dF/dt = dF/dt|_p + grad F . p' = 0``. Its motion along the normal is
+therefore fixed by the field alone, the level-set velocity (Osher & Sethian
+1988; the same relation gives the surface speed of a morphing blob)::
+
+    v_n = -(dF/dt) grad F / |grad F|^2
+
+with ``dF/dt`` taken by a central difference in time,
+``(F(p, t + h) - F(p, t - h)) / 2h`` (second-order accurate), of the model
+at the two neighbouring times. It is exact for any animation (growth,
+morphing, blending, kernel changes), but it only sees the normal part:
+a ball translating with velocity ``c`` gives ``(c . n) n``, the full ``c``
+at its leading point and nothing at its rim.
+
+Tangential part from the skeleton (``mode="full"``, the default)
+------------------------------------------------------------------
+Every skeletal element with a frame (a primitive's 4x4 ``transform``, a
+ball's center and axes) moves the points attached to it with the affine
+velocity ``u_e(p) = F_e'(t) F_e(t)^-1 p`` (``F_e'`` by the same central
+difference). The blended skeleton velocity is
+``u = sum_e w_e u_e / sum_e w_e`` with ``w_e`` each element's own field
+(the weights that blend vertex colors, ``accumulate_attributes``). The
+vertex velocity keeps the tangential part of ``u`` and replaces its normal
+part by the exact level-set speed::
+
+    v = u - (u . n) n + v_n
+
+so a translating or rotating blob gets its full rigid velocity and a
+growing one moves outward at ``dr/dt``. Elements without a frame
+(skeleton points animated directly) contribute no tangential part; warps
+are not differentiated (their surfaces still get the exact normal speed).
+
+Units
+-----
+``dt`` is in frames, so results are scene units per frame; pass ``fps`` to
+get units per second. Cycles reads a mesh attribute named ``velocity``
+(FLOAT_VECTOR, POINT domain, object space) in **units per second**: it
+moves each vertex by ``v * shutter / fps / 2`` to either side of the frame
+("Motion blur attribute is relative to seconds", Cycles' blender/mesh.cpp).
+"""
+
+import numpy as np
+
+from .field import AttributeAccumulator, Primitive
+
+#: Time step (frames) of the central differences: small against any key
+#: spacing, large enough that the field change is far above rounding.
+DEFAULT_DT = 1e-2
+
+MODES = ("full", "field")
+
+
+def _unit_normals(g):
+    """Outward unit normals ``-g / |g|`` (inside is ``F > T``) and ``|g|``."""
+    norm = np.linalg.norm(g, axis=1)
+    safe = np.where(norm > 0, norm, 1.0)
+    return -g / safe[:, None], norm
+
+
+def normal_velocity(points, model, model_before, model_after, dt, min_gradient=None):
+    """Level-set velocity ``-(dF/dt) grad F / |grad F|^2`` at ``points`` (N, 3).
+
+    Parameters
+    ----------
+    points : ndarray (N, 3)
+        Points on the surface of ``model`` (mesh vertices).
+    model : Model
+        The model at time ``t``.
+    model_before, model_after : Model
+        The model at ``t - dt / 2`` and ``t + dt / 2``.
+    dt : float
+        Time between ``model_before`` and ``model_after`` (frames).
+    min_gradient : float, optional
+        Floor on ``|grad F|``: where the field is flat (a saddle where two
+        blobs are about to merge) the true speed is unbounded; this caps it.
+        Default ``1e-3`` times the median gradient norm.
+
+    Returns
+    -------
+    ndarray (N, 3)
+        Units per frame (per unit of ``dt``).
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros((0, 3))
+    _, g = model.evaluate(p)
+    dfdt = (model_after.values(p) - model_before.values(p)) / float(dt)
+    n, norm = _unit_normals(g)
+    if min_gradient is None:
+        med = float(np.median(norm))
+        min_gradient = 1e-3 * med if med > 0 else 1e-12
+    norm = np.maximum(norm, min_gradient)
+    # -(dF/dt) g / |g|^2 = (dF/dt / |g|) n since n = -g / |g|.
+    return (dfdt / norm)[:, None] * n
+
+
+class _Recorder(AttributeAccumulator):
+    """Accumulator that keeps every (row, weight, element) a leaf adds."""
+
+    def __init__(self, n):
+        super().__init__(n)
+        self.rows, self.weights, self.elements = [], [], []
+
+    def add(self, rows, weights, colors, materials, element_ids):
+        rows = np.asarray(rows, dtype=np.int64)
+        self.rows.append(rows)
+        self.weights.append(np.maximum(np.broadcast_to(np.asarray(weights, float), rows.shape), 0.0))
+        self.elements.append(np.broadcast_to(np.asarray(element_ids, dtype=np.int64), rows.shape))
+
+    def pairs(self):
+        if not self.rows:
+            e = np.zeros(0, dtype=np.int64)
+            return e, np.zeros(0), e
+        return np.concatenate(self.rows), np.concatenate(self.weights), np.concatenate(self.elements)
+
+
+def element_frames(leaf):
+    """Local-to-world 4x4 frame of each element of a leaf, (M, 4, 4), or None.
+
+    Known: a :class:`Primitive` (its ``transform``) and ball sets (``centers``
+    with an optional per-ball ``linear`` map, as in :mod:`.balls`). Other
+    leaves (skeletons whose points are animated directly) have none.
+    """
+    if isinstance(leaf, Primitive):
+        return np.asarray(leaf.transform, dtype=np.float64)[None]
+    centers = getattr(leaf, "centers", None)
+    if isinstance(centers, np.ndarray) and centers.ndim == 2 and centers.shape[1] == 3:
+        m = len(centers)
+        out = np.zeros((m, 4, 4))
+        lin = getattr(leaf, "linear", None)
+        out[:, :3, :3] = np.eye(3) if lin is None else lin
+        out[:, :3, 3] = centers
+        out[:, 3, 3] = 1.0
+        return out
+    return None
+
+
+def skeleton_velocity(points, model, model_before, model_after, dt):
+    """Blended velocity ``sum_e w_e u_e / sum_e w_e`` of the moving elements.
+
+    ``u_e(p) = F_e' F_e^-1 p`` for each element frame ``F_e``
+    (:func:`element_frames`), ``w_e`` its share of the vertex attributes
+    (its own field). Elements without a frame weigh in with ``u_e = 0``.
+    Zeros where no element reaches, and everywhere when the trees at the
+    three times do not match leaf for leaf.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    num = np.zeros_like(p)
+    wsum = np.zeros(len(p))
+    leaves = list(model.root.leaves())
+    before, after = list(model_before.root.leaves()), list(model_after.root.leaves())
+    if not (len(leaves) == len(before) == len(after)):
+        return num
+    for leaf, b, a in zip(leaves, before, after):
+        rec = _Recorder(len(p))
+        leaf.accumulate_attributes(p, rec)
+        rows, w, elem = rec.pairs()
+        if len(rows) == 0:
+            continue
+        np.add.at(wsum, rows, w)
+        f, f0, f1 = element_frames(leaf), element_frames(b), element_frames(a)
+        if f is None or f0 is None or f1 is None or not (f.shape == f0.shape == f1.shape):
+            continue
+        df = (f1 - f0) / float(dt)
+        if not np.any(df):
+            continue
+        # u(p) = F' F^-1 p: the velocity of the material point now at p.
+        rate = np.einsum("mij,mjk->mik", df, np.linalg.inv(f))
+        e = np.clip(elem, 0, len(rate) - 1)
+        u = np.einsum("kij,kj->ki", rate[e, :3, :3], p[rows]) + rate[e, :3, 3]
+        np.add.at(num, rows, w[:, None] * u)
+    has = wsum > 0
+    num[has] /= wsum[has, None]
+    return num
+
+
+def surface_velocity(points, model, model_before, model_after, dt=DEFAULT_DT, mode="full",
+                     fps=None, max_speed=None):
+    """Velocity of the surface at ``points``, for motion blur.
+
+    Parameters
+    ----------
+    points : ndarray (N, 3)
+        Mesh vertices of ``model``.
+    model, model_before, model_after : Model
+        The model at ``t``, ``t - dt / 2`` and ``t + dt / 2``.
+    dt : float
+        Frames between ``model_before`` and ``model_after``.
+    mode : {"full", "field"}
+        ``"field"``: the level-set (normal) velocity only; ``"full"``: its
+        normal part plus the skeleton's tangential motion (module docs).
+    fps : float, optional
+        Frames per second; given, the result is in units per second (what
+        Cycles expects), else units per frame.
+    max_speed : float, optional
+        Clamp the speed (same units as the result).
+
+    Returns
+    -------
+    ndarray (N, 3) float64
+    """
+    if mode not in MODES:
+        raise ValueError(f"velocity mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if not dt > 0:
+        raise ValueError("dt must be > 0")
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    v = normal_velocity(p, model, model_before, model_after, dt)
+    if mode == "full" and len(p):
+        u = skeleton_velocity(p, model, model_before, model_after, dt)
+        n, _ = _unit_normals(model.gradients(p))
+        v = v + u - np.sum(u * n, axis=1)[:, None] * n
+    if fps is not None:
+        v = v * float(fps)
+    if max_speed is not None:
+        s = np.linalg.norm(v, axis=1)
+        over = s > max_speed
+        v[over] *= (max_speed / s[over])[:, None]
+    return v
+
+
+def animated_velocity(points, model_at, frame, dt=DEFAULT_DT, mode="full", fps=None, max_speed=None):
+    """:func:`surface_velocity` of a model given as a function of the frame.
+
+    ``model_at(f)`` returns the :class:`Model` at (fractional) frame ``f``;
+    it is called at ``frame`` and ``frame +- dt / 2``.
+    """
+    return surface_velocity(points, model_at(frame), model_at(frame - dt / 2), model_at(frame + dt / 2),
+                            dt, mode=mode, fps=fps, max_speed=max_speed)

@@ -1,0 +1,86 @@
+"""Surface velocity of animated blobs against the motion the keyframes prescribe."""
+
+import numpy as np
+import pytest
+
+from implicit_addon.animation import scene_at
+from implicit_addon.scene import scene_from_dict
+from implicit_addon.velocity import animated_velocity, surface_velocity
+
+# Blender kernel (1 - s^2)^3 at threshold 0.5: a lone ball's surface radius.
+K = np.sqrt(1.0 - 0.5 ** (1.0 / 3.0))
+
+
+def sphere_points(center, radius, n=200):
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return np.asarray(center) + radius * d, d
+
+
+def animated_ball(track):
+    return {
+        "threshold": 0.5,
+        "root": {"type": "ball", "center": [0.0, 0.0, 0.0], "radius": 1.0},
+        "animation": {"fps": 24, "tracks": [track]},
+    }
+
+
+def model_at(scene):
+    return lambda f: scene_from_dict(scene_at(scene, f)).model
+
+
+def test_translating_ball_moves_with_its_center():
+    # Center goes from 0 to x = 1 over frames 1..11: 0.1 units per frame.
+    s = animated_ball({"path": "root.center", "keys": [[1, [0, 0, 0]], [11, [1, 0, 0]]]})
+    pts, n = sphere_points([0.4, 0, 0], K)  # frame 5
+    v = animated_velocity(pts, model_at(s), 5)
+    assert np.allclose(v, [0.1, 0, 0], atol=1e-6)
+    v_sec = animated_velocity(pts, model_at(s), 5, fps=24)
+    assert np.allclose(v_sec, [2.4, 0, 0], atol=1e-5)
+    # The field alone sees only the normal part (c . n) n: full at the
+    # leading point, zero at the rim, never against the motion.
+    vf = animated_velocity(pts, model_at(s), 5, mode="field")
+    assert np.allclose(vf, (n @ [0.1, 0, 0])[:, None] * n, atol=1e-6)
+    assert np.all(vf @ [1, 0, 0] >= -1e-9)
+    lead = np.argmax(n[:, 0])
+    assert np.linalg.norm(vf[lead]) == pytest.approx(0.1 * n[lead, 0], rel=1e-6)
+
+
+def test_growing_ball_moves_outward_at_dr_dt():
+    # R from 1 to 2 over frames 1..11: the surface radius K R grows 0.1 K per frame.
+    s = animated_ball({"path": "root.radius", "keys": [[1, 1.0], [11, 2.0]]})
+    pts, n = sphere_points([0, 0, 0], K * 1.4)  # frame 5: R = 1.4
+    for mode in ("full", "field"):
+        v = animated_velocity(pts, model_at(s), 5, mode=mode)
+        assert np.allclose(v, 0.1 * K * n, rtol=1e-4, atol=1e-7)
+
+
+def test_rotating_ellipsoid_gets_rigid_tangential_velocity():
+    # A ball offset from the origin by a transform that rotates about z.
+    def at(angle):
+        c, s_ = np.cos(angle), np.sin(angle)
+        t = [[c, -s_, 0, 0], [s_, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+        return scene_from_dict({"threshold": 0.5, "root": {
+            "type": "ellipsoid", "center": [2.0, 0, 0], "radius": 1.0, "scale": [1.0, 0.5, 0.5],
+            "transform": t}}).model
+    omega = 0.05  # radians per frame
+    m, m0, m1 = at(0.0), at(-omega * 0.005), at(omega * 0.005)
+    pts, _ = sphere_points([2.0, 0, 0], 0.2)
+    pts = pts[np.abs(m.values(pts) - 0.5) < 1.0]  # any points near the blob
+    v = surface_velocity(pts, m, m0, m1, dt=0.01)
+    # Rigid rotation: v = omega z x p; the normal part comes from the field and agrees.
+    expect = omega * np.stack([-pts[:, 1], pts[:, 0], np.zeros(len(pts))], axis=1)
+    assert np.allclose(v, expect, atol=1e-5)
+
+
+def test_static_model_has_zero_velocity_and_bad_arguments_raise():
+    s = {"threshold": 0.5, "root": {"type": "ball", "center": [0, 0, 0], "radius": 1.0}}
+    pts, _ = sphere_points([0, 0, 0], K)
+    assert np.all(animated_velocity(pts, model_at(s), 3) == 0)
+    m = model_at(s)(1)
+    with pytest.raises(ValueError, match="mode"):
+        surface_velocity(pts, m, m, m, mode="optical")
+    with pytest.raises(ValueError, match="dt"):
+        surface_velocity(pts, m, m, m, dt=0)
+    assert surface_velocity(np.zeros((0, 3)), m, m, m).shape == (0, 3)
