@@ -1,0 +1,235 @@
+"""The demo's scene: stage (camera, lights, ground) and the three implicit parts.
+
+Used by scripts/demo.py and scripts/make_docs_images.py. Needs bpy.
+
+The parts are described once, as skeletons with radii plus the per-frame
+parameters (arm angle, morph factor, twist rate), in :data:`PARTS`. The
+driver turns them into meshes for each frame.
+"""
+
+import math
+
+import bpy
+import numpy as np
+from mathutils import Vector
+
+#: Threshold of every demo model.
+THRESHOLD = 0.5
+
+#: Part name -> (location x, base color).
+PART_LAYOUT = {
+    "Figure": (-2.7, (0.90, 0.42, 0.18, 1.0)),
+    "Metamorphosis": (0.0, (0.10, 0.55, 0.75, 1.0)),
+    "Twist": (2.7, (0.55, 0.30, 0.85, 1.0)),
+}
+
+
+def loop(frame, frames):
+    """0 -> 1 -> 0 over the animation, smooth at both ends (a seamless GIF loop)."""
+    return 0.5 - 0.5 * math.cos(2.0 * math.pi * (frame - 1) / max(frames, 1))
+
+
+# ----------------------------------------------------------------------------
+# Stage
+def _material(name, color, roughness=0.4):
+    mat = bpy.data.materials.new(name)
+    mat.diffuse_color = color
+    mat.use_nodes = True
+    bsdf = mat.node_tree.nodes.get("Principled BSDF")
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = color
+        bsdf.inputs["Roughness"].default_value = roughness
+    return mat
+
+
+def build_stage(scene):
+    """Camera, sun, sky and a ground plane, framed for the three parts."""
+    cam_data = bpy.data.cameras.new("Camera")
+    cam_data.lens = 38
+    cam = bpy.data.objects.new("Camera", cam_data)
+    scene.collection.objects.link(cam)
+    cam.location = (0.0, -10.0, 3.4)
+    direction = Vector((0.0, 0.0, 1.05)) - cam.location
+    cam.rotation_euler = direction.to_track_quat("-Z", "Y").to_euler()
+    scene.camera = cam
+
+    sun_data = bpy.data.lights.new("Sun", "SUN")
+    sun_data.energy = 3.5
+    sun_data.angle = math.radians(12)
+    sun = bpy.data.objects.new("Sun", sun_data)
+    sun.rotation_euler = (math.radians(50), math.radians(10), math.radians(-35))
+    scene.collection.objects.link(sun)
+
+    world = bpy.data.worlds.new("World")
+    world.color = (0.30, 0.33, 0.38)
+    world.use_nodes = True
+    bg = world.node_tree.nodes.get("Background")
+    if bg is not None:
+        bg.inputs["Color"].default_value = (0.30, 0.34, 0.40, 1.0)
+        bg.inputs["Strength"].default_value = 0.8
+    scene.world = world
+
+    ground_mesh = bpy.data.meshes.new("Ground")
+    s = 30.0
+    ground_mesh.from_pydata([(-s, -s, 0), (s, -s, 0), (s, s, 0), (-s, s, 0)], [], [(0, 1, 2, 3)])
+    ground = bpy.data.objects.new("Ground", ground_mesh)
+    ground_mesh.materials.append(_material("Ground", (0.55, 0.55, 0.57, 1.0), roughness=0.8))
+    scene.collection.objects.link(ground)
+    return cam
+
+
+# ----------------------------------------------------------------------------
+# Skeletons of the three parts (model units; z up, ground at z = 0)
+def figure_segments(wave):
+    """Segments (a, b, R) of the blobby figure; ``wave`` in [0, 1] lifts the arm."""
+    segs = []
+    segs.append(((0, 0, 0.95), (0, 0, 1.55), 0.80))         # torso
+    segs.append(((0, 0, 2.08), (0, 0, 2.08), 0.72))         # head
+    for side in (-1, 1):
+        hip, knee, foot = (side * 0.22, 0, 0.95), (side * 0.27, 0, 0.50), (side * 0.30, -0.06, 0.10)
+        segs += [(hip, knee, 0.42), (knee, foot, 0.40)]
+    # left arm hangs
+    segs += [((-0.38, 0, 1.55), (-0.70, 0, 1.20), 0.36), ((-0.70, 0, 1.20), (-0.80, 0, 0.88), 0.34)]
+    # right arm waves: the forearm swings about the raised elbow
+    elbow = np.array([0.80, 0.0, 1.72])
+    angle = math.radians(-25 + 70 * wave)
+    hand = elbow + 0.42 * np.array([math.sin(angle), 0.0, math.cos(angle)])
+    segs += [((0.38, 0, 1.55), tuple(elbow), 0.36), (tuple(elbow), tuple(hand), 0.34)]
+    return segs
+
+
+def ring_points(center, radius, n=48):
+    """A ring in the xz plane (facing the camera) as a closed polyline."""
+    t = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    c = np.asarray(center, float)
+    return c + radius * np.stack([np.cos(t), np.zeros_like(t), np.sin(t)], axis=1)
+
+
+TWIST_BARS = [((dx, 0, 0.25), (dx, 0, 2.05), 0.42) for dx in (-0.32, 0.0, 0.32)]
+
+
+# ----------------------------------------------------------------------------
+# Fallback field (used until the add-on's operators can build the scene):
+# Blender's metaball kernel (1 - s^2)^3 of the distance to each segment.
+def _segment_distance(p, a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ab = b - a
+    L2 = float(ab @ ab)
+    if L2 == 0.0:
+        return np.linalg.norm(p - a, axis=1)
+    t = np.clip((p - a) @ ab / L2, 0.0, 1.0)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def _kernel(d, R):
+    s2 = np.minimum((d / R) ** 2, 1.0)
+    return (1.0 - s2) ** 3
+
+
+def segments_field(p, segs):
+    f = np.zeros(len(p))
+    for a, b, R in segs:
+        f += _kernel(_segment_distance(p, a, b), R)
+    return f
+
+
+def polyline_segments(points, R, closed=True):
+    n = len(points)
+    idx = range(n if closed else n - 1)
+    return [(tuple(points[i]), tuple(points[(i + 1) % n]), R) for i in idx]
+
+
+def part_field(name, frame, frames):
+    """(field function, bounds lo, bounds hi) of a part in its own frame."""
+    t = loop(frame, frames)
+    if name == "Figure":
+        segs = figure_segments(t)
+        return (lambda p: segments_field(p, segs)), (-1.5, -0.6, -0.1), (1.6, 0.6, 2.6)
+    if name == "Metamorphosis":
+        ball = [((0, 0, 1.1), (0, 0, 1.1), 1.75)]
+        ring = polyline_segments(ring_points((0, 0, 1.1), 0.72), 0.55)
+        # The ring is a polyline of segments, so normalize its (overlapping)
+        # sum by the value it takes on the skeleton.
+        on_skel = segments_field(np.array([[0.72, 0.0, 1.1]]), ring)[0]
+
+        def f(p):
+            return (1.0 - t) * segments_field(p, ball) + t * segments_field(p, ring) / on_skel
+
+        return f, (-1.2, -1.0, 0.0), (1.2, 1.0, 2.2)
+    if name == "Twist":
+        rate = 1.8 * t  # radians per unit of height
+
+        def f(p):
+            ang = -rate * (p[:, 2] - 0.25)
+            c, s = np.cos(ang), np.sin(ang)
+            q = np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1], p[:, 2]], axis=1)
+            return segments_field(q, TWIST_BARS)
+
+        return f, (-0.9, -0.9, -0.1), (0.9, 0.9, 2.4)
+    raise KeyError(name)
+
+
+def mesh_field(func, lo, hi, voxel):
+    """Dense-grid marching cubes of ``func = THRESHOLD`` (fallback polygonizer)."""
+    from skimage.measure import marching_cubes
+
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    n = np.maximum(np.ceil((hi - lo) / voxel).astype(int) + 1, 2)
+    axes = [lo[i] + voxel * np.arange(n[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    vol = func(grid).reshape(n)
+    vol = np.pad(vol, 1, constant_values=0.0)
+    if vol.max() <= THRESHOLD:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    verts, faces, _, _ = marching_cubes(vol, THRESHOLD, spacing=(voxel,) * 3)
+    verts = verts + lo - voxel
+    # skimage orients faces for a field that increases outward; ours
+    # increases inward, so flip them to face out.
+    return verts, faces[:, ::-1].astype(np.int64)
+
+
+def write_mesh(me, verts, faces):
+    """Replace ``me``'s geometry with a triangle mesh, via foreach_set (fast path)."""
+    me.clear_geometry()
+    nv, nf = len(verts), len(faces)
+    me.vertices.add(nv)
+    me.loops.add(3 * nf)
+    me.polygons.add(nf)
+    me.attributes["position"].data.foreach_set("vector", np.ascontiguousarray(verts, np.float32).ravel())
+    me.attributes[".corner_vert"].data.foreach_set("value", np.ascontiguousarray(faces, np.int32).ravel())
+    me.polygons.foreach_set("loop_start", np.arange(0, 3 * nf, 3, dtype=np.int32))
+    me.update()
+    me.shade_smooth()
+
+
+class FallbackDriver:
+    """Meshes each part per frame with :func:`part_field` and writes it to a mesh object."""
+
+    def __init__(self, scene, args):
+        self.voxel = args.voxel
+        self.frames = args.frames
+        self.objects = {}
+        for name, (x, color) in PART_LAYOUT.items():
+            me = bpy.data.meshes.new(name)
+            me.materials.append(_material(name, color))
+            obj = bpy.data.objects.new(name, me)
+            obj.location = (x, 0.0, 0.0)
+            scene.collection.objects.link(obj)
+            self.objects[name] = obj
+
+    def describe(self):
+        return "the fallback dense-grid mesher (the add-on operators are not available)"
+
+    def update(self, scene, frame):
+        counts = []
+        for name, obj in self.objects.items():
+            func, lo, hi = part_field(name, frame, self.frames)
+            verts, faces = mesh_field(func, lo, hi, self.voxel)
+            write_mesh(obj.data, verts, faces)
+            counts.append(f"{name} {len(faces)} tris")
+        return ", ".join(counts)
+
+
+def build_parts(scene, args):
+    """Create the three parts; return a driver with ``update(scene, frame)``."""
+    return FallbackDriver(scene, args)
