@@ -1,0 +1,162 @@
+"""The command line, run as users run it: ``python -m implicit_addon ...`` in a subprocess."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BALLS = {"type": "balls", "centers": [[0, 0, 0], [1.2, 0, 0], [0, 1.2, 0]], "radii": [1, 1, 0.8],
+         "weights": [1, 1, 1]}
+PRECIOUS = b"an artist's earlier mesh\n"
+
+
+def run_cli(*args, cwd=None):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("IMPLICIT_DEBUG", None)
+    return subprocess.run([sys.executable, "-m", "implicit_addon", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd or ROOT, env=env, timeout=120)
+
+
+def write_scene(tmp_path, root=None, filename="scene.json", raw=None, **top):
+    f = tmp_path / filename
+    if raw is None:
+        raw = json.dumps({"format": "implicit-modeling-scene", "version": 1, "threshold": 0.5,
+                          "root": root if root is not None else BALLS, **top}, indent=2)
+    f.write_text(raw)
+    return f
+
+
+def assert_one_line_error(r, *fragments):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("error: ")
+    assert "Traceback" not in r.stderr
+    for frag in fragments:
+        assert frag in lines[0], lines[0]
+    return lines[0]
+
+
+# ----------------------------------------------------------------------
+# bad input: one line, exact path, exit 2, no output written or truncated
+# ----------------------------------------------------------------------
+BAD = {
+    "malformed": ('{\n  "root": {"type": "ball",\n    "radius": 1\n    "center": [0, 0, 0]}\n}\n',
+                  "line 4, column 5"),
+    "unknown_type": ('{"root": {"type": "metaball", "radius": 1}}',
+                     "root.type: unknown node type 'metaball'"),
+    "missing_field": ('{"root": {"type": "balls", "radii": [1, 1]}}', "root.centers: missing"),
+    "wrong_type": ('{"root": {"type": "ball", "radius": [1]}}', "root.radius: must be a number"),
+    "nan": ('{"root": {"type": "ball", "center": [0, NaN, 0]}}', "root.center[1]: must be a finite number"),
+    "infinity": ('{"root": {"type": "ball", "weight": Infinity}}', "root.weight: must be a finite number"),
+    "zero_radius": ('{"root": {"type": "balls", "centers": [[0,0,0],[1,0,0]], "radii": [1, 0]}}',
+                    "root.radii[1]: must be > 0"),
+    "negative_radius": ('{"root": {"type": "ball", "radius": -1}}', "root.radius: must be > 0"),
+    "absurd_resolution": ('{"root": {"type": "ball"}, "resolution": 1e12}', "resolution: must be"),
+    "not_json_object": ("[1, 2, 3]", "must be a JSON object"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_scene_gives_one_line_and_keeps_output(tmp_path, case):
+    text, expected = BAD[case]
+    scene = write_scene(tmp_path, raw=text)
+    out = tmp_path / "out.ply"
+    out.write_bytes(PRECIOUS)
+    r = run_cli("mesh", scene, "-o", out, "--resolution", 16)
+    line = assert_one_line_error(r, expected)
+    assert line.startswith(f"error: {scene}: ")
+    assert out.read_bytes() == PRECIOUS
+    assert sorted(os.listdir(tmp_path)) == ["out.ply", "scene.json"]  # no temp file left behind
+    assert r.stdout == ""
+
+
+@pytest.mark.parametrize("case", ["malformed", "zero_radius", "nan"])
+def test_info_and_check_report_the_same_errors(tmp_path, case):
+    text, expected = BAD[case]
+    scene = write_scene(tmp_path, raw=text)
+    assert_one_line_error(run_cli("info", scene), expected)
+    assert_one_line_error(run_cli("check", scene), expected)
+
+
+@pytest.mark.parametrize(
+    "args, expected",
+    [
+        (["--resolution", "1000000"], "--resolution: must be <="),
+        (["--resolution", "-3"], "--resolution: must be >= 2"),
+        (["--resolution", "lots"], "--resolution: must be an integer"),
+        (["--voxel-size", "0"], "--voxel-size: must be a finite number > 0"),
+        (["--voxel-size", "nan"], "--voxel-size: must be a finite number > 0"),
+        (["--voxel-size", "0.1", "--resolution", "8"], "not allowed with"),
+        (["--adaptivity", "2"], "--adaptivity: must be in [0, 1]"),
+        (["--mesher", "magic"], "invalid choice"),
+        (["--bounds", "0", "0", "0", "1", "-1", "1"], "--bounds: each max"),
+    ],
+)
+def test_bad_options_give_one_line(tmp_path, args, expected):
+    scene = write_scene(tmp_path)
+    out = tmp_path / "out.ply"
+    out.write_bytes(PRECIOUS)
+    assert_one_line_error(run_cli("mesh", scene, "-o", out, *args), expected)
+    assert out.read_bytes() == PRECIOUS
+
+
+def test_bad_output_paths(tmp_path):
+    scene = write_scene(tmp_path)
+    assert_one_line_error(run_cli("mesh", scene, "-o", tmp_path / "out.stl"), "out.stl", ".ply or .obj")
+    assert_one_line_error(run_cli("mesh", scene, "-o", tmp_path / "no" / "out.ply"), "does not exist")
+    assert_one_line_error(run_cli("mesh", scene, "-o", tmp_path / "x.obj", "--ascii"), "--ascii")
+    assert sorted(os.listdir(tmp_path)) == ["scene.json"]
+
+
+def test_missing_scene_file(tmp_path):
+    line = assert_one_line_error(run_cli("info", tmp_path / "nope.json"), "nope.json", "no such file")
+    assert line.count("nope.json") == 1
+
+
+def test_no_command_is_usage_error():
+    r = run_cli()
+    assert r.returncode == 2 and "usage" in r.stderr.lower()
+
+
+# ----------------------------------------------------------------------
+# info / check
+# ----------------------------------------------------------------------
+def test_info_prints_tree_bounds_and_counts(tmp_path):
+    scene = write_scene(tmp_path, name="trio", materials=["skin"])
+    r = run_cli("info", scene)
+    assert r.returncode == 0, r.stderr
+    assert "balls (3 balls, kernel blender)" in r.stdout
+    assert "elements:   3" in r.stdout
+    assert "name:       trio" in r.stdout and "0=skin" in r.stdout
+    assert "bounds:" in r.stdout
+
+
+def test_info_json_bounds_contain_the_balls(tmp_path):
+    scene = write_scene(tmp_path)
+    r = run_cli("info", scene, "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["elements"] == 3 and s["leaves"] == 1 and s["node_types"] == {"balls": 1}
+    lo, hi = np.array(s["bounds"])
+    # Each lone ball of weight 1 reaches r = R sqrt(1 - T^(1/3)) on its own; the box must hold that.
+    reach = np.array(BALLS["radii"]) * np.sqrt(1 - 0.5 ** (1 / 3))
+    c = np.array(BALLS["centers"], float)
+    assert np.all(lo <= (c - reach[:, None]).min(axis=0)) and np.all(hi >= (c + reach[:, None]).max(axis=0))
+    # ...and no more than the kernels' support.
+    assert np.all(lo >= (c - np.array(BALLS["radii"])[:, None]).min(axis=0) - 1e-9)
+
+
+def test_check_many_files(tmp_path):
+    good = write_scene(tmp_path, filename="good.json")
+    bad = write_scene(tmp_path, filename="bad.json", raw='{"root": {"type": "ball", "radius": 0}}')
+    r = run_cli("check", good, bad)
+    assert r.returncode == 2
+    assert f"ok: {good}: 3 elements" in r.stdout
+    assert_one_line_error(r, "bad.json: root.radius: must be > 0")
