@@ -469,3 +469,55 @@ def scene_at(scene, frame):
 def canonical_json(d):
     """Key-sorted, compact JSON text of ``d``: equal dicts give equal text."""
     return json.dumps(d, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+# ----------------------------------------------------------------------
+# Demo
+# ----------------------------------------------------------------------
+def metamorphosis_scene(frame_start=1, frame_end=48, mode="cosine", petals=6, fps=DEFAULT_FPS):
+    """A scene where one ball flows into a ring of ``petals`` small blobs.
+
+    A :mod:`morph <.morph>` node between a single ball (``factor = 0``) and a
+    ring of balls (``factor = 1``) with the factor keyframed from 0 to 1 over
+    ``frame_start..frame_end`` (``"ease"``, so it starts and lands softly),
+    while the petals move out from a ring of a third the size, so they bud
+    from the ball rather than appear in place.
+    ``mode`` is the morph weighting (``"linear"`` or Wyvill's ``"cosine"``).
+    Used by the docs and the demo renders; bake it with
+    ``python -m implicit_addon bake``.
+    """
+    angles = [2.0 * math.pi * i / petals for i in range(petals)]
+    ring = [[1.3 * math.cos(a), 1.3 * math.sin(a), 0.0] for a in angles]
+    colors = [[0.5 + 0.5 * math.cos(a), 0.5 + 0.5 * math.cos(a - 2.1), 0.5 + 0.5 * math.cos(a + 2.1), 1.0]
+              for a in angles]
+
+    bud = [[x / 3.0, y / 3.0, z] for x, y, z in ring]
+    return {
+        "format": "implicit-modeling-scene",
+        "version": 1,
+        "name": "metamorphosis",
+        "threshold": 0.5,
+        "voxel_size": 0.05,
+        "root": {
+            "type": "morph",
+            "mode": mode,
+            "factor": 0.0,
+            "children": [
+                {"type": "ball", "center": [0.0, 0.0, 0.0], "radius": 2.0, "kernel": "wyvill",
+                 "color": [0.9, 0.55, 0.2, 1.0], "name": "seed"},
+                {"type": "balls", "centers": ring, "radii": [0.9] * petals, "kernel": "wyvill",
+                 "colors": colors, "name": "petals"},
+            ],
+        },
+        "animation": {
+            "frame_start": frame_start,
+            "frame_end": frame_end,
+            "fps": fps,
+            "tracks": [
+                {"path": "root.factor", "keys": [[frame_start, 0.0], [frame_end, 1.0]],
+                 "interpolation": "ease"},
+                {"path": "root.children[1].centers", "keys": [[frame_start, bud], [frame_end, ring]],
+                 "interpolation": "smooth"},
+            ],
+        },
+    }

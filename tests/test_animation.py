@@ -153,3 +153,20 @@ def test_round_trip_to_dict():
     b = Animation.from_dict(a.to_dict(), s)
     assert b.to_dict() == a.to_dict()
     assert math.isclose(b.tracks[0].value(3), a.tracks[0].value(3))
+
+
+def test_metamorphosis_demo_flows_from_the_ball_to_the_petals():
+    from implicit_addon.animation import metamorphosis_scene
+    from implicit_addon.scene import scene_from_dict
+
+    s = metamorphosis_scene(1, 25, petals=6)
+    first = scene_from_dict(s, 1).model
+    last = scene_from_dict(s, 25).model
+    mid = scene_from_dict(s, 13).model
+    origin, petal = [[0.0, 0.0, 0.0]], [[1.3, 0.0, 0.0]]
+    # Frame 1 is the lone ball: inside at the origin; the last frame is the ring of petals:
+    # a petal center is inside, the origin (ring hole, 1.3 > 0.9 petal radius) outside.
+    assert first.classify(origin)[0] == 1
+    assert last.classify(petal)[0] == 1 and last.classify(origin)[0] == -1
+    assert scene_from_dict(s, 13).model.root.factor == pytest.approx(0.5)
+    assert 0.0 < mid.values(origin)[0] < first.values(origin)[0]
