@@ -251,9 +251,9 @@ def cmd_mesh(args):
 def tree_lines(node, prefix="", last=True, top=True):
     """ASCII drawing of the blob tree, one node per line."""
     label = node.describe()
-    n = node.element_count()
-    if not node.children and n != 1:
-        label += f"  ({n} elements)"
+    name = getattr(node, "name", "")
+    if isinstance(name, str) and name and name not in label:
+        label += f"  {name!r}"
     if top:
         lines = [label]
         child_prefix = ""

@@ -1,0 +1,117 @@
+"""docs/scene-format.md covers every node type and key; docs/examples/ load, evaluate and mesh."""
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from implicit_addon import scene as scene_mod
+from implicit_addon.scene import TOP_LEVEL_KEYS, dump_scene, read_scene, register_node_types
+
+ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "scene-format.md"
+EXAMPLES = sorted((ROOT / "docs" / "examples").glob("*.json"))
+ALWAYS = {"type", "name", "comment"}
+
+
+def doc_sections():
+    """``{node type: section text}`` from the ``### `type` `` headings."""
+    text = DOC.read_text()
+    out = {}
+    parts = re.split(r"^(#{2,4} .*)$", text, flags=re.M)
+    for head, body in zip(parts[1::2], parts[2::2]):
+        m = re.fullmatch(r"#{3,4} `(\w+)`", head.strip())
+        if m:
+            out[m.group(1)] = body
+    common = re.search(r"^### Common primitive fields$(.*?)^###? ", text, flags=re.M | re.S).group(1)
+    return out, common
+
+
+def node_dicts(d, path="root"):
+    """Every node object of a scene's tree with its path."""
+    if isinstance(d, dict):
+        if "type" in d:
+            yield path, d
+        for k, v in d.items():
+            yield from node_dicts(v, f"{path}.{k}")
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            yield from node_dicts(v, f"{path}[{i}]")
+
+
+def test_every_registered_node_type_is_documented():
+    sections, _ = doc_sections()
+    missing = sorted(set(register_node_types()) - set(sections))
+    assert not missing, f"node types missing from docs/scene-format.md: {missing}"
+    unknown = sorted(set(sections) - set(register_node_types()))
+    assert not unknown, f"documented node types that do not exist: {unknown}"
+
+
+def test_every_top_level_key_is_documented():
+    text = DOC.read_text()
+    for key in TOP_LEVEL_KEYS:
+        assert f"| `{key}` |" in text, key
+
+
+def test_every_module_that_registers_nodes_is_imported_by_the_loader():
+    pkg = ROOT / "implicit_addon"
+    for f in pkg.glob("*.py"):
+        src = f.read_text()
+        registers = r"^@(V\.|validate\.)?register\b|\bV\.register\(|\bvalidate\.register\("
+        if f.stem != "validate" and re.search(registers, src, flags=re.M):
+            assert f.stem in scene_mod.NODE_MODULES, f"{f.name} registers node types; add it to NODE_MODULES"
+
+
+def test_examples_exist():
+    names = {f.stem for f in EXAMPLES}
+    assert {"metaball-family"} <= names
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_example_fields_are_documented(path):
+    sections, common = doc_sections()
+    for where, d in node_dicts(json.loads(path.read_text())["root"]):
+        sec = sections.get(d["type"])
+        assert sec is not None, f"{where}: type {d['type']!r} is not documented"
+        allowed = sec + (common if "common" in sec else "")
+        for key in set(d) - ALWAYS:
+            assert f"`{key}`" in allowed, f"{path.name}: {where}.{key} is not documented under {d['type']!r}"
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_example_loads_evaluates_and_round_trips(path):
+    s = read_scene(path)
+    b = s.model.bounds()
+    assert b is not None or s.bounds is not None, "an unbounded example must give bounds"
+    box = s.bounds if s.bounds is not None else b
+    rng = np.random.default_rng(0)
+    p = box.lo + rng.random((3000, 3)) * box.size
+    v, g = s.model.evaluate(p)
+    assert np.all(np.isfinite(v)) and np.all(np.isfinite(g))
+    assert (v > s.model.threshold).any() and (v < s.model.threshold).any()  # the surface crosses the box
+    again = read_scene(dump_scene(s))
+    np.testing.assert_array_equal(again.model.values(p), v)
+    np.testing.assert_array_equal(again.model.gradients(p), g)
+
+
+def test_metaball_family_is_blender_exact():
+    # Head ball alone above the head: s (1 - r^2/R^2)^3 = T  ->  r = R sqrt(1 - (T/s)^(1/3)).
+    s = read_scene(ROOT / "docs/examples/metaball-family.json")
+    T, R, st = 0.6, 0.7, 2.0
+    r = R * np.sqrt(1 - (T / st) ** (1 / 3))
+    top = np.array([[0, 0, 2.3 + r]])
+    np.testing.assert_allclose(s.model.values(top), T, atol=1e-12)
+    # The negative ball carves: the belly point lies outside although the bottom ball covers it.
+    belly = np.array([[0.55, 0, 0.25]])
+    assert s.model.values(belly)[0] < T
+    # ...which it would not be without the dent (bottom + middle alone).
+    d = json.loads((ROOT / "docs/examples/metaball-family.json").read_text())
+    d["root"]["children"] = [c for c in d["root"]["children"] if c.get("name") != "dent"]
+    assert read_scene(json.dumps(d)).model.values(belly)[0] > T
+    # Bounds hold every ball's own surface sphere.
+    b = s.model.bounds()
+    for c, R in zip([[0, 0, 0], [0, 0, 1.3], [0, 0, 2.3]], [1.2, 0.95, 0.7]):
+        reach = R * np.sqrt(1 - (T / st) ** (1 / 3))
+        assert np.all(b.lo <= np.array(c) - reach) and np.all(b.hi >= np.array(c) + reach)
