@@ -60,6 +60,9 @@ BAD = {
     "negative_radius": ('{"root": {"type": "ball", "radius": -1}}', "root.radius: must be > 0"),
     "absurd_resolution": ('{"root": {"type": "ball"}, "resolution": 1e12}', "resolution: must be"),
     "not_json_object": ("[1, 2, 3]", "must be a JSON object"),
+    "nested_zero_radius": (json.dumps({"root": {"type": "sum", "children": [
+        {"type": "ball"}, {"type": "ball", "center": [1, 0, 0]}, {"type": "ball", "center": [2, 0, 0]},
+        {"type": "ball", "center": [3, 0, 0], "radius": 0}]}}), "root.children[3].radius: must be > 0"),
 }
 
 

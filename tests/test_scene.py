@@ -37,6 +37,14 @@ BALLS = {"type": "balls", "centers": [[0, 0, 0], [1.2, 0, 0], [0, 1.2, 0]], "rad
          "weights": [1, 1, 1]}
 
 
+NESTED = json.dumps({"root": {"type": "sum", "children": [
+    {"type": "ball", "center": [0, 0, 0], "radius": 1.0},
+    {"type": "morph", "factor": 0.25, "children": [{"type": "ball", "center": [2, 0, 0]},
+                                                   {"type": "ball", "center": [3, 0, 0]}]},
+    {"type": "ellipsoid", "center": [0, 2, 0], "scale": [1, 2, 1]},
+    {"type": "ball", "center": [0, 0, 2], "radius": 0.7, "weight": -1}]}})
+
+
 # ----------------------------------------------------------------------
 # loading
 # ----------------------------------------------------------------------
@@ -88,6 +96,16 @@ def test_load_from_path_and_bytes(tmp_path):
         ('{"root": {"type": "balls", "radii": [1]}}', "root.centers", "missing"),
         ('{"root": {"type": "blobby"}}', "root.type", "unknown node type 'blobby'"),
         ('{"root": {"radius": 1}}', "root.type", "missing"),
+        (NESTED.replace('"radius": 0.7', '"radius": 0'), "root.children[3].radius", "must be > 0"),
+        (NESTED.replace('"radius": 0.7', '"radius": -0.7'), "root.children[3].radius", "must be > 0"),
+        (NESTED.replace('"center": [2, 0, 0]', '"center": [2, NaN, 0]'), "root.children[1].children[0].center[1]",
+         "NaN"),
+        (NESTED.replace('"type": "ellipsoid"', '"type": "elipsoid"'), "root.children[2].type", "elipsoid"),
+        (NESTED.replace('"factor": 0.25', '"factor": "half"'), "root.children[1].factor", "must be a number"),
+        (NESTED.replace('"factor": 0.25, ', ''), "root.children[1].factor", "missing"),
+        (NESTED.replace('"children": [{"type": "ball", "center": [3', '"children": [{"type": "ball", "center": [3'
+                        ).replace(', {"type": "ball", "center": [3, 0, 0]}', ''), "root.children[1].children",
+         "2"),
         ('{"root": {"type": "ball", "radious": 1}}', "root.radious", "unknown field"),
         ('{"root": {"type": "ball", "radius": 1, "radius": 2}}', "root.radius", "duplicate key"),
         ('{"root": {"type": "ball"}, "threshold": "high"}', "threshold", "must be a number"),
