@@ -1,0 +1,391 @@
+"""Closed-form convolution of falloff kernels along segments and over triangles.
+
+A convolution surface (Bloomenthal & Shoemake, "Convolution surfaces",
+SIGGRAPH 1991; seed 001 "Convolution Surface") integrates the kernel over
+the skeleton instead of taking the distance to it::
+
+    F(p) = w / N * integral over S of k(|p - u| / R) du
+
+Because the integral is linear in the skeleton, splitting a segment (or a
+triangle) into pieces gives *the same* field: the superposition property
+("the sum of the convolutions of any division of a skeleton is identically
+equal to the single convolution of the entire skeleton", seed 001), hence
+no bulges and no creases where pieces meet.
+
+Everything here is evaluated exactly, in closed form:
+
+* **Cauchy kernel** ``k(s) = 1 / (1 + s^2)^2`` (McCormack & Sherstyuk,
+  "Creating and rendering convolution surfaces", Computer Graphics Forum
+  17(2), 1998). With ``q^2 = rho^2 + R^2`` (``rho`` the distance from the
+  point to the segment's line) the integrand along the line is
+  ``R^4 / (tau^2 + q^2)^2``, whose antiderivatives
+  ``tau / (2 q^2 D) + atan(tau / q) / (2 q^3)`` and ``-1 / (2 D)``
+  (``D = tau^2 + q^2``) are theirs; over a triangle we use their
+  angular decomposition (a fan of triangles around the foot point of ``p``
+  in the triangle's plane, each integrated in polar coordinates).
+* **Polynomial kernels** ``blender`` ``(1 - s^2)^3`` and ``wyvill``
+  ``1 - 22/9 s^2 + 17/9 s^4 - 4/9 s^6``. These are polynomials in ``s^2``,
+  so along a segment, once the segment is clipped to the kernel's support
+  ball, the integrand is a polynomial of degree <= 7 in the arc length
+  (derived here). Gauss-Legendre quadrature with 5 nodes integrates
+  polynomials of degree <= 9 *exactly*, so the 5-node rule *is* the closed
+  form (and avoids the cancellation of evaluating a degree-7 antiderivative
+  at nearby ends). Over a triangle, the same fan decomposition reduces the
+  area integral to a line integral of ``Psi(r^2) = Phi(r) / r^2``, a
+  polynomial (``Phi`` the radial antiderivative; derived here), again
+  integrated exactly by Gauss-Legendre.
+
+Truncation. Kernels in :mod:`.kernels` are zero beyond their ``support``
+``S`` (the Cauchy kernel is cut where it falls to ``CUTOFF``). We integrate
+exactly that truncated kernel: the segment or triangle is clipped to the
+ball of radius ``S R`` around ``p``. Superposition therefore holds exactly,
+and every convolution primitive has a finite support. The truncated Cauchy
+kernel jumps by ``k(S) = 1e-4`` at the support; the gradients below include
+the boundary terms of that jump (Leibniz rule), so they are the exact
+gradients of the field that is evaluated.
+
+Gradients. Along a segment: derivatives of the integral with respect to the
+foot-point coordinate ``h`` and the squared distance ``rho^2`` (moments of
+``k'``). Over a triangle: the in-plane gradient by the divergence theorem,
+``grad_p' \\int_T f = -\\oint_{dT} f n dl`` (the segment integrals of the three
+edges), and the normal derivative from the fan decomposition of ``f'``.
+
+Normalization. A segment's integral is divided by ``R C_1`` and a
+triangle's by ``R^2 C_2``, where ``C_1`` (``C_2``) is the integral of the
+kernel along a whole line (over a whole plane) through the center: an
+infinitely long segment (an infinite plane) of weight ``w`` reads exactly
+``w`` on its skeleton, like a distance surface.
+"""
+
+import math
+
+import numpy as np
+
+from .kernels import CauchyKernel
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
+
+#: Polynomial kernels as coefficients of ``k`` in powers of ``u = s^2``.
+POLYNOMIALS = {
+    "blender": (1.0, -3.0, 3.0, -1.0),
+    "wyvill": (1.0, -22.0 / 9.0, 17.0 / 9.0, -4.0 / 9.0),
+}
+
+#: Kernels whose convolution has a closed form here.
+CONVOLUTION_KERNELS = ("blender", "cauchy", "wyvill")
+
+
+def _poly(c, u):
+    out = np.zeros_like(u) + c[-1]
+    for a in c[-2::-1]:
+        out = out * u + a
+    return out
+
+
+class LineProfile:
+    """Integrals of one kernel along lines and over planes (unnormalized).
+
+    ``f(d2) = k(sqrt(d2) / R)`` as a function of the squared distance.
+    Subclasses implement the moments; this class holds the constants.
+    """
+
+    name = ""
+    support = 1.0
+    edge_value = 0.0  # k(support): 0 for compact kernels
+
+    # -- along a line: tau is the coordinate from the foot point ------------
+    def line_moments(self, rho2, ta, tb, R):
+        """``M_k = int tau^k f`` (k = 0, 1) and ``N_k = int tau^k f'`` (k = 0..2)."""
+        raise NotImplementedError
+
+    # -- over a plane, fan decomposition ------------------------------------
+    def fan_line(self, d, z, s1, s2, R):
+        """``d * int_{s1}^{s2} Psi(d^2 + s^2) ds`` for ``f`` and for ``f'``."""
+        raise NotImplementedError
+
+    def radial(self, rc, z, R):
+        """``Phi(rc) = int_0^rc f(r^2 + z^2) r dr`` for ``f`` and ``f'``."""
+        raise NotImplementedError
+
+    # -- normalization -------------------------------------------------------
+    @property
+    def line_norm(self):
+        """``C_1``: integral of ``k`` along a full line through the center (R = 1)."""
+        m = self.line_moments(np.zeros(1), np.array([-self.support]), np.array([self.support]), 1.0)
+        return float(m[0][0])
+
+    @property
+    def plane_norm(self):
+        """``C_2``: integral of ``k`` over a full plane through the center (R = 1)."""
+        return float(2.0 * math.pi * self.radial(np.array([self.support]), np.zeros(1), 1.0)[0][0])
+
+
+class PolynomialProfile(LineProfile):
+    """Exact integrals of a kernel polynomial in ``s^2`` (Gauss-Legendre exact)."""
+
+    def __init__(self, name):
+        self.name = name
+        self.c = np.asarray(POLYNOMIALS[name], dtype=np.float64)
+        self.dc = self.c[1:] * np.arange(1, len(self.c))  # dP/du
+
+    def line_moments(self, rho2, ta, tb, R):
+        mid = 0.5 * (ta + tb)[:, None]
+        half = 0.5 * (tb - ta)[:, None]
+        tau = mid + half * _GL_X
+        u = (tau * tau + rho2[:, None]) / (R * R)
+        w = half * _GL_W
+        f = _poly(self.c, u) * w
+        fp = _poly(self.dc, u) * w / (R * R)
+        return (f.sum(1), (f * tau).sum(1), fp.sum(1), (fp * tau).sum(1), (fp * tau * tau).sum(1))
+
+    def _psi(self, coeffs, r2, z2, R):
+        # Psi(r^2) = Phi(r) / r^2 = 1/2 int_0^1 f(r^2 v + z^2) dv (substituting r'^2 = r^2 v).
+        v = 0.5 * (_GL_X + 1.0)
+        u = (r2[..., None] * v + z2[..., None]) / (R * R)
+        return 0.25 * (_poly(coeffs, u) * _GL_W).sum(-1)
+
+    def fan_line(self, d, z, s1, s2, R):
+        mid = 0.5 * (s1 + s2)[:, None]
+        half = 0.5 * (s2 - s1)[:, None]
+        s = mid + half * _GL_X
+        r2 = d[:, None] ** 2 + s * s
+        z2 = np.broadcast_to((z * z)[:, None], r2.shape)
+        w = half * _GL_W * d[:, None]
+        return ((self._psi(self.c, r2, z2, R) * w).sum(1),
+                (self._psi(self.dc, r2, z2, R) * w).sum(1) / (R * R))
+
+    def radial(self, rc, z, R):
+        r2 = rc * rc
+        z2 = z * z
+        return (r2 * self._psi(self.c, r2, z2, R), r2 * self._psi(self.dc, r2, z2, R) / (R * R))
+
+
+class CauchyProfile(LineProfile):
+    """McCormack & Sherstyuk's closed forms for the (truncated) Cauchy kernel."""
+
+    name = "cauchy"
+    support = CauchyKernel.support
+    edge_value = 1.0 / (1.0 + CauchyKernel.support ** 2) ** 2  # = CUTOFF
+
+    def line_moments(self, rho2, ta, tb, R):
+        q2 = rho2 + R * R
+        q = np.sqrt(q2)
+        R4 = R ** 4
+
+        def prim(t):
+            D = t * t + q2
+            at = np.arctan(t / q)
+            a20 = t / (2 * q2 * D) + at / (2 * q2 * q)
+            a21 = -1.0 / (2 * D)
+            a30 = t / (4 * q2 * D * D) + 3 * t / (8 * q2 * q2 * D) + 3 * at / (8 * q2 * q2 * q)
+            a31 = -1.0 / (4 * D * D)
+            a32 = t / (8 * q2 * D) - t / (4 * D * D) + at / (8 * q2 * q)
+            return a20, a21, a30, a31, a32
+
+        A, B = prim(tb), prim(ta)
+        M0, M1, J0, J1, J2 = (x - y for x, y in zip(A, B))
+        return R4 * M0, R4 * M1, -2 * R4 * J0, -2 * R4 * J1, -2 * R4 * J2
+
+    def fan_line(self, d, z, s1, s2, R):
+        R4 = R ** 4
+        q2 = R * R + z * z
+        g2 = q2 + d * d
+        g = np.sqrt(g2)
+        da = np.arctan(s2 / g) - np.arctan(s1 / g)
+        i1 = da / g  # int ds / (g^2 + s^2)
+        i2 = (s2 / (g2 + s2 * s2) - s1 / (g2 + s1 * s1)) / (2 * g2) + da / (2 * g2 * g)
+        f = d * R4 / (2 * q2) * i1
+        fp = -d * R4 / (2 * q2 * q2) * (i1 + q2 * i2)
+        return f, fp
+
+    def radial(self, rc, z, R):
+        R4 = R ** 4
+        q2 = R * R + z * z
+        r2 = rc * rc
+        f = R4 * r2 / (2 * q2 * (q2 + r2))
+        fp = 0.5 * R4 * (1.0 / (q2 + r2) ** 2 - 1.0 / (q2 * q2))
+        return f, fp
+
+
+_PROFILES = {}
+
+
+def profile(kernel):
+    """The :class:`LineProfile` of ``kernel`` (a :class:`~.kernels.Kernel`).
+
+    Raises
+    ------
+    ValueError
+        The kernel has no closed-form convolution here.
+    """
+    name = getattr(kernel, "name", kernel)
+    if name not in CONVOLUTION_KERNELS:
+        raise ValueError(
+            f"convolution surfaces need a kernel with a closed-form integral "
+            f"({', '.join(CONVOLUTION_KERNELS)}), got {name!r}; use surface 'distance' for it"
+        )
+    if name not in _PROFILES:
+        _PROFILES[name] = CauchyProfile() if name == "cauchy" else PolynomialProfile(name)
+    return _PROFILES[name]
+
+
+# ---------------------------------------------------------------------------
+# Segments
+# ---------------------------------------------------------------------------
+def segment_integral(prof, p, a, b, la, lb, R, gradient=True):
+    """``int_0^L lambda(t) f(|p - x(t)|^2) dt`` for K (point, segment) pairs.
+
+    ``x(t) = a + t n`` (``n`` unit, ``L = |b - a|``), ``lambda`` the linear
+    density from ``la`` at ``a`` to ``lb`` at ``b``. The segment is clipped
+    to the support ball ``|p - x| < S R``. Returns ``(value (K,), gradient
+    (K, 3))`` (unnormalized), exact.
+    """
+    e = b - a
+    L = np.sqrt(np.einsum("ki,ki->k", e, e))
+    n = e / L[:, None]
+    x = p - a
+    h = np.einsum("ki,ki->k", x, n)
+    xp = x - h[:, None] * n
+    rho2 = np.einsum("ki,ki->k", xp, xp)
+    m2 = (prof.support * R) ** 2 - rho2
+    m = np.sqrt(np.maximum(m2, 0.0))
+    ta = np.maximum(-h, -m)
+    tb = np.minimum(L - h, m)
+    ok = (m2 > 0) & (tb > ta)
+    val = np.zeros(len(p))
+    grad = np.zeros((len(p), 3))
+    if not ok.any():
+        return val, grad
+    k = np.flatnonzero(ok)
+    rho2k, tak, tbk = rho2[k], ta[k], tb[k]
+    beta = (lb[k] - la[k]) / L[k]
+    lh = la[k] + beta * h[k]
+    M0, M1, N0, N1, N2 = prof.line_moments(rho2k, tak, tbk, R)
+    val[k] = lh * M0 + beta * M1
+    if not gradient:
+        return val, grad
+    dh = -2.0 * (lh * N1 + beta * N2)
+    dr = lh * N0 + beta * N1
+    if prof.edge_value:
+        fc = prof.edge_value
+        mk = m[k]
+        up = (L[k] - h[k]) > mk  # upper end clipped by the support ball
+        lo = -h[k] < -mk
+        lam_up = np.where(up, lh + beta * mk, 0.0)
+        lam_lo = np.where(lo, lh - beta * mk, 0.0)
+        dh += fc * (lam_up - lam_lo)
+        dr -= fc * (lam_up + lam_lo) / (2.0 * mk)
+    grad[k] = dh[:, None] * n[k] + (2.0 * dr)[:, None] * xp[k]
+    return val, grad
+
+
+# ---------------------------------------------------------------------------
+# Triangles
+# ---------------------------------------------------------------------------
+def triangle_integral(prof, p, v0, v1, v2, R, gradient=True):
+    """``iint_T f(|p - y|^2) dA(y)`` for K (point, triangle) pairs, exact.
+
+    Fan decomposition around the foot point ``p'`` of ``p`` in the
+    triangle's plane (McCormack & Sherstyuk 1998): the triangle is the
+    signed sum of the three triangles ``(p', A, B)`` over its edges, each
+    integrated in polar coordinates around ``p'``. Along an edge at
+    distance ``d`` from ``p'``, the part inside the support disc of radius
+    ``r_c = sqrt(S^2 R^2 - z^2)`` contributes ``d int Psi(d^2 + s^2) ds`` and
+    the part outside it ``Phi(r_c)`` times the angle it subtends.
+    """
+    nrm = np.cross(v1 - v0, v2 - v0)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    z = np.einsum("ki,ki->k", p - v0, nrm)
+    pf = p - z[:, None] * nrm
+    rc2 = (prof.support * R) ** 2 - z * z
+    ok = rc2 > 0
+    val = np.zeros(len(p))
+    grad = np.zeros((len(p), 3))
+    if not ok.any():
+        return val, grad
+    k = np.flatnonzero(ok)
+    zk, pfk, nk = z[k], pf[k], nrm[k]
+    rc = np.sqrt(rc2[k])
+    phi_f, phi_fp = prof.radial(rc, zk, R)
+    tot_f = np.zeros(len(k))
+    tot_fp = np.zeros(len(k))
+    theta_in = np.zeros(len(k))
+    verts = (v0[k], v1[k], v2[k])
+    g_plane = np.zeros((len(k), 3))
+    for i in range(3):
+        A, B = verts[i], verts[(i + 1) % 3]
+        eAB = B - A
+        le = np.linalg.norm(eAB, axis=1)
+        ue = eAB / le[:, None]
+        delta = np.einsum("ki,ki->k", np.cross(ue, pfk - A), nk)
+        sign = np.sign(delta)
+        d = np.abs(delta)
+        sA = np.einsum("ki,ki->k", A - pfk, ue)
+        sB = sA + le
+        span = np.arctan2(sB, d) - np.arctan2(sA, d)
+        sc = np.sqrt(np.maximum(rc * rc - d * d, 0.0))
+        s1 = np.maximum(sA, -sc)
+        s2 = np.minimum(sB, sc)
+        inside = (d < rc) & (s2 > s1)
+        s1 = np.where(inside, s1, 0.0)
+        s2 = np.where(inside, s2, 0.0)
+        in_f, in_fp = prof.fan_line(d, zk, s1, s2, R)
+        span_in = np.where(inside, np.arctan2(s2, d) - np.arctan2(s1, d), 0.0)
+        out = span - span_in
+        tot_f += sign * (in_f + phi_f * out)
+        tot_fp += sign * (in_fp + phi_fp * out)
+        theta_in += sign * out
+        if gradient:
+            # Divergence theorem: grad_p' iint_T f = -oint f n_out dl.
+            ev, _ = segment_integral(prof, p[k], A, B, np.ones(len(k)), np.ones(len(k)), R, gradient=False)
+            g_plane -= ev[:, None] * np.cross(ue, nk)
+    val[k] = tot_f
+    if gradient:
+        dz = 2.0 * zk * tot_fp - prof.edge_value * zk * theta_in
+        grad[k] = g_plane + dz[:, None] * nk
+    return val, grad
+
+
+# ---------------------------------------------------------------------------
+# Profiles used for bounds
+# ---------------------------------------------------------------------------
+_TABLES = {}
+
+
+def decay_table(prof, dim):
+    """Normalized field of an infinite line (dim 1) or plane (dim 2) by distance.
+
+    Returns ``(sigma, value)`` on a fine grid of ``sigma = D / R`` in
+    ``[0, S]``, decreasing, with ``value[0] = 1``: the largest field a
+    whole line (plane) of unit weight and density can produce at distance
+    ``D``; a segment (triangle) produces less.
+    """
+    key = (prof.name, dim)
+    if key not in _TABLES:
+        sig = np.linspace(0.0, prof.support, 4097)
+        if dim == 1:
+            m = np.sqrt(np.maximum(prof.support ** 2 - sig * sig, 0.0))
+            v = prof.line_moments(sig * sig, -m, m, 1.0)[0] / prof.line_norm
+        else:
+            rc = np.sqrt(np.maximum(prof.support ** 2 - sig * sig, 0.0))
+            v = 2.0 * math.pi * prof.radial(rc, sig, 1.0)[0] / prof.plane_norm
+        v = np.minimum.accumulate(np.maximum(v, 0.0))
+        v[-1] = 0.0
+        _TABLES[key] = (sig, v)
+    return _TABLES[key]
+
+
+def table_upper(table, sigma):
+    """Conservative (never too small) table lookup of a decreasing function."""
+    sig, v = table
+    i = np.clip(np.floor(np.asarray(sigma) / sig[1]).astype(np.int64), 0, len(sig) - 1)
+    return np.where(np.asarray(sigma) >= sig[-1], 0.0, v[i])
+
+
+def table_inverse(table, y):
+    """Smallest grid ``sigma`` with ``value(sigma) <= y`` (conservative inverse)."""
+    sig, v = table
+    if y <= 0:
+        return float(sig[-1])
+    i = int(np.searchsorted(-v, -y, side="left"))
+    return float(sig[min(i, len(sig) - 1)])

@@ -1,0 +1,793 @@
+"""Skeletal primitives: segments, polylines, curves, rings, triangles, meshes, planes, boxes.
+
+A skeletal primitive of weight ``w`` and radius ``R`` around a skeleton
+``S`` (Bloomenthal & Wyvill, "Interactive techniques for implicit
+modeling", 1990; seed 001 "Skeleton Surface", "Distance Surface",
+"Convolution Surface") has one of two surface types:
+
+``"distance"``
+    ``F(p) = w k(d(p) / R(p))``, ``d`` the distance from ``p`` to the
+    nearest point of the skeleton (seed 001: "a distance surface is a
+    surface that is defined by distance to some set of base skeleton
+    elements"; a union of skeletons takes the nearest one). With per-vertex
+    radii, ``R(p)`` is the radius linearly interpolated at the skeleton
+    point nearest to ``p`` (barycentric on triangles). For several elements
+    we take ``F = w k(min_e d_e / R_e)``: the element of smallest normalized
+    distance (identical to the nearest skeleton point for a uniform radius,
+    and continuous where radii differ). Every kernel of :mod:`.kernels` works.
+    The surface of a lone segment of weight ``w`` at threshold ``T`` is the
+    capsule of radius ``R k^-1(T / w)``.
+
+``"convolution"``
+    The kernel integrated over the skeleton, exactly (:mod:`.convolution`):
+    ``F(p) = w / (R C) * sum_e int_e lambda k(|p - u| / R) du`` with ``C``
+    the kernel's integral across a whole line (``R^2 C_2`` for triangles),
+    so a long segment reads ``w`` on its axis. Splitting a segment or a
+    triangle gives the same field (superposition). Kernels: ``blender``,
+    ``wyvill``, ``cauchy``. *What varies with per-vertex radii*: the kernel
+    width is the constant ``R = max(radii)``, and the line density
+    ``lambda(u) = r(u) / R`` is linearly interpolated inside the integral
+    (``r(u)`` the linearly interpolated radius). A thinner end thus gets
+    less matter and a thinner surface while the integral stays a
+    polynomial (or Cauchy rational) in ``u``: closed form, and the
+    superposition still exact when a segment is split at a point with the
+    interpolated radius. Triangles in convolution mode need a uniform
+    radius.
+
+Blender's plane and cube metaball elements are :class:`Rectangle` and
+:class:`Box`: the distance to a rectangle of half-sizes ``(a, b)`` (in the
+local XY plane) or a box of half-sizes ``(a, b, c)``, pushed through the
+kernel, ``w k(d / R)`` -- exactly Blender's ``densfunc``
+(``mball_tessellate.cc``: the point is clamped into the box, then
+``s (1 - r^2/R^2)^3``), a flat plateau inside the box.
+
+All evaluations touch only (point, element) pairs whose element support box
+holds the point (:func:`.spatial.candidate_pairs`), so a 500-triangle mesh
+costs what its overlaps cost, not ``points x elements``.
+"""
+
+import numpy as np
+
+from . import validate as V
+from .bounds import Box as _Box
+from .convolution import (
+    CONVOLUTION_KERNELS,
+    decay_table,
+    profile,
+    segment_integral,
+    table_inverse,
+    table_upper,
+    triangle_integral,
+)
+from .errors import ModelError
+from .field import Primitive, as_points
+from .kernels import KERNELS, Kernel, make_kernel
+from .spatial import box_pairs, candidate_pairs
+
+SURFACES = ("distance", "convolution")
+_GREY = (0.8, 0.8, 0.8, 1.0)
+
+
+# ---------------------------------------------------------------------------
+# Closest points (vectorized over K pairs)
+# ---------------------------------------------------------------------------
+def closest_on_segments(p, a, b, ra, rb):
+    """Nearest points of segments ``[a, b]`` to ``p`` (all (K, 3)).
+
+    Returns ``d``, ``grad d`` (unit ``(p - q) / d``, 0 on the skeleton), the
+    radius ``R`` interpolated at the nearest point and ``grad R`` (nonzero
+    only where the nearest point is inside the segment:
+    ``dt/dp = (b - a) / |b - a|^2``).
+    """
+    e = b - a
+    L2 = np.einsum("ki,ki->k", e, e)
+    t_raw = np.einsum("ki,ki->k", p - a, e) / L2
+    t = np.clip(t_raw, 0.0, 1.0)
+    diff = p - (a + t[:, None] * e)
+    d = np.sqrt(np.einsum("ki,ki->k", diff, diff))
+    gd = diff / np.where(d > 0, d, 1.0)[:, None]
+    R = ra + t * (rb - ra)
+    inner = (t_raw > 0.0) & (t_raw < 1.0)
+    gR = np.where(inner, (rb - ra) / L2, 0.0)[:, None] * e
+    return d, gd, R, gR
+
+
+def closest_on_triangles(p, v0, v1, v2, r0, r1, r2):
+    """Nearest points of triangles to ``p``: same outputs as :func:`closest_on_segments`.
+
+    Interior region: the orthogonal projection, radius by barycentric
+    interpolation (its gradient is the in-plane gradient of the linear
+    radius); outside it: the nearest of the three edges.
+    """
+    e1, e2 = v1 - v0, v2 - v0
+    x = p - v0
+    d00 = np.einsum("ki,ki->k", e1, e1)
+    d01 = np.einsum("ki,ki->k", e1, e2)
+    d11 = np.einsum("ki,ki->k", e2, e2)
+    d20 = np.einsum("ki,ki->k", x, e1)
+    d21 = np.einsum("ki,ki->k", x, e2)
+    den = d00 * d11 - d01 * d01
+    bv = (d11 * d20 - d01 * d21) / den
+    bw = (d00 * d21 - d01 * d20) / den
+    inside = (bv >= 0) & (bw >= 0) & (bv + bw <= 1)
+    nrm = np.cross(e1, e2)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    z = np.einsum("ki,ki->k", x, nrm)
+    d = np.abs(z)
+    gd = np.sign(z)[:, None] * nrm
+    R = r0 + bv * (r1 - r0) + bw * (r2 - r0)
+    # In-plane gradient G of the linear radius: G.e1 = r1 - r0, G.e2 = r2 - r0.
+    a1, a2 = r1 - r0, r2 - r0
+    c1 = (d11 * a1 - d01 * a2) / den
+    c2 = (d00 * a2 - d01 * a1) / den
+    gR = c1[:, None] * e1 + c2[:, None] * e2
+    out = ~inside
+    if out.any():
+        o = np.flatnonzero(out)
+        best = None
+        for A, B, ra, rb in ((v0, v1, r0, r1), (v1, v2, r1, r2), (v2, v0, r2, r0)):
+            res = closest_on_segments(p[o], A[o], B[o], ra[o], rb[o])
+            if best is None:
+                best = list(res)
+            else:
+                better = res[0] < best[0]
+                for j in range(4):
+                    best[j] = np.where(better[:, None] if best[j].ndim == 2 else better, res[j], best[j])
+        d[o], gd[o], R[o], gR[o] = best
+    return d, gd, R, gR
+
+
+# ---------------------------------------------------------------------------
+# Scene-file helpers
+# ---------------------------------------------------------------------------
+def _kernel_from(d, path):
+    name = V.get_string(d, "kernel", path, "blender", choices=set(KERNELS))
+    params = V.get(d, "kernel_params", path, {})
+    if not isinstance(params, dict):
+        raise ModelError(V.join(path, "kernel_params"), f"must be an object, got {V.type_name(params)}")
+    try:
+        return make_kernel(name, **params)
+    except (TypeError, ValueError) as e:
+        raise ModelError(V.join(path, "kernel_params"), str(e)) from None
+
+
+def _radii_from(d, path, n):
+    """Per-vertex radii from ``radii`` (n numbers) or a uniform ``radius``."""
+    if "radii" in d:
+        if "radius" in d:
+            raise ModelError(V.join(path, "radii"), "give either 'radius' or 'radii', not both")
+        return V.get_array(d, "radii", path, (n,), positive=True)
+    return np.full(n, V.get_number(d, "radius", path, 1.0, positive=True))
+
+
+_COMMON_KEYS = {"weight", "radius", "radii", "kernel", "kernel_params", "surface", "transform", "color",
+                "material"}
+
+
+def _common_from(d, path):
+    kernel = _kernel_from(d, path)
+    surface = V.get_string(d, "surface", path, "distance", choices=set(SURFACES))
+    if surface == "convolution" and kernel.name not in CONVOLUTION_KERNELS:
+        raise ModelError(
+            V.join(path, "kernel"),
+            f"convolution surfaces need a kernel with a closed-form integral "
+            f"({', '.join(CONVOLUTION_KERNELS)}), got {kernel.name!r}",
+        )
+    return dict(
+        weight=V.get_number(d, "weight", path, 1.0),
+        kernel=kernel,
+        surface=surface,
+        transform=V.get_matrix4(d, "transform", path),
+        color=V.get_color(d, "color", path),
+        material=V.get_number(d, "material", path, 0, integer=True, nonnegative=True),
+        name=V.get_string(d, "name", path, ""),
+    )
+
+
+def _build(cls, path, *args, **kw):
+    try:
+        return cls(*args, **kw)
+    except ModelError:
+        raise
+    except (ValueError, TypeError) as e:
+        raise ModelError(path, str(e)) from None
+
+
+# ---------------------------------------------------------------------------
+# Base class
+# ---------------------------------------------------------------------------
+class SkeletalPrimitive(Primitive):
+    """Common machinery of every skeletal primitive (see the module docstring).
+
+    Subclasses set ``self._kind`` (``"segments"``, ``"triangles"`` or
+    ``"custom"``) and the element arrays, and call :meth:`_finish`.
+
+    Parameters
+    ----------
+    weight : float
+        Multiplies the kernel; negative weights subtract.
+    kernel : str or Kernel
+        Falloff (:data:`.kernels.KERNELS`); convolution needs one of
+        :data:`.convolution.CONVOLUTION_KERNELS`.
+    surface : {"distance", "convolution"}
+    transform, color, material, name
+        See :class:`.field.Primitive`.
+    """
+
+    type_name = "skeletal"
+    _dim = 1
+
+    def __init__(self, weight=1.0, kernel="blender", surface="distance", transform=None,
+                 color=_GREY, material=0, name="", kernel_params=None):
+        super().__init__(transform, color, material, name)
+        weight = float(weight)
+        if not np.isfinite(weight):
+            raise ValueError("weight must be finite")
+        self.weight = weight
+        self.kernel = kernel if isinstance(kernel, Kernel) else make_kernel(kernel, **(kernel_params or {}))
+        if surface not in SURFACES:
+            raise ValueError(f"surface must be one of {', '.join(SURFACES)}, got {surface!r}")
+        self.surface = surface
+        self._profile = profile(self.kernel) if surface == "convolution" else None
+
+    # -- setup -----------------------------------------------------------------
+    def _finish(self):
+        """Per-element support boxes and radius ranges (after geometry is set)."""
+        r = self._elem_radii  # (E, n) radii at the element's vertices
+        self._rmin = r.min(axis=1)
+        self._rmax = r.max(axis=1)
+        lo, hi = self._elem_box
+        if self.surface == "convolution":
+            self._width = float(r.max())
+            grow = np.full(len(lo), self._width * self._profile.support)
+        else:
+            grow = self._rmax * self.kernel.support
+        self._slo, self._shi = lo - grow[:, None], hi + grow[:, None]
+
+    def bind(self, iso):
+        self.iso = float(iso)
+        self.kernel = self.kernel.bind(iso)
+        self._finish()
+        return self
+
+    def element_count(self):
+        return len(self._elem_box[0])
+
+    def describe(self):
+        r = self._elem_radii
+        rad = f"R={r.min():g}" if np.ptp(r) == 0 else f"R in [{r.min():g}, {r.max():g}]"
+        return (f"{self.type_name} ({self.element_count()} {self._unit}, {self.surface}, "
+                f"kernel {self.kernel.name}, w={self.weight:g}, {rad})")
+
+    _unit = "elements"
+
+    # -- per-pair geometry (subclasses) ----------------------------------------------
+    def _distance(self, p, e):
+        """``(d, grad d, R, grad R)`` for pairs (point rows ``p``, element ids ``e``)."""
+        raise NotImplementedError
+
+    def _convolve(self, p, e):
+        """Unnormalized ``(integral, gradient)`` for pairs."""
+        raise NotImplementedError
+
+    def _measure(self):
+        """Length (area) of each element."""
+        raise NotImplementedError
+
+    def _norm(self):
+        return self._width ** self._dim * (self._profile.line_norm if self._dim == 1
+                                           else self._profile.plane_norm)
+
+    def _density_max(self):
+        return 1.0
+
+    # -- evaluation ----------------------------------------------------------------------
+    def local_evaluate(self, points):
+        p = as_points(points)
+        n = len(p)
+        val = np.zeros(n)
+        grad = np.zeros((n, 3))
+        pi, ei = candidate_pairs(p, self._slo, self._shi)
+        if len(pi) == 0:
+            return val, grad
+        if self.surface == "convolution":
+            v, g = self._convolve(p[pi], ei)
+            c = self.weight / self._norm()
+            val = c * np.bincount(pi, v, minlength=n)
+            for ax in range(3):
+                grad[:, ax] = c * np.bincount(pi, g[:, ax], minlength=n)
+            return val, grad
+        d, gd, R, gR = self._distance(p[pi], ei)
+        s = d / R
+        order = np.lexsort((s, pi))
+        first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+        rows = pi[first]
+        s, d, gd, R, gR = s[first], d[first], gd[first], R[first], gR[first]
+        val[rows] = self.weight * self.kernel.value(s)
+        ds = gd / R[:, None] - (d / (R * R))[:, None] * gR
+        grad[rows] = (self.weight * self.kernel.derivative(s))[:, None] * ds
+        return val, grad
+
+    # -- culling ---------------------------------------------------------------------------
+    def local_support(self):
+        return _Box(self._slo.min(axis=0), self._shi.max(axis=0))
+
+    def _grow_for_level(self, level):
+        """Per-element growth (E,) of the skeleton boxes that holds ``{F > level}``."""
+        w = self.weight
+        if self.surface == "distance":
+            y = level / w
+            if y >= self.kernel.peak:
+                return None
+            return self._rmax * self.kernel.inverse(y)
+        prof, R = self._profile, self._width
+        lam = self._density_max()
+        n_e = len(self._rmax)
+        # F <= w lam min(n_e P(D/R), |S| k(D/R) / (R^dim C)): both decreasing in D.
+        s1 = table_inverse(decay_table(prof, self._dim), level / (w * lam * n_e))
+        y2 = level * self._norm() / (w * lam * self._measure().sum())
+        s2 = self.kernel.inverse(y2) if y2 < self.kernel.peak else 0.0
+        if y2 >= self.kernel.peak:
+            return None
+        return np.full(n_e, R * min(s1, s2))
+
+    def local_bounds(self, level):
+        level = float(level)
+        if level < 0:
+            return None  # F >= min(0, ...) > level far away
+        if self.weight <= 0:
+            return _Box.empty()
+        if level == 0:
+            return self.local_support()
+        grow = self._grow_for_level(level)
+        if grow is None:
+            return _Box.empty()
+        lo, hi = self._elem_box
+        return _Box((lo - grow[:, None]).min(axis=0), (hi + grow[:, None]).max(axis=0))
+
+    def local_interval(self, lo, hi):
+        lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
+        hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
+        nb = len(lo)
+        fmin = np.zeros(nb)
+        fmax = np.zeros(nb)
+        bi, ei = box_pairs(lo, hi, self._slo, self._shi)
+        if len(bi) == 0:
+            return fmin, fmax
+        c = 0.5 * (lo + hi)
+        half = 0.5 * np.linalg.norm(hi - lo, axis=1)
+        d = self._distance(c[bi], ei)[0]
+        delta = half[bi]
+        w = self.weight
+        if self.surface == "distance":
+            s_lo = np.maximum(d - delta, 0.0) / self._rmax[ei]
+            s_hi = (d + delta) / self._rmin[ei]
+            big = np.full(nb, np.inf)
+            smin_lo = big.copy()
+            smin_hi = big.copy()
+            np.minimum.at(smin_lo, bi, s_lo)
+            np.minimum.at(smin_hi, bi, s_hi)
+            touched = np.isfinite(smin_lo)
+            k_near = self.kernel.value(smin_lo[touched])
+            k_far = self.kernel.value(smin_hi[touched])
+            a, b = w * k_near, w * k_far
+            fmin[touched] = np.minimum(a, b)
+            fmax[touched] = np.maximum(a, b)
+            return fmin, fmax
+        prof, R = self._profile, self._width
+        lam = self._density_max()
+        norm = self._norm()
+        meas = self._measure()[ei]
+        sig = np.maximum(d - delta, 0.0) / R
+        up = lam * np.minimum(table_upper(decay_table(prof, self._dim), sig),
+                              meas * self.kernel.value(sig) / norm)
+        upper = np.abs(w) * np.bincount(bi, up, minlength=nb)
+        # |F(p) - F(c)| <= sum_e lam |e| (max_slope delta / R + k(S)) / norm (the
+        # k(S) term covers the jump of a truncated kernel).
+        lip = lam * meas * (self.kernel.max_slope * delta / R + prof.edge_value) / norm
+        spread = np.abs(w) * np.bincount(bi, lip, minlength=nb)
+        fc = self.local_values(c)
+        if w >= 0:
+            fmax = np.minimum(upper, fc + spread)
+            fmin = np.clip(fc - spread, 0.0, fmax)
+        else:
+            fmin = np.maximum(-upper, fc - spread)
+            fmax = np.clip(fc + spread, fmin, 0.0)
+        return fmin, fmax
+
+    # -- scene files ----------------------------------------------------------------------------
+    def _common_dict(self):
+        d = {"weight": self.weight, "kernel": self.kernel.name}
+        if self.kernel.params():
+            d["kernel_params"] = self.kernel.params()
+        d["surface"] = self.surface
+        if not self._identity:
+            d["transform"] = self.transform.tolist()
+        d["color"] = list(self.color)
+        d["material"] = self.material
+        if self.name:
+            d["name"] = self.name
+        return d
+
+    @staticmethod
+    def _radius_dict(radii):
+        radii = np.asarray(radii)
+        if np.all(radii == radii[0]):
+            return {"radius": float(radii[0])}
+        return {"radii": radii.tolist()}
+
+
+# ---------------------------------------------------------------------------
+# Segments, polylines, curves, rings
+# ---------------------------------------------------------------------------
+@V.register
+class Polyline(SkeletalPrimitive):
+    """A chain of segments with per-point radii (a "polyline").
+
+    Parameters
+    ----------
+    points : array_like (N, 3)
+        Skeleton points, N >= 2 (>= 3 when closed). Consecutive duplicates
+        are skipped (they make zero-length segments).
+    radius : float or array_like (N,)
+        Uniform radius or one radius per point (linearly interpolated along
+        each segment).
+    closed : bool
+        Join the last point to the first (a ring).
+    **kwargs
+        ``weight``, ``kernel``, ``surface``, ``transform``, ``color``,
+        ``material``, ``name`` (:class:`SkeletalPrimitive`).
+
+    Scene type ``"polyline"``: ``points``, ``radius`` or ``radii``,
+    ``closed`` and the common fields.
+    """
+
+    type_name = "polyline"
+    _unit = "segments"
+
+    def __init__(self, points, radius=1.0, closed=False, **kwargs):
+        super().__init__(**kwargs)
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+            raise ValueError("points must be a finite (N, 3) array")
+        n = len(pts)
+        closed = bool(closed)
+        if n < (3 if closed else 2):
+            raise ValueError(f"a {'closed ' if closed else ''}polyline needs at least "
+                             f"{3 if closed else 2} points, got {n}")
+        radii = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,)).copy()
+        if not np.all(np.isfinite(radii)) or np.any(radii <= 0):
+            raise ValueError("radii must be finite and > 0")
+        self.points, self.radii, self.closed = pts, radii, closed
+        ia = np.arange(n if closed else n - 1)
+        ib = (ia + 1) % n
+        keep = np.linalg.norm(pts[ib] - pts[ia], axis=1) > 1e-12 * (1.0 + np.abs(pts).max())
+        if not keep.any():
+            raise ValueError("all points coincide: the polyline has no segment")
+        ia, ib = ia[keep], ib[keep]
+        self._a, self._b = pts[ia], pts[ib]
+        self._ra, self._rb = radii[ia], radii[ib]
+        self._elem_radii = np.stack([self._ra, self._rb], axis=1)
+        self._elem_box = (np.minimum(self._a, self._b), np.maximum(self._a, self._b))
+        self._finish()
+
+    def _distance(self, p, e):
+        return closest_on_segments(p, self._a[e], self._b[e], self._ra[e], self._rb[e])
+
+    def _convolve(self, p, e):
+        R = self._width
+        return segment_integral(self._profile, p, self._a[e], self._b[e], self._ra[e] / R,
+                                self._rb[e] / R, R)
+
+    def _measure(self):
+        return np.linalg.norm(self._b - self._a, axis=1)
+
+    def _density_max(self):
+        return float(self.radii.max() / self._width) if self.surface == "convolution" else 1.0
+
+    def to_dict(self):
+        d = {"type": self.type_name, "points": self.points.tolist()}
+        d.update(self._radius_dict(self.radii))
+        d["closed"] = self.closed
+        d.update(self._common_dict())
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, _COMMON_KEYS | {"points", "closed"})
+        pts = V.get_array(d, "points", path, (-1, 3))
+        closed = d.get("closed", False)
+        if not isinstance(closed, bool):
+            raise ModelError(V.join(path, "closed"), f"must be true or false, got {V.type_name(closed)}")
+        need = 3 if closed else 2
+        if len(pts) < need:
+            raise ModelError(V.join(path, "points"), f"needs at least {need} points, got {len(pts)}")
+        radii = _radii_from(d, path, len(pts))
+        return _build(cls, path, pts, radii, closed=closed, **_common_from(d, path))
+
+
+@V.register
+class Curve(Polyline):
+    """A curve supplied as a sequence of points with per-point radii.
+
+    The skeleton is the polyline through the points (a Blender curve's
+    evaluated points, a spline sampled densely); thousands of points are
+    fine, evaluation only visits nearby segments. Scene type ``"curve"``,
+    same fields as ``"polyline"``.
+    """
+
+    type_name = "curve"
+
+
+@V.register
+class Segment(Polyline):
+    """One segment from ``start`` to ``end`` with radius varying linearly.
+
+    Scene type ``"segment"``: ``start``, ``end`` ([x, y, z]), ``radius`` or
+    ``radii`` ([r_start, r_end]) and the common fields. A Blender *capsule*
+    (tube) element of half-length ``a`` is ``start = (-a, 0, 0)``,
+    ``end = (a, 0, 0)``.
+    """
+
+    type_name = "segment"
+
+    def __init__(self, start, end, radius=1.0, **kwargs):
+        super().__init__(np.array([start, end], dtype=np.float64), radius, closed=False, **kwargs)
+
+    def to_dict(self):
+        d = {"type": self.type_name, "start": self.points[0].tolist(), "end": self.points[1].tolist()}
+        d.update(self._radius_dict(self.radii))
+        d.update(self._common_dict())
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, _COMMON_KEYS | {"start", "end"})
+        a = V.get_vec3(d, "start", path)
+        b = V.get_vec3(d, "end", path)
+        if np.allclose(a, b, rtol=0, atol=1e-12):
+            raise ModelError(V.join(path, "end"), "must differ from start (zero-length segment)")
+        return _build(cls, path, a, b, _radii_from(d, path, 2), **_common_from(d, path))
+
+
+@V.register
+class Ring(Polyline):
+    """A closed polyline on a circle of radius ``ring_radius`` in the local XY plane.
+
+    ``segments`` vertices at angles ``2 pi i / segments``; the tube radius is
+    ``radius``. With ``surface="convolution"`` the superposition property
+    makes the ring bulge-free at its vertices. Scene type ``"ring"``:
+    ``ring_radius``, ``segments`` (default 48), ``radius`` and the common
+    fields.
+    """
+
+    type_name = "ring"
+
+    def __init__(self, ring_radius=1.0, radius=0.25, segments=48, **kwargs):
+        ring_radius = float(ring_radius)
+        if not (ring_radius > 0 and np.isfinite(ring_radius)):
+            raise ValueError("ring_radius must be > 0")
+        segments = int(segments)
+        if segments < 3:
+            raise ValueError("a ring needs at least 3 segments")
+        th = 2.0 * np.pi * np.arange(segments) / segments
+        pts = ring_radius * np.stack([np.cos(th), np.sin(th), np.zeros_like(th)], axis=1)
+        self.ring_radius, self.segments = ring_radius, segments
+        super().__init__(pts, radius, closed=True, **kwargs)
+
+    def to_dict(self):
+        d = {"type": self.type_name, "ring_radius": self.ring_radius, "segments": self.segments,
+             "radius": float(self.radii[0])}
+        d.update(self._common_dict())
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, (_COMMON_KEYS - {"radii"}) | {"ring_radius", "segments"})
+        return _build(
+            cls, path,
+            V.get_number(d, "ring_radius", path, 1.0, positive=True),
+            V.get_number(d, "radius", path, 0.25, positive=True),
+            V.get_number(d, "segments", path, 48, integer=True, min=3, max=100000),
+            **_common_from(d, path),
+        )
+
+
+# ---------------------------------------------------------------------------
+# Triangles
+# ---------------------------------------------------------------------------
+@V.register
+class TriangleMesh(SkeletalPrimitive):
+    """A polygonal skeleton: triangles with per-vertex radii.
+
+    Parameters
+    ----------
+    vertices : array_like (N, 3)
+    faces : array_like (M, 3) of int
+        Vertex indices; degenerate (zero-area) triangles are refused.
+    radius : float or array_like (N,)
+        Uniform or per-vertex radius (barycentric interpolation at the
+        nearest point for distance surfaces; convolution needs a uniform
+        radius).
+
+    Scene type ``"triangle_mesh"``: ``vertices``, ``faces``, ``radius`` or
+    ``radii`` and the common fields.
+    """
+
+    type_name = "triangle_mesh"
+    _unit = "triangles"
+    _dim = 2
+
+    def __init__(self, vertices, faces, radius=1.0, **kwargs):
+        super().__init__(**kwargs)
+        v = np.asarray(vertices, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3 or not np.all(np.isfinite(v)):
+            raise ValueError("vertices must be a finite (N, 3) array with N >= 3")
+        f = np.asarray(faces)
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or not np.all(f == np.round(f)):
+            raise ValueError("faces must be an (M, 3) array of vertex indices")
+        f = f.astype(np.int64)
+        if f.min() < 0 or f.max() >= len(v):
+            raise ValueError(f"faces index vertices 0..{len(v) - 1}, got {int(f.min())}..{int(f.max())}")
+        radii = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(v),)).copy()
+        if not np.all(np.isfinite(radii)) or np.any(radii <= 0):
+            raise ValueError("radii must be finite and > 0")
+        area2 = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        scale = max(float(np.ptp(v, axis=0).max()), 1e-300)
+        bad = area2 <= 1e-12 * scale * scale
+        if bad.any():
+            raise ValueError(f"face {int(np.argmax(bad))} is a degenerate triangle (zero area)")
+        if self.surface == "convolution" and np.ptp(radii) > 0:
+            raise ValueError("convolution triangles need a uniform radius; use surface 'distance' "
+                             "for per-vertex radii")
+        self.vertices, self.faces, self.radii = v, f, radii
+        self._v = (v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
+        self._r = (radii[f[:, 0]], radii[f[:, 1]], radii[f[:, 2]])
+        self._elem_radii = np.stack(self._r, axis=1)
+        tri = np.stack(self._v, axis=1)
+        self._elem_box = (tri.min(axis=1), tri.max(axis=1))
+        self._area = 0.5 * area2
+        self._finish()
+
+    def _distance(self, p, e):
+        v0, v1, v2 = self._v
+        r0, r1, r2 = self._r
+        return closest_on_triangles(p, v0[e], v1[e], v2[e], r0[e], r1[e], r2[e])
+
+    def _convolve(self, p, e):
+        v0, v1, v2 = self._v
+        return triangle_integral(self._profile, p, v0[e], v1[e], v2[e], self._width)
+
+    def _measure(self):
+        return self._area
+
+    def to_dict(self):
+        d = {"type": self.type_name, "vertices": self.vertices.tolist(), "faces": self.faces.tolist()}
+        d.update(self._radius_dict(self.radii))
+        d.update(self._common_dict())
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, _COMMON_KEYS | {"vertices", "faces"})
+        v = V.get_array(d, "vertices", path, (-1, 3))
+        f = V.get_array(d, "faces", path, (-1, 3))
+        fp = V.join(path, "faces")
+        bad = (f != np.round(f)) | (f < 0) | (f >= len(v))
+        if bad.any():
+            i, j = np.argwhere(bad)[0]
+            raise ModelError(f"{fp}[{i}][{j}]", f"must be a vertex index in 0..{len(v) - 1}")
+        f = f.astype(np.int64)
+        area2 = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+        scale = max(float(np.ptp(v, axis=0).max()), 1e-300)
+        bad = area2 <= 1e-12 * scale * scale
+        if bad.any():
+            raise ModelError(f"{fp}[{int(np.argmax(bad))}]", "degenerate triangle (zero area)")
+        radii = _radii_from(d, path, len(v))
+        common = _common_from(d, path)
+        if common["surface"] == "convolution" and np.ptp(radii) > 0:
+            raise ModelError(V.join(path, "radii"), "convolution triangles need a uniform radius "
+                             "(use surface 'distance' for per-vertex radii)")
+        return _build(cls, path, v, f, radii, **common)
+
+
+@V.register
+class Triangle(TriangleMesh):
+    """One triangle skeleton. Scene type ``"triangle"``: ``vertices`` (3 points),
+    ``radius`` or ``radii`` (3) and the common fields."""
+
+    type_name = "triangle"
+
+    def __init__(self, vertices, radius=1.0, **kwargs):
+        super().__init__(vertices, [[0, 1, 2]], radius, **kwargs)
+
+    def to_dict(self):
+        d = super().to_dict()
+        del d["faces"]
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, _COMMON_KEYS | {"vertices"})
+        v = V.get_array(d, "vertices", path, (3, 3))
+        if np.linalg.norm(np.cross(v[1] - v[0], v[2] - v[0])) <= 1e-12 * max(float(np.ptp(v)), 1e-300) ** 2:
+            raise ModelError(V.join(path, "vertices"), "degenerate triangle (zero area)")
+        radii = _radii_from(d, path, 3)
+        common = _common_from(d, path)
+        if common["surface"] == "convolution" and np.ptp(radii) > 0:
+            raise ModelError(V.join(path, "radii"), "convolution triangles need a uniform radius "
+                             "(use surface 'distance' for per-vertex radii)")
+        return _build(cls, path, v, radii, **common)
+
+
+# ---------------------------------------------------------------------------
+# Blender's plane and cube elements
+# ---------------------------------------------------------------------------
+class _Clamped(SkeletalPrimitive):
+    """Distance to an axis-aligned box ``|x_i| <= h_i`` (some ``h_i`` may be 0)."""
+
+    _unit = "element"
+
+    def __init__(self, half_size, radius=1.0, **kwargs):
+        if kwargs.get("surface", "distance") != "distance":
+            raise ValueError(f"{self.type_name}: only surface 'distance' is supported "
+                             "(Blender's plane/cube elements are distance surfaces)")
+        super().__init__(**kwargs)
+        h = np.zeros(3)
+        hs = np.asarray(half_size, dtype=np.float64).reshape(-1)
+        if len(hs) != self._naxes or not np.all(np.isfinite(hs)) or np.any(hs < 0):
+            raise ValueError(f"half_size must be {self._naxes} finite numbers >= 0")
+        h[: self._naxes] = hs
+        radius = float(radius)
+        if not (radius > 0 and np.isfinite(radius)):
+            raise ValueError("radius must be > 0")
+        self.half_size, self.radius, self._h = hs, radius, h
+        self._elem_radii = np.array([[radius]])
+        self._elem_box = (-h[None, :], h[None, :])
+        self._finish()
+
+    def _distance(self, p, e):
+        diff = p - np.clip(p, -self._h, self._h)
+        d = np.sqrt(np.einsum("ki,ki->k", diff, diff))
+        gd = diff / np.where(d > 0, d, 1.0)[:, None]
+        return d, gd, np.full(len(p), self.radius), np.zeros_like(p)
+
+    def to_dict(self):
+        d = {"type": self.type_name, "half_size": self.half_size.tolist(), "radius": self.radius}
+        d.update(self._common_dict())
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        V.check_keys(d, path, (_COMMON_KEYS - {"radii"}) | {"half_size"})
+        hs = V.get_array(d, "half_size", path, (cls._naxes,), nonnegative=True)
+        common = _common_from(d, path)
+        if common["surface"] != "distance":
+            raise ModelError(V.join(path, "surface"), "only 'distance' is supported for this element")
+        return _build(cls, path, hs, V.get_number(d, "radius", path, 1.0, positive=True), **common)
+
+
+@V.register
+class Rectangle(_Clamped):
+    """Blender's *plane* element: a rectangle of half-sizes ``(a, b)`` in the local XY plane.
+
+    ``F = w k(d / R)``, ``d`` the distance to the rectangle. Scene type
+    ``"rectangle"``: ``half_size`` ([a, b], each >= 0), ``radius`` and the
+    common fields (``surface`` must be ``"distance"``).
+    """
+
+    type_name = "rectangle"
+    _naxes = 2
+
+
+@V.register
+class Box(_Clamped):
+    """Blender's *cube* element: a box of half-sizes ``(a, b, c)``.
+
+    ``F = w k(d / R)``, ``d`` the distance to the box (0 inside: a plateau).
+    Scene type ``"box"``: ``half_size`` ([a, b, c], each >= 0), ``radius``
+    and the common fields (``surface`` must be ``"distance"``).
+    """
+
+    type_name = "box"
+    _naxes = 3
