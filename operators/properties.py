@@ -98,9 +98,18 @@ BLEND_ITEMS = [
     ("SMOOTH_UNION", "Smooth Union", "Union with a rounded fillet of Blend Radius", 4),
     ("SMOOTH_INTERSECTION", "Smooth Intersection", "Intersection with a rounded edge", 5),
     ("SMOOTH_DIFFERENCE", "Smooth Difference", "Difference with a rounded edge", 6),
-    ("RICCI", "Ricci", "Ricci super-elliptic blend (exponent n: 1 = sum, inf = union)", 7),
+    ("RICCI", "Ricci", "Ricci p-norm blend (exponent n: 1 = sum, large = hard union/intersection)", 7),
     ("MORPH", "Morph", "Metamorphosis between the first two children by Factor", 8),
-    ("BARTHE", "Barthe", "Barthe's controlled blend", 9),
+    ("SUPER_ELLIPTIC", "Super-Elliptic", "Rockwood's super-elliptic blend with a thumbweight", 9),
+    ("MAX", "Max", "Union of skeletons: max of the densities (no blending)", 10),
+    ("R_UNION", "R-Union", "Rvachev R-function union (smooth field, sharp surface edges)", 11),
+    ("R_INTERSECTION", "R-Intersection", "Rvachev R-function intersection", 12),
+    ("R_DIFFERENCE", "R-Difference", "Rvachev R-function difference", 13),
+]
+
+RICCI_MODE_ITEMS = [
+    ("UNION", "Union", "(sum F_i^n)^(1/n)", 0),
+    ("INTERSECTION", "Intersection", "Dual p-norm: a smooth intersection", 1),
 ]
 
 MORPH_CURVE_ITEMS = [
@@ -171,7 +180,6 @@ class ImplicitModelSettings(bpy.types.PropertyGroup):
     last_faces: IntProperty(name="Faces", default=0)
     last_elements: IntProperty(name="Elements", default=0)
     last_mesher: StringProperty(name="Mesher Used", default="")
-    active_source_index: IntProperty(name="Active Source", default=0)
 
 
 class ImplicitSourceSettings(bpy.types.PropertyGroup):
@@ -208,6 +216,13 @@ class ImplicitSourceSettings(bpy.types.PropertyGroup):
     material_slot: IntProperty(
         name="Material Slot", default=0, min=0, max=32766, update=_tag_update,
         description="Material slot of the model used where this source dominates",
+    )
+    extent: FloatVectorProperty(
+        name="Extent", size=3, min=0.0, soft_max=10.0, default=(0.0, 0.0, 0.0), subtype="XYZ",
+        update=_tag_update,
+        description="Point sources: half extents of the skeleton box in the empty's frame "
+        "(0 = point, X only = capsule, X and Y = rectangle, all = rounded box; Blender metaball "
+        "capsule/plane/cube)",
     )
     # -- mesh sources -----------------------------------------------------
     mesh_elements: EnumProperty(
@@ -266,8 +281,17 @@ class ImplicitGroupSettings(bpy.types.PropertyGroup):
         description="Smooth CSG / Barthe: width of the rounded transition (a length)",
     )
     ricci_exponent: FloatProperty(
-        name="Ricci Exponent", default=2.0, min=1e-3, soft_max=32.0, update=_tag_update,
+        name="Ricci Exponent", default=2.0, min=1.0, soft_max=32.0, update=_tag_update,
         description="Ricci blend exponent n (1 = sum, large = hard union)",
+    )
+    ricci_mode: EnumProperty(name="Ricci Mode", items=RICCI_MODE_ITEMS, default="UNION", update=_tag_update)
+    thumbweight: FloatProperty(
+        name="Thumbweight", default=2.0, min=1.0, soft_max=16.0, update=_tag_update,
+        description="Super-elliptic blend: exponent of the blend's corner (larger = sharper)",
+    )
+    improved: BoolProperty(
+        name="Gradient-Angle Variant", default=False, update=_tag_update,
+        description="Super-elliptic blend: the improved variant (exactly two children)",
     )
     morph_factor: FloatProperty(
         name="Factor", default=0.0, min=0.0, max=1.0, update=_tag_update,

@@ -1,0 +1,295 @@
+"""The update pipeline and live re-meshing.
+
+``update_model(model, depsgraph)`` does one model: Blender objects ->
+scene dict -> engine model -> polygonize -> the model's mesh. Errors
+(``ModelError`` / ``BudgetError`` with their path, or anything unexpected)
+are stored in the model's ``last_error`` and leave the last good mesh.
+
+Live updating: a persistent ``depsgraph_update_post`` handler maps every
+updated ID to the model(s) it belongs to (parent chain; data-blocks through
+their users) and queues them; a ``bpy.app.timers`` callback (debounce)
+re-meshes the queued models. A model is only re-meshed when its scene
+dict actually changed (its *signature*), so the add-on's own writes (mesh,
+stats) never loop and moving the model object itself costs nothing.
+In background mode there is no event loop to run timers, so the queue is
+flushed right in the handler.
+
+Handlers are persistent, so models stay live after loading a file and
+after undo/redo; :func:`unregister` removes every handler and timer.
+"""
+
+import hashlib
+import json
+import time
+import traceback
+
+import bpy
+
+from ..implicit_addon.errors import ModelError
+from . import mesh_writer
+from . import scene_from_blender as sfb
+
+#: Quiet time before a live re-mesh (coalesces a burst of edits).
+LIVE_DELAY = 0.02
+#: Quiet time before an "on release" re-mesh (editing has paused).
+RELEASE_DELAY = 0.4
+
+_pending = {}  # model name -> time of the last change
+_signatures = {}  # model name -> signature of the scene dict last meshed
+#: model name -> the scene dict last meshed (the viewport overlay draws it).
+last_scene = {}
+_busy = False
+_timer_registered = False
+#: Optional hook set by the animation layer: () -> bool, True while rendering.
+render_in_progress = None
+
+
+def _polygonize():
+    from ..implicit_addon.polygonize import polygonize
+
+    return polygonize
+
+
+def signature(scene_dict):
+    """Stable hash of a scene dict (what the mesh depends on)."""
+    text = json.dumps(scene_dict, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha1(text.encode()).hexdigest()
+
+
+def _record(ms, error="", seconds=0.0, mesh=None, elements=0):
+    ms.last_error = error
+    if mesh is not None:
+        ms.last_seconds = seconds
+        ms.last_vertices = mesh.vertex_count
+        ms.last_faces = mesh.face_count
+        ms.last_elements = elements
+        ms.last_mesher = str(mesh.stats.get("mesher", ""))
+
+
+def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
+    """Compute the engine Mesh of ``model`` (no Blender writes).
+
+    Returns ``(mesh, scene_dict, element_count)``; ``mesh`` is an empty
+    Mesh for a model without sources. Raises ModelError/BudgetError (with
+    the path of the bad value) and ValueError for Blender-side problems.
+    """
+    from ..implicit_addon.mesh import Mesh
+
+    if depsgraph is None:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+    d = scene_dict if scene_dict is not None else sfb.scene_dict_for(model, depsgraph, render=render)
+    if d["root"] is None:
+        return Mesh.empty(), d, 0
+    scene = sfb.model_from_scene_dict(d)
+    kwargs = sfb.polygonize_settings(model, render)
+    mesh = _polygonize()(scene.model, attributes=True, **kwargs)
+    return mesh, d, scene.model.root.element_count()
+
+
+def update_model(model, depsgraph=None, render=False, force=True):
+    """Re-mesh one model now. Returns True if its mesh was rewritten.
+
+    Never raises for a bad model: the error goes to
+    ``model.implicit.model.last_error`` and the last good mesh stays.
+    With ``force=False`` nothing happens when the scene dict is unchanged.
+    """
+    ms = model.implicit.model
+    if model.mode == "EDIT":
+        return False
+    if depsgraph is None:
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+    t0 = time.perf_counter()
+    try:
+        d = sfb.scene_dict_for(model, depsgraph, render=render)
+        sig = signature(d)
+        if not force and _signatures.get(model.name) == sig:
+            return False
+        _signatures[model.name] = sig
+        last_scene[model.name] = d
+        mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
+    except (ModelError, ValueError, MemoryError) as e:
+        _record(ms, error=str(e))
+        return False
+    except Exception as e:  # an engine bug must not break Blender or other models
+        traceback.print_exc()
+        _record(ms, error=f"internal error: {type(e).__name__}: {e}")
+        return False
+    mesh_writer.write_mesh(model.data, mesh, smooth=ms.smooth_shading)
+    _record(ms, seconds=time.perf_counter() - t0, mesh=mesh, elements=elements,
+            error="" if d["root"] is not None else "no sources: add sources below the model")
+    return True
+
+
+def update_all(depsgraph=None, force=True):
+    """Re-mesh every model; a failing model does not stop the others."""
+    done = []
+    for model in sfb.model_objects():
+        if update_model(model, depsgraph, force=force):
+            done.append(model.name)
+    return done
+
+
+# ---------------------------------------------------------------------------
+# mapping updates -> models
+
+
+def _users_models(id_data):
+    """Models affected by an updated datablock (object, its data, a scene...)."""
+    if isinstance(id_data, bpy.types.Object):
+        m = sfb.find_model(id_data)
+        return [m] if m is not None else []
+    if isinstance(id_data, (bpy.types.Scene, bpy.types.Collection)):
+        return sfb.model_objects()  # link / unlink / re-parent: check every model
+    models = []
+    for o in bpy.data.objects:
+        if o.data is not None and o.data == id_data:
+            m = sfb.find_model(o)
+            if m is not None:
+                models.append(m)
+    return models
+
+
+def queue(model, now=None):
+    """Schedule ``model`` for a re-mesh (respecting its update mode)."""
+    ms = model.implicit.model
+    if ms.update_mode == "MANUAL":
+        return
+    _pending[model.name] = time.monotonic() if now is None else now
+    _ensure_timer()
+
+
+def flush(force=False, depsgraph=None):
+    """Re-mesh every queued model now (used by tests and background mode)."""
+    global _busy
+    if _busy:
+        return []
+    _busy = True
+    try:
+        names = list(_pending)
+        _pending.clear()
+        done = []
+        for name in names:
+            model = bpy.data.objects.get(name)
+            if model is not None and sfb.is_model(model):
+                if update_model(model, depsgraph, force=force):
+                    done.append(name)
+        return done
+    finally:
+        _busy = False
+
+
+def _rendering():
+    if render_in_progress is not None and render_in_progress():
+        return True
+    try:
+        return bpy.app.is_job_running("RENDER")
+    except Exception:
+        return False
+
+
+@bpy.app.handlers.persistent
+def on_depsgraph_update(scene, depsgraph):
+    if _busy or _rendering():
+        return
+    models = {}
+    for update in depsgraph.updates:
+        original = getattr(update.id, "original", update.id)
+        for m in _users_models(original):
+            models[m.name] = m
+    if not models:
+        return
+    for m in models.values():
+        queue(m)
+    if bpy.app.background:
+        flush(depsgraph=depsgraph)
+
+
+@bpy.app.handlers.persistent
+def on_load_post(*_args):
+    """After opening a file: forget old signatures and re-mesh every model."""
+    _signatures.clear()
+    _pending.clear()
+    for m in sfb.model_objects():
+        queue(m)
+    if bpy.app.background:
+        flush(force=True)
+
+
+@bpy.app.handlers.persistent
+def on_undo_redo(*_args):
+    """Undo/redo restore mesh and sources together; re-check every model."""
+    _signatures.clear()
+    for m in sfb.model_objects():
+        queue(m)
+
+
+def _timer():
+    global _timer_registered
+    if not _pending:
+        _timer_registered = False
+        return None
+    now = time.monotonic()
+    ready = []
+    for name, t in list(_pending.items()):
+        model = bpy.data.objects.get(name)
+        if model is None or not sfb.is_model(model):
+            _pending.pop(name, None)
+            continue
+        delay = RELEASE_DELAY if model.implicit.model.update_mode == "RELEASE" else LIVE_DELAY
+        if now - t >= delay:
+            ready.append(name)
+    global _busy
+    for name in ready:
+        _pending.pop(name, None)
+        model = bpy.data.objects.get(name)
+        _busy = True
+        try:
+            update_model(model, force=False)
+        finally:
+            _busy = False
+    return LIVE_DELAY
+
+
+def _ensure_timer():
+    global _timer_registered
+    if bpy.app.background:
+        return
+    if not bpy.app.timers.is_registered(_timer):
+        bpy.app.timers.register(_timer, first_interval=LIVE_DELAY)
+    _timer_registered = True
+
+
+HANDLERS = (
+    ("depsgraph_update_post", on_depsgraph_update),
+    ("load_post", on_load_post),
+    ("undo_post", on_undo_redo),
+    ("redo_post", on_undo_redo),
+)
+
+
+def _remove_handlers():
+    for name, fn in HANDLERS:
+        lst = getattr(bpy.app.handlers, name)
+        # also drop stale copies from an earlier load of this module
+        for h in list(lst):
+            if h is fn or (getattr(h, "__name__", "") == fn.__name__
+                           and getattr(h, "__module__", "") == fn.__module__):
+                lst.remove(h)
+
+
+def register():
+    _remove_handlers()
+    for name, fn in HANDLERS:
+        getattr(bpy.app.handlers, name).append(fn)
+    _signatures.clear()
+    _pending.clear()
+
+
+def unregister():
+    global _timer_registered
+    _remove_handlers()
+    if bpy.app.timers.is_registered(_timer):
+        bpy.app.timers.unregister(_timer)
+    _timer_registered = False
+    _signatures.clear()
+    _pending.clear()

@@ -1,0 +1,102 @@
+"""Engine :class:`~implicit_addon.mesh.Mesh` -> Blender mesh datablock.
+
+Writes with ``vertices.add`` / ``loops.add`` / ``polygons.add`` and
+``foreach_set`` on flat NumPy buffers (``from_pydata`` is ~50x slower on a
+hot path). The mesh's materials survive (``clear_geometry`` keeps them).
+
+Per-vertex engine attributes become Blender attributes of the same name
+(``color`` becomes the active color attribute ``Color``; ``velocity`` stays
+``velocity`` for Cycles motion blur); the per-face ``material`` becomes
+``material_index``; the field's analytic normals become custom normals when
+shading smooth.
+"""
+
+import numpy as np
+
+#: Engine vertex attribute -> Blender attribute name.
+RENAMES = {"color": "Color"}
+#: Engine vertex attributes not written as attributes (used otherwise).
+SKIPPED = {"material"}
+
+
+def _data_type(values):
+    v = np.asarray(values)
+    if v.ndim == 1:
+        if v.dtype.kind == "b":
+            return "BOOLEAN", "value"
+        return ("INT", "value") if v.dtype.kind in "iu" else ("FLOAT", "value")
+    if v.ndim == 2 and v.shape[1] == 3:
+        return "FLOAT_VECTOR", "vector"
+    if v.ndim == 2 and v.shape[1] == 4:
+        return "FLOAT_COLOR", "color"
+    if v.ndim == 2 and v.shape[1] == 2:
+        return "FLOAT2", "vector"
+    return None, None
+
+
+def write_attribute(mesh, name, values, domain="POINT"):
+    """Create or replace attribute ``name`` on ``mesh`` from an array."""
+    data_type, field = _data_type(values)
+    if data_type is None:
+        return None
+    old = mesh.attributes.get(name)
+    if old is not None:
+        mesh.attributes.remove(old)
+    attr = mesh.attributes.new(name, data_type, domain)
+    dtype = {"INT": np.int32, "BOOLEAN": bool}.get(data_type, np.float32)
+    attr.data.foreach_set(field, np.ascontiguousarray(values, dtype=dtype).ravel())
+    return attr
+
+
+def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
+    """Replace the geometry of Blender ``mesh`` with ``engine_mesh``.
+
+    Parameters
+    ----------
+    mesh : bpy.types.Mesh
+        Target datablock (its materials are kept).
+    engine_mesh : implicit_addon.mesh.Mesh
+        Triangles in the target object's local space.
+    smooth : bool
+        Shade smooth with the engine's analytic normals as custom normals;
+        ``False`` shades flat.
+    extra_attributes : dict of str -> ndarray (V, ...), optional
+        More per-vertex attributes to write (e.g. ``velocity``).
+    """
+    verts = np.asarray(engine_mesh.vertices, dtype=np.float32).reshape(-1, 3)
+    faces = np.asarray(engine_mesh.faces, dtype=np.int32).reshape(-1, 3)
+    mesh.clear_geometry()
+    if len(verts) == 0 or len(faces) == 0:
+        mesh.update()
+        return mesh
+    mesh.vertices.add(len(verts))
+    mesh.loops.add(faces.size)
+    mesh.polygons.add(len(faces))
+    mesh.attributes["position"].data.foreach_set("vector", verts.ravel())
+    mesh.attributes[".corner_vert"].data.foreach_set("value", faces.ravel())
+    mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
+
+    mat = engine_mesh.face_attributes.get("material")
+    if mat is not None and len(mat) == len(faces):
+        mesh.polygons.foreach_set("material_index", np.asarray(mat, dtype=np.int32))
+
+    attrs = dict(engine_mesh.vertex_attributes)
+    attrs.update(extra_attributes or {})
+    for name, values in attrs.items():
+        if name in SKIPPED or len(values) != len(verts):
+            continue
+        attr = write_attribute(mesh, RENAMES.get(name, name), values)
+        if name == "color" and attr is not None:
+            mesh.color_attributes.active_color = attr
+            mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
+
+    mesh.update(calc_edges=True)
+    normals = engine_mesh.normals
+    if smooth:
+        mesh.shade_smooth()
+        if normals is not None and len(normals) == len(verts):
+            n = np.asarray(normals, dtype=np.float32).reshape(-1, 3)
+            mesh.normals_split_custom_set_from_vertices(n)
+    else:
+        write_attribute(mesh, "sharp_face", np.ones(len(faces), dtype=bool), domain="FACE")
+    return mesh

@@ -1,0 +1,114 @@
+"""Viewport overlay: source skeletons and their radius of influence.
+
+Drawn with the ``gpu`` module from the scene dict each model was last
+meshed from (``live.last_scene``), so drawing costs no Blender-side
+traversal. Selected sources are highlighted. Toggle per model with
+``implicit.model.show_overlay``. Nothing is registered in background mode.
+"""
+
+import math
+
+import bpy
+import numpy as np
+
+from . import live
+from . import scene_from_blender as sfb
+
+COLOR = (0.3, 0.75, 1.0, 0.6)
+SELECTED = (1.0, 0.6, 0.1, 1.0)
+_CIRCLE = 24
+_handle = None
+
+
+def _circle(center, axes, radius):
+    t = np.linspace(0, 2 * math.pi, _CIRCLE + 1)
+    pts = center + radius * (np.cos(t)[:, None] * axes[0] + np.sin(t)[:, None] * axes[1])
+    return np.repeat(pts, 2, axis=0)[1:-1]
+
+
+def _ring_lines(matrix, radius):
+    """Three great circles of a (transformed) sphere: line segment pairs."""
+    c = matrix[:3, 3]
+    ax = matrix[:3, :3].T
+    out = [_circle(c, (ax[i], ax[(i + 1) % 3]), radius) for i in range(3)]
+    return np.concatenate(out)
+
+
+def node_lines(d):
+    """Line segments (K*2, 3) in model space for one node dict (recursive)."""
+    out = []
+    t = d.get("type")
+    if "children" in d:
+        for c in d["children"]:
+            out.extend(node_lines(c))
+    if "child" in d:
+        out.extend(node_lines(d["child"]))
+    if t == "ball":
+        m = np.asarray(d.get("transform", np.eye(4)), dtype=np.float64)
+        out.append((d.get("name", ""), _ring_lines(m, d.get("radius", 1.0))))
+    elif t == "balls":
+        c = np.asarray(d["centers"], dtype=np.float64)
+        r = np.broadcast_to(np.asarray(d.get("radii", 1.0), dtype=np.float64), len(c))
+        eye = np.eye(4)
+        segs = []
+        for ci, ri in zip(c[:64], r[:64]):  # a cloud: draw the first few only
+            eye[:3, 3] = ci
+            segs.append(_ring_lines(eye, ri))
+        if segs:
+            out.append((d.get("name", ""), np.concatenate(segs)))
+    elif t == "curve":
+        p = np.asarray(d["points"], dtype=np.float64)
+        if len(p) > 1:
+            idx = np.arange(len(p))
+            pairs = np.stack([idx[:-1], idx[1:]], 1)
+            if d.get("closed"):
+                pairs = np.vstack([pairs, [[len(p) - 1, 0]]])
+            out.append((d.get("name", ""), p[pairs.ravel()]))
+    elif t in {"segments", "triangles"}:
+        p = np.asarray(d["points"], dtype=np.float64)
+        if t == "segments":
+            e = np.asarray(d["edges"], dtype=np.int64)
+        else:
+            tri = np.asarray(d["triangles"], dtype=np.int64)
+            e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+        if len(e):
+            out.append((d.get("name", ""), p[e.ravel()]))
+    return out
+
+
+def draw():
+    import gpu
+    from gpu_extras.batch import batch_for_shader
+
+    context = bpy.context
+    shader = gpu.shader.from_builtin("UNIFORM_COLOR")
+    gpu.state.blend_set("ALPHA")
+    selected = {o.name for o in context.selected_objects}
+    for model in sfb.model_objects(context.scene.objects):
+        ms = model.implicit.model
+        d = live.last_scene.get(model.name)
+        if not ms.show_overlay or d is None or d.get("root") is None or not model.visible_get():
+            continue
+        mw = np.array(model.matrix_world, dtype=np.float64)
+        for name, lines in node_lines(d["root"]):
+            if not len(lines):
+                continue
+            world = lines @ mw[:3, :3].T + mw[:3, 3]
+            batch = batch_for_shader(shader, "LINES", {"pos": world.astype(np.float32).tolist()})
+            shader.uniform_float("color", SELECTED if name in selected else COLOR)
+            batch.draw(shader)
+    gpu.state.blend_set("NONE")
+
+
+def register():
+    global _handle
+    if bpy.app.background or _handle is not None:
+        return
+    _handle = bpy.types.SpaceView3D.draw_handler_add(draw, (), "WINDOW", "POST_VIEW")
+
+
+def unregister():
+    global _handle
+    if _handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
+        _handle = None

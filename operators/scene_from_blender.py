@@ -1,0 +1,636 @@
+"""Blender objects -> engine scene dict.
+
+The only place that knows how a Blender object stands for an engine node.
+Everything is read through a depsgraph (``obj.evaluated_get(depsgraph)``),
+so the same code serves the live viewport, frame-change handlers and final
+renders (where the original datablocks are not animated).
+
+Coordinates are those of the *model object* (its local space): the mesh the
+engine returns is written straight into the model's mesh, and moving the
+model moves its surface without re-meshing.
+
+Public functions (reused by the animation layer):
+
+- :func:`find_model` (object -> its model or ``None``),
+- :func:`model_objects`, :func:`source_tree`,
+- :func:`scene_dict_for` (model, depsgraph, render) -> scene dict,
+- :func:`model_from_scene_dict` (scene dict) -> engine ``Scene``,
+- :func:`polygonize_settings` (model, render) -> keyword arguments.
+"""
+
+import numpy as np
+from mathutils import Matrix, Vector
+from mathutils.geometry import interpolate_bezier
+
+from ..implicit_addon import scene as engine_scene
+
+ROLES_IN_TREE = {"SOURCE", "GROUP", "WARP"}
+
+#: Blender kernel enum -> engine kernel name (implicit_addon.kernels.KERNELS).
+KERNEL_NAMES = {
+    "BLENDER": "blender",
+    "WYVILL": "wyvill",
+    "NISHIMURA": "nishimura",
+    "CUBIC": "cubic",
+    "GAUSSIAN": "gaussian",
+    "INVERSE_POWER": "inverse_power",
+    "CAUCHY": "cauchy",
+}
+
+MESHER_NAMES = {"AUTO": "auto", "NUMPY": "numpy", "SKIMAGE": "skimage", "OPENVDB": "openvdb"}
+
+
+# ---------------------------------------------------------------------------
+# hierarchy
+
+
+def settings(obj):
+    return getattr(obj, "implicit", None)
+
+
+def role(obj):
+    s = settings(obj)
+    return s.role if s is not None else "NONE"
+
+
+def is_model(obj):
+    return obj is not None and obj.type == "MESH" and role(obj) == "MODEL"
+
+
+def find_model(obj):
+    """The model ``obj`` belongs to (walking up the parent chain), or ``None``.
+
+    A model is its own model. Objects below a model through objects that are
+    not part of the tree (a plain empty used as a pivot) still belong to it.
+    """
+    seen = 0
+    while obj is not None and seen < 10000:
+        if is_model(obj):
+            return obj
+        obj = obj.parent
+        seen += 1
+    return None
+
+
+def model_objects(data=None):
+    """Every implicit model object in ``bpy.data`` (or the given iterable)."""
+    if data is None:
+        import bpy
+
+        data = bpy.data.objects
+    return [o for o in data if is_model(o)]
+
+
+def tree_children(obj):
+    """Direct tree children of a model or group, ordered by name.
+
+    Order matters for Difference and Morph (first child = base / start), so
+    it is made deterministic and user-controllable: rename to reorder.
+    """
+    kids = [c for c in obj.children if role(c) in ROLES_IN_TREE]
+    return sorted(kids, key=lambda c: c.name)
+
+
+def source_tree(model):
+    """All tree objects below ``model`` (depth first, name order)."""
+    out = []
+
+    def walk(o):
+        for c in tree_children(o):
+            out.append(c)
+            if role(c) in {"GROUP", "WARP"}:
+                walk(c)
+
+    walk(model)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# helpers
+
+
+def _rows(m):
+    return [[float(m[i][j]) for j in range(4)] for i in range(4)]
+
+
+def _np_matrix(m):
+    return np.array([[m[i][j] for j in range(4)] for i in range(4)], dtype=np.float64)
+
+
+def _apply(mat, points):
+    """Apply 4x4 numpy ``mat`` to (N, 3) ``points``."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return p @ mat[:3, :3].T + mat[:3, 3]
+
+
+def _mean_scale(mat):
+    """Geometric mean of the linear part's scale (radii of skeletons scale by it)."""
+    det = abs(np.linalg.det(np.asarray(mat)[:3, :3]))
+    return det ** (1.0 / 3.0) if det > 0 else 0.0
+
+
+def _model_space(model_eval, obj_eval):
+    """4x4 of ``obj`` in the model's local space (mathutils Matrix)."""
+    return model_eval.matrix_world.inverted_safe() @ obj_eval.matrix_world
+
+
+def _common(src, obj):
+    """Fields every primitive carries."""
+    d = {
+        "name": obj.name,
+        "weight": float(src.weight),
+        "kernel": KERNEL_NAMES[src.kernel],
+        "color": [float(c) for c in src.color],
+        "material": int(src.material_slot),
+    }
+    if src.kernel == "GAUSSIAN":
+        d["kernel_params"] = {"blobbiness": float(src.blobbiness)}
+    elif src.kernel == "INVERSE_POWER":
+        d["kernel_params"] = {"exponent": float(src.exponent)}
+    return d
+
+
+def _surface(src):
+    return "convolution" if src.surface == "CONVOLUTION" else "distance"
+
+
+# ---------------------------------------------------------------------------
+# sources
+
+
+def empty_source(obj, obj_eval, to_model, src):
+    """Empty -> point blob / ellipsoid or an algebraic primitive."""
+    m = to_model @ obj_eval.matrix_world
+    d = _common(src, obj)
+    shape = src.shape
+    if shape == "POINT":
+        ex, ey, ez = (max(float(v), 0.0) for v in src.extent)
+        d.update(radius=float(src.radius), transform=_rows(m))
+        if ex == ey == ez == 0.0:
+            d["type"] = "ball"
+        elif ey == ez == 0.0:  # Blender's capsule: a segment along local X
+            d.update(type="segment", start=[-ex, 0.0, 0.0], end=[ex, 0.0, 0.0])
+        elif ez == 0.0:  # Blender's plane element
+            d.update(type="rectangle", half_size=[ex, ey])
+        else:  # Blender's cube element
+            d.update(type="box", half_size=[ex, ey, ez])
+        return d
+    # Algebraic primitives are signed distances: keep the transform rigid
+    # (a scaled transform would distort the distance) and pass sizes.
+    loc, rot, scale = m.decompose()
+    rigid = Matrix.LocRotScale(loc, rot, Vector((1.0, 1.0, 1.0)))
+    size = [abs(float(s)) for s in scale]
+    d.pop("kernel", None)
+    d.pop("kernel_params", None)
+    d["transform"] = _rows(rigid)
+    if shape == "BOX":
+        d.update(type="box", half_size=[s * src.radius for s in size], rounding=float(src.rounding))
+    elif shape == "PLANE":
+        d.update(type="plane", normal=[0.0, 0.0, 1.0], offset=0.0)
+    elif shape == "TORUS":
+        s = _mean_scale(_np_matrix(m))
+        d.update(type="torus", major_radius=float(src.radius) * s, minor_radius=float(src.minor_radius) * s)
+    elif shape == "SUPERQUADRIC":
+        d.update(
+            type="superquadric",
+            radii=[s * src.radius for s in size],
+            exponents=[float(src.exponent_1), float(src.exponent_2)],
+        )
+    elif shape == "QUADRIC":
+        a, b, c = src.quadric_diagonal
+        xy, yz, zx = src.quadric_cross
+        d["transform"] = _rows(m)
+        d.update(
+            type="quadric",
+            coefficients=[a, b, c, xy, yz, zx, *src.quadric_linear, src.quadric_constant],
+        )
+    return d
+
+
+def _bezier_samples(spline, resolution):
+    pts = list(spline.bezier_points)
+    n = len(pts)
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    if n == 1:
+        return np.array([pts[0].co[:]]), np.array([pts[0].radius])
+    segs = list(zip(pts[:-1], pts[1:]))
+    if spline.use_cyclic_u:
+        segs.append((pts[-1], pts[0]))
+    ease = spline.radius_interpolation == "EASE"
+    co, rad = [], []
+    for a, b in segs:
+        samples = interpolate_bezier(a.co, a.handle_right, b.handle_left, b.co, resolution + 1)
+        t = np.linspace(0.0, 1.0, resolution + 1)[:-1]
+        if ease:
+            t = t * t * (3.0 - 2.0 * t)
+        co.extend(v[:] for v in samples[:-1])
+        rad.extend((1.0 - t) * a.radius + t * b.radius)
+    if not spline.use_cyclic_u:
+        co.append(pts[-1].co[:])
+        rad.append(pts[-1].radius)
+    return np.array(co, dtype=np.float64), np.array(rad, dtype=np.float64)
+
+
+def _nurbs_samples(spline, resolution):
+    """Evaluate a NURBS spline and its radii with the same rational basis.
+
+    Cox-de Boor recursion (Piegl & Tiller, *The NURBS Book*, A2.2) over a
+    uniform knot vector, clamped when ``use_endpoint_u`` (Blender's
+    ``BKE_nurb_knot_calc_u``); cyclic splines wrap ``order - 1`` points.
+    """
+    pts = list(spline.points)
+    n = len(pts)
+    order = max(2, min(int(spline.order_u), n))
+    cw = np.array([p.co[:] for p in pts], dtype=np.float64)
+    rad = np.array([p.radius for p in pts], dtype=np.float64)
+    if n < 2:
+        return cw[:, :3], rad
+    cyclic = spline.use_cyclic_u
+    if cyclic:
+        cw = np.concatenate([cw, cw[: order - 1]])
+        rad = np.concatenate([rad, rad[: order - 1]])
+    m = len(cw)
+    if spline.use_endpoint_u and not cyclic:
+        inner = np.arange(1, m - order + 1, dtype=np.float64)
+        knots = np.concatenate([np.zeros(order), inner, np.full(order, m - order + 1.0)])
+    else:
+        knots = np.arange(m + order, dtype=np.float64)
+    t0, t1 = knots[order - 1], knots[m]
+    count = max(2, resolution * (n if cyclic else n - 1) + (0 if cyclic else 1))
+    t = np.linspace(t0, t1, count, endpoint=not cyclic)
+    t = np.minimum(t, t1 - 1e-9)
+    basis = ((knots[None, :-1] <= t[:, None]) & (t[:, None] < knots[None, 1:])).astype(np.float64)
+    for k in range(2, order + 1):
+        new = np.zeros((len(t), len(knots) - k))
+        for i in range(len(knots) - k):
+            d1 = knots[i + k - 1] - knots[i]
+            d2 = knots[i + k] - knots[i + 1]
+            if d1 > 0:
+                new[:, i] += (t - knots[i]) / d1 * basis[:, i]
+            if d2 > 0:
+                new[:, i] += (knots[i + k] - t) / d2 * basis[:, i + 1]
+        basis = new
+    w = cw[:, 3]
+    wb = basis * w[None, :]
+    denom = wb.sum(axis=1, keepdims=True)
+    denom = np.where(denom > 0, denom, 1.0)
+    return (wb @ cw[:, :3]) / denom, (wb @ rad) / denom[:, 0]
+
+
+def curve_polylines(obj_eval, resolution=0):
+    """Evaluated polylines of a curve: list of ``(points (N,3), radii (N,), closed)``.
+
+    In the curve object's local space; radii are Blender's per-point
+    ``radius`` interpolated like Blender does along the spline.
+    """
+    out = []
+    curve = obj_eval.data
+    for spline in curve.splines:
+        res = resolution or max(1, int(spline.resolution_u))
+        if spline.type == "BEZIER":
+            co, rad = _bezier_samples(spline, res)
+        elif spline.type == "NURBS":
+            co, rad = _nurbs_samples(spline, res)
+        else:
+            co = np.array([p.co[:3] for p in spline.points], dtype=np.float64).reshape(-1, 3)
+            rad = np.array([p.radius for p in spline.points], dtype=np.float64)
+        if len(co):
+            out.append((co, rad, bool(spline.use_cyclic_u)))
+    return out
+
+
+#: Smallest skeleton radius passed to the engine (Blender allows 0, the
+#: engine needs > 0); a zero-radius point thins the surface to nothing.
+MIN_RADIUS = 1e-6
+
+
+def _union(nodes, src, name):
+    """Several skeleton pieces of one source as one node.
+
+    Distance surfaces take the nearest piece (``max`` of the kernels is the
+    kernel of the minimum distance, since kernels decrease), so joints do
+    not bulge; convolution surfaces superpose exactly (``sum``).
+    """
+    if len(nodes) == 1:
+        return nodes
+    kind = "sum" if src.surface == "CONVOLUTION" or src.weight < 0 else "max"
+    return [{"type": kind, "name": name, "children": nodes}]
+
+
+def _polyline(src, obj, name, pts, radii, closed):
+    d = _common(src, obj)
+    d.update(
+        type="curve",
+        name=name,
+        points=np.asarray(pts).tolist(),
+        radii=np.maximum(np.asarray(radii, dtype=np.float64), MIN_RADIUS).tolist(),
+        closed=bool(closed),
+        surface=_surface(src),
+    )
+    return d
+
+
+def curve_source(obj, obj_eval, to_model, src):
+    """Curve object -> one curve skeleton per spline."""
+    m = _np_matrix(to_model @ obj_eval.matrix_world)
+    s = _mean_scale(m) * src.radius
+    nodes = []
+    for i, (co, rad, closed) in enumerate(curve_polylines(obj_eval, src.curve_resolution)):
+        closed = closed and len(co) >= 3
+        if len(co) < 2:
+            continue
+        name = obj.name if i == 0 else f"{obj.name}[{i}]"
+        nodes.append(_polyline(src, obj, name, _apply(m, co), rad * s, closed))
+    return _union(nodes, src, obj.name)
+
+
+def edge_chains(edges, n_vertices):
+    """Split an edge graph into chains: ``[(vertex indices, closed)]``.
+
+    Chains break at vertices whose degree is not 2, so every edge is in
+    exactly one chain and a ring of edges becomes one closed polyline.
+    """
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    adj = [[] for _ in range(n_vertices)]
+    for k, (a, b) in enumerate(edges):
+        if a != b:
+            adj[a].append((b, k))
+            adj[b].append((a, k))
+    used = np.zeros(len(edges), dtype=bool)
+    chains = []
+
+    def walk(start, first_edge, first_next):
+        chain = [start, first_next]
+        used[first_edge] = True
+        cur = first_next
+        while len(adj[cur]) == 2:
+            nxt = [(v, k) for v, k in adj[cur] if not used[k]]
+            if not nxt:
+                break
+            v, k = nxt[0]
+            used[k] = True
+            chain.append(v)
+            cur = v
+        return chain
+
+    for v in range(n_vertices):
+        if len(adj[v]) != 2:
+            for w, k in adj[v]:
+                if not used[k]:
+                    chains.append((walk(v, k, w), False))
+    for v in range(n_vertices):  # what is left are rings
+        for w, k in adj[v]:
+            if not used[k]:
+                chain = walk(v, k, w)
+                closed = chain[-1] == chain[0]
+                chains.append((chain[:-1] if closed else chain, closed))
+    return chains
+
+
+def _point_thickness(obj, mesh, src):
+    """Per-vertex radius factor from a vertex group or a float attribute."""
+    n = len(mesh.vertices)
+    if src.thickness == "VERTEX_GROUP" and src.vertex_group:
+        vg = obj.vertex_groups.get(src.vertex_group)
+        out = np.zeros(n)
+        if vg is None:
+            raise ValueError(f"{obj.name}: vertex group {src.vertex_group!r} not found")
+        gi = vg.index
+        for v in mesh.vertices:
+            for g in v.groups:
+                if g.group == gi:
+                    out[v.index] = g.weight
+        return out
+    if src.thickness == "ATTRIBUTE" and src.attribute:
+        attr = mesh.attributes.get(src.attribute)
+        if attr is None or attr.domain != "POINT" or attr.data_type not in {"FLOAT", "INT"}:
+            raise ValueError(f"{obj.name}: no float point attribute {src.attribute!r}")
+        out = np.zeros(n, dtype=np.float64 if attr.data_type == "FLOAT" else np.int64)
+        attr.data.foreach_get("value", out)
+        return out.astype(np.float64)
+    return np.ones(n)
+
+
+def mesh_source(obj, obj_eval, to_model, src):
+    """Mesh object -> point blobs (vertices), segments (edges) or triangles (faces)."""
+    mesh = obj_eval.to_mesh()
+    try:
+        m = _np_matrix(to_model @ obj_eval.matrix_world)
+        n = len(mesh.vertices)
+        co = np.zeros(n * 3)
+        mesh.vertices.foreach_get("co", co)
+        pts = _apply(m, co.reshape(-1, 3))
+        radii = _point_thickness(obj, mesh, src) * src.radius * _mean_scale(m)
+        d = _common(src, obj)
+        if src.mesh_elements == "VERTICES":
+            keep = radii > 0
+            d.update(type="balls", centers=pts[keep].tolist(), radii=radii[keep].tolist(),
+                     weights=d.pop("weight"), colors=[d.pop("color")] * int(keep.sum()),
+                     materials=[d.pop("material")] * int(keep.sum()))
+            return [d] if keep.any() else []
+        if src.mesh_elements == "EDGES":
+            e = np.zeros(len(mesh.edges) * 2, dtype=np.int64)
+            mesh.edges.foreach_get("vertices", e)
+            nodes = []
+            for i, (chain, closed) in enumerate(edge_chains(e, n)):
+                closed = closed and len(chain) >= 3
+                nodes.append(_polyline(src, obj, obj.name if i == 0 else f"{obj.name}[{i}]",
+                                       pts[chain], radii[chain], closed))
+            return _union(nodes, src, obj.name)
+        mesh.calc_loop_triangles()
+        t = np.zeros(len(mesh.loop_triangles) * 3, dtype=np.int64)
+        mesh.loop_triangles.foreach_get("vertices", t)
+        tris = t.reshape(-1, 3)
+        if not len(tris):
+            return []
+        used = np.unique(tris)
+        remap = np.full(n, -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        d.update(type="triangle_mesh", vertices=pts[used].tolist(),
+                 radii=np.maximum(radii[used], MIN_RADIUS).tolist(), faces=remap[tris].tolist(),
+                 surface=_surface(src))
+        if src.surface == "CONVOLUTION":  # the engine needs one radius here
+            d.pop("radii")
+            d["radius"] = float(radii[used].max())
+        return [d]
+    finally:
+        obj_eval.to_mesh_clear()
+
+
+def armature_source(obj, obj_eval, to_model, src):
+    """Armature -> its (posed) bones as segments with head and tail radii."""
+    m = _np_matrix(to_model @ obj_eval.matrix_world)
+    s = _mean_scale(m) * src.radius
+    nodes = []
+    for pb in obj_eval.pose.bones:
+        bone = pb.bone
+        if src.deform_bones_only and not bone.use_deform:
+            continue
+        a, b = _apply(m, [pb.head[:], pb.tail[:]])
+        d = _common(src, obj)
+        d.update(type="segment", name=f"{obj.name}:{bone.name}", start=a.tolist(), end=b.tolist(),
+                 radii=[max(bone.head_radius * s, MIN_RADIUS), max(bone.tail_radius * s, MIN_RADIUS)],
+                 surface=_surface(src))
+        nodes.append(d)
+    return _union(nodes, src, obj.name)
+
+
+def source_nodes(obj, obj_eval, to_model):
+    """Node dicts for one source object (a list: one object may give several)."""
+    src = obj.implicit.source
+    if not src.enabled:
+        return []
+    if obj.type == "EMPTY":
+        return [empty_source(obj, obj_eval, to_model, src)]
+    if obj.type == "CURVE":
+        return curve_source(obj, obj_eval, to_model, src)
+    if obj.type == "MESH":
+        return mesh_source(obj, obj_eval, to_model, src)
+    if obj.type == "ARMATURE":
+        return armature_source(obj, obj_eval, to_model, src)
+    return []
+
+
+# ---------------------------------------------------------------------------
+# groups and warps
+
+#: Group blend enum -> (engine node type, function group settings -> extra fields).
+BLENDS = {
+    "SUM": ("sum", lambda g: {}),
+    "UNION": ("union", lambda g: {}),
+    "INTERSECTION": ("intersection", lambda g: {}),
+    "DIFFERENCE": ("difference", lambda g: {}),
+    "SMOOTH_UNION": ("smooth_union", lambda g: {"radius": float(g.blend_radius)}),
+    "SMOOTH_INTERSECTION": ("smooth_intersection", lambda g: {"radius": float(g.blend_radius)}),
+    "SMOOTH_DIFFERENCE": ("smooth_difference", lambda g: {"radius": float(g.blend_radius)}),
+    "MAX": ("max", lambda g: {}),
+    "RICCI": ("ricci", lambda g: {"exponent": float(g.ricci_exponent), "mode": g.ricci_mode.lower()}),
+    "MORPH": ("morph", lambda g: {"factor": float(g.morph_factor), "mode": g.morph_curve.lower()}),
+    "R_UNION": ("r_union", lambda g: {}),
+    "R_INTERSECTION": ("r_intersection", lambda g: {}),
+    "R_DIFFERENCE": ("r_difference", lambda g: {}),
+    "SUPER_ELLIPTIC": ("super_elliptic", lambda g: {
+        "radius": float(g.blend_radius), "thumbweight": float(g.thumbweight), "improved": bool(g.improved)}),
+}
+
+
+def group_node(group_settings, children, name):
+    """A blend/CSG/morph node dict over ``children`` (dicts)."""
+    type_name, extra = BLENDS[group_settings.blend]
+    d = {"type": type_name, "name": name, "children": children}
+    d.update(extra(group_settings))
+    return d
+
+
+def warp_node(obj, obj_eval, to_model, children, depsgraph):
+    w = obj.implicit.warp
+    child = children[0] if len(children) == 1 else {"type": "sum", "children": children}
+    m = to_model @ obj_eval.matrix_world
+    if obj.type == "LATTICE" or w.warp == "FFD":
+        lat = obj if obj.type == "LATTICE" else w.lattice
+        if lat is None:
+            raise ValueError(f"{obj.name}: lattice warp has no Lattice object")
+        return lattice_node(lat, lat.evaluated_get(depsgraph), to_model, child, obj.name)
+    return {
+        "type": w.warp.lower(),
+        "name": obj.name,
+        "transform": _rows(m),
+        "axis": w.axis.lower(),
+        "amount": float(w.amount),
+        "child": child,
+    }
+
+
+def lattice_node(lat, lat_eval, to_model, child, name):
+    """Lattice -> free-form deformation: rest grid box and deformed points."""
+    data = lat_eval.data
+    u, v, w = data.points_u, data.points_v, data.points_w
+    rest = np.array([p.co[:] for p in data.points], dtype=np.float64)
+    deformed = np.array([p.co_deform[:] for p in data.points], dtype=np.float64)
+    m = _np_matrix(to_model @ lat_eval.matrix_world)
+    return {
+        "type": "ffd",
+        "name": name,
+        "shape": [u, v, w],
+        "rest_points": _apply(m, rest).tolist(),
+        "points": _apply(m, deformed).tolist(),
+        "child": child,
+    }
+
+
+def _subtree(obj, depsgraph, to_model):
+    """Node dicts for the tree children of ``obj`` (model or group)."""
+    out = []
+    for c in tree_children(obj):
+        r = role(c)
+        c_eval = c.evaluated_get(depsgraph)
+        if r == "SOURCE":
+            out.extend(source_nodes(c, c_eval, to_model))
+        elif r == "GROUP":
+            g = c.implicit.group
+            if not g.enabled:
+                continue
+            kids = _subtree(c, depsgraph, to_model)
+            if kids:
+                out.append(group_node(g, kids, c.name))
+        elif r == "WARP":
+            if not c.implicit.warp.enabled:
+                continue
+            kids = _subtree(c, depsgraph, to_model)
+            if kids:
+                out.append(warp_node(c, c_eval, to_model, kids, depsgraph))
+    return out
+
+
+def root_dict(model, depsgraph):
+    """The model's blob tree as a node dict, or ``None`` if it has no sources."""
+    model_eval = model.evaluated_get(depsgraph)
+    to_model = model_eval.matrix_world.inverted_safe()
+    kids = _subtree(model, depsgraph, to_model)
+    if not kids:
+        return None
+    return group_node(model.implicit.group, kids, model.name)
+
+
+def polygonize_settings(model, render=False):
+    """Keyword arguments for ``polygonize`` from the model's settings."""
+    ms = model.implicit.model
+    return {
+        "voxel_size": float(ms.render_voxel_size if render else ms.voxel_size),
+        "mesher": MESHER_NAMES[ms.mesher],
+        "adaptivity": float(ms.adaptivity),
+        "budget_bytes": int(ms.memory_limit) * (1 << 20),
+    }
+
+
+def scene_dict_for(model, depsgraph, render=False):
+    """The full engine scene dict of ``model`` read through ``depsgraph``.
+
+    ``render`` picks the render voxel size. ``root`` is ``None`` for a
+    model without (enabled) sources. Raises ``ValueError`` for Blender-side
+    problems (a missing vertex group or lattice), naming the object.
+    """
+    ms = model.implicit.model
+    model_eval = model.evaluated_get(depsgraph)
+    settings_ = polygonize_settings(model, render)
+    materials = [s.material.name if s.material else "" for s in model_eval.material_slots]
+    d = {
+        "format": engine_scene.FORMAT,
+        "version": engine_scene.VERSION,
+        "name": model.name,
+        "threshold": float(ms.threshold),
+        "voxel_size": settings_["voxel_size"],
+        "mesher": settings_["mesher"],
+        "adaptivity": settings_["adaptivity"],
+        "root": root_dict(model, depsgraph),
+    }
+    if materials:
+        d["materials"] = materials
+    return d
+
+
+def model_from_scene_dict(d):
+    """Engine ``Scene`` (model + settings) from a scene dict (raises ModelError)."""
+    engine_scene.register_node_types()
+    return engine_scene.scene_from_dict(d)
