@@ -66,7 +66,7 @@ def test_every_module_that_registers_nodes_is_imported_by_the_loader():
 
 def test_examples_exist():
     names = {f.stem for f in EXAMPLES}
-    assert {"metaball-family"} <= names
+    assert {"metaball-family", "stick-figure"} <= names
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
@@ -115,3 +115,23 @@ def test_metaball_family_is_blender_exact():
     for c, R in zip([[0, 0, 0], [0, 0, 1.3], [0, 0, 2.3]], [1.2, 0.95, 0.7]):
         reach = R * np.sqrt(1 - (T / st) ** (1 / 3))
         assert np.all(b.lo <= np.array(c) - reach) and np.all(b.hi >= np.array(c) + reach)
+
+
+def test_stick_figure_limbs_split_anywhere_give_the_same_field():
+    # Convolution superposition through the scene format: cutting the arm chain
+    # at the left shoulder into two polylines must not change the field.
+    path = ROOT / "docs/examples/stick-figure.json"
+    d = json.loads(path.read_text())
+    whole = read_scene(json.dumps(d)).model
+    arms = next(c for c in d["root"]["children"] if c.get("name") == "arms")
+    left, right = dict(arms), dict(arms)
+    left["points"], left["radii"] = arms["points"][:3], arms["radii"][:3]
+    right["points"], right["radii"] = arms["points"][2:], arms["radii"][2:]
+    left["name"], right["name"] = "left arm", "right arm"
+    d["root"]["children"] = [c for c in d["root"]["children"] if c is not arms] + [left, right]
+    split = read_scene(json.dumps(d)).model
+    rng = np.random.default_rng(1)
+    b = whole.bounds()
+    p = b.lo + rng.random((4000, 3)) * b.size
+    np.testing.assert_allclose(split.values(p), whole.values(p), rtol=1e-9, atol=1e-12)
+    assert split.root.element_count() == whole.root.element_count()
