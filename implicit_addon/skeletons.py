@@ -308,6 +308,29 @@ class SkeletalPrimitive(Primitive):
         grad[rows] = (self.weight * self.kernel.derivative(s))[:, None] * ds
         return val, grad
 
+    def _radius_slope(self):
+        """Upper bound of ``|grad R|`` per element (radius interpolation)."""
+        return np.zeros(len(self._rmax))
+
+    def lipschitz(self):
+        """Upper bound of ``|grad F|`` in world units (``None`` = unbounded).
+
+        Distance: ``|grad s| <= 1 / R + d |grad R| / R^2`` with ``d <= S R_max``.
+        Convolution: ``|w| lambda max|k'| / R`` times the skeleton's total
+        length (area) over the normalization; the truncated Cauchy kernel's
+        jump makes its field non-Lipschitz at the support (``None``).
+        """
+        w, slope = abs(self.weight), self.kernel.max_slope
+        if self.surface == "distance":
+            per = 1.0 / self._rmin + self.kernel.support * self._rmax * self._radius_slope() / self._rmin ** 2
+            local = w * slope * float(per.max())
+        elif self._profile.edge_value:
+            return None
+        else:
+            total = float(self._measure().sum())
+            local = w * self._density_max() * slope / self._width * total / self._norm()
+        return local * self._inv_norm
+
     # -- culling ---------------------------------------------------------------------------
     def local_support(self):
         return _Box(self._slo.min(axis=0), self._shi.max(axis=0))
@@ -481,6 +504,9 @@ class Polyline(SkeletalPrimitive):
 
     def _measure(self):
         return np.linalg.norm(self._b - self._a, axis=1)
+
+    def _radius_slope(self):
+        return np.abs(self._rb - self._ra) / self._measure()
 
     def _density_max(self):
         return float(self.radii.max() / self._width) if self.surface == "convolution" else 1.0
@@ -660,6 +686,17 @@ class TriangleMesh(SkeletalPrimitive):
 
     def _measure(self):
         return self._area
+
+    def _radius_slope(self):
+        v0, v1, v2 = self._v
+        r0, r1, r2 = self._r
+        e1, e2 = v1 - v0, v2 - v0
+        d00, d01, d11 = (np.einsum("ki,ki->k", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+        den = d00 * d11 - d01 * d01
+        a1, a2 = r1 - r0, r2 - r0
+        c1 = (d11 * a1 - d01 * a2) / den
+        c2 = (d00 * a2 - d01 * a1) / den
+        return np.linalg.norm(c1[:, None] * e1 + c2[:, None] * e2, axis=1)
 
     def to_dict(self):
         d = {"type": self.type_name, "vertices": self.vertices.tolist(), "faces": self.faces.tolist()}
