@@ -163,6 +163,31 @@ class Node:
         v = self.values(points) - self.iso
         return np.where(np.abs(v) <= tol, 0, np.where(v > 0, 1, -1))
 
+    # -- composition (fogleman/sdf style; nodes live in csg.py/blends.py) --
+    def __or__(self, other):
+        """``a | b``: hard union (:class:`~.csg.Union`)."""
+        from .csg import Union
+
+        return Union([self, other])
+
+    def __and__(self, other):
+        """``a & b``: hard intersection (:class:`~.csg.Intersection`)."""
+        from .csg import Intersection
+
+        return Intersection([self, other])
+
+    def __sub__(self, other):
+        """``a - b``: hard difference (:class:`~.csg.Difference`)."""
+        from .csg import Difference
+
+        return Difference([self, other])
+
+    def __add__(self, other):
+        """``a + b``: soft blend, the field sum (:class:`~.blends.Sum`)."""
+        from .blends import Sum
+
+        return Sum([self, other])
+
 
 def central_difference_gradient(f, p, h):
     """Gradient of scalar field ``f`` at ``p`` (N, 3) by central differences."""

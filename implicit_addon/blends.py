@@ -1,0 +1,451 @@
+"""Blend nodes: combine child *densities* into one density.
+
+All nodes here follow the engine convention (surface ``F = T``, inside
+``F > T``, see ``docs/conventions.md``) and operate on the children's density
+values directly:
+
+=================  ====================================================
+``sum``            ``F = sum F_i`` - the classic soft-object blend.
+``max``            ``F = max F_i`` - union of skeletons (no blending).
+``ricci``          Ricci's p-norm ``(sum F_i^p)^(1/p)`` (or its dual).
+``super_elliptic`` Rockwood's super-elliptic blend of k children with a
+                   thumbweight, and the improved gradient-angle variant.
+=================  ====================================================
+
+Sources: seed 001 ("Union of distance surfaces", "Union of skeletons",
+"Blending Functions (1)-(3)"), seed 002 ("Ricci [1973]").
+"""
+
+import math
+
+import numpy as np
+
+from .bounds import intersection as box_intersection
+from .bounds import union as box_union
+from .errors import ModelError
+from .inner import InnerNode, boxes_overlap, child_lipschitz, weighted_gradient
+from .validate import check_keys, get, get_number, join, number, register
+
+#: Gradient magnitudes below this are treated as zero by the super-elliptic
+#: blend's distance estimate (avoids 0/0 at skeleton centers and outside
+#: compact supports; such points get ``P = +-(T - F) / GRAD_FLOOR``).
+GRAD_FLOOR = 1e-12
+
+
+def _stack(evals):
+    v = np.stack([e[0] for e in evals])
+    return v, [e[1] for e in evals]
+
+
+@register
+class Sum(InnerNode):
+    """Sum of the children's fields, ``F = sum_i F_i``.
+
+    The soft-object blend of Blinn, Nishimura and the Wyvills ("Union of
+    distance surfaces", seed 001: ``F = sum c_i F_i(r_i)``; weights live in
+    the children). Negative children subtract.
+
+    Parameters
+    ----------
+    children : sequence of Node
+    """
+
+    type_name = "sum"
+
+    def values(self, points):
+        out = self.children[0].values(points)
+        for c in self.children[1:]:
+            out = out + c.values(points)
+        return out
+
+    def evaluate(self, points):
+        v, g = self.children[0].evaluate(points)
+        v, g = v.copy(), g.copy()
+        for c in self.children[1:]:
+            cv, cg = c.evaluate(points)
+            v += cv
+            g += cg
+        return v, g
+
+    def support(self):
+        return box_union(c.support() for c in self.children)
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        # Outside every child's support the sum is exactly 0 <= level.
+        return self.support() if level >= 0 else None
+
+    def interval(self, lo, hi):
+        fmin, fmax = self.children[0].interval(lo, hi)
+        for c in self.children[1:]:
+            a, b = c.interval(lo, hi)
+            fmin, fmax = fmin + a, fmax + b
+        return fmin, fmax
+
+    def lipschitz(self):
+        ls = [child_lipschitz(c) for c in self.children]
+        return None if any(v is None for v in ls) else float(sum(ls))
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"children"})
+        return cls(cls.read_children(d, path), name=d.get("name", ""))
+
+
+@register
+class Max(InnerNode):
+    """Maximum of the children's fields, ``F = max_i F_i``.
+
+    The "union of skeletons" of seed 001 (``f(S, p) = max_s ...``): each point
+    takes the field of its dominant child, giving a hard union with creases
+    where children meet. Equal to the hard CSG union of the children.
+    """
+
+    type_name = "max"
+
+    def values(self, points):
+        return np.max(np.stack([c.values(points) for c in self.children]), axis=0)
+
+    def evaluate(self, points):
+        v, grads = _stack([c.evaluate(points) for c in self.children])
+        i = np.argmax(v, axis=0)
+        n = np.arange(v.shape[1])
+        g = np.stack(grads)[i, n]
+        return v[i, n], g
+
+    def support(self):
+        return box_union(c.support() for c in self.children)
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        return box_union(c.bounds(level) for c in self.children)
+
+    def interval(self, lo, hi):
+        iv = [c.interval(lo, hi) for c in self.children]
+        return np.max([a for a, _ in iv], axis=0), np.max([b for _, b in iv], axis=0)
+
+    def lipschitz(self):
+        ls = [child_lipschitz(c) for c in self.children]
+        return None if any(v is None for v in ls) else float(max(ls))
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"children"})
+        return cls(cls.read_children(d, path), name=d.get("name", ""))
+
+
+@register
+class Ricci(InnerNode):
+    """Ricci's p-norm blend of non-negative densities.
+
+    Ricci, "An constructive geometry for computer graphics", The Computer
+    Journal 16(2), 1973 (seed 002, "Ricci [1973]"). Written for densities
+    (inside ``F > T``), the union is the p-norm and the intersection its dual:
+
+    ``union:        F = (sum_i F_i^p)^(1/p)``
+    ``intersection: F = (sum_i F_i^-p)^(-1/p)``
+
+    Children are clamped to ``F_i >= 0`` first (the p-norm of densities).
+    ``p = 1`` gives the sum (full soft blend); ``p -> inf`` gives ``max``
+    (union) or ``min`` (intersection): the exponent dials the blend from soft
+    to hard. Gradients are analytic: ``dF/dF_i = (F_i / F)^(p-1)`` (union),
+    ``(F / F_i)^(p+1)`` (intersection).
+
+    Parameters
+    ----------
+    children : sequence of Node
+    exponent : float
+        ``p >= 1``.
+    mode : {"union", "intersection"}
+    """
+
+    type_name = "ricci"
+    MODES = ("union", "intersection")
+
+    def __init__(self, children, exponent=2.0, mode="union", name=""):
+        super().__init__(children, name)
+        if not (math.isfinite(exponent) and exponent >= 1):
+            raise ValueError("exponent must be a finite number >= 1")
+        if mode not in self.MODES:
+            raise ValueError(f"mode must be one of {', '.join(self.MODES)}")
+        self.exponent = float(exponent)
+        self.mode = mode
+
+    def params(self):
+        return {"exponent": self.exponent, "mode": self.mode}
+
+    def _combine(self, v):
+        """Blend of stacked child values ``v`` (n, N); returns ``(F, dF/dF_i)``."""
+        p = self.exponent
+        a = np.maximum(v, 0.0)
+        if self.mode == "union":
+            m = a.max(axis=0)
+            safe = np.where(m > 0, m, 1.0)
+            r = a / safe
+            f = m * np.sum(r ** p, axis=0) ** (1.0 / p)
+            w = np.where((v > 0) & (m > 0), (a / np.where(f > 0, f, 1.0)) ** (p - 1.0), 0.0)
+            return f, w
+        m = a.min(axis=0)
+        pos = m > 0
+        safe_a = np.where(a > 0, a, 1.0)
+        r = np.where(pos, m, 1.0) / safe_a
+        f = np.where(pos, m * np.sum(r ** p, axis=0) ** (-1.0 / p), 0.0)
+        w = np.where(pos, (f / safe_a) ** (p + 1.0), 0.0)
+        return f, w
+
+    def values(self, points):
+        return self._combine(np.stack([c.values(points) for c in self.children]))[0]
+
+    def evaluate(self, points):
+        v, grads = _stack([c.evaluate(points) for c in self.children])
+        f, w = self._combine(v)
+        return f, weighted_gradient(list(w), grads)
+
+    def support(self):
+        boxes = [c.support() for c in self.children]
+        return box_union(boxes) if self.mode == "union" else box_intersection(boxes)
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        if level < 0:
+            return None
+        if self.mode == "union":
+            # max F_i <= F <= n^(1/p) max F_i
+            sub = level / len(self.children) ** (1.0 / self.exponent)
+            return box_union(c.bounds(sub) for c in self.children)
+        return box_intersection(c.bounds(level) for c in self.children)  # F <= min F_i
+
+    def interval(self, lo, hi):
+        # The blend is non-decreasing in every child value.
+        iv = [c.interval(lo, hi) for c in self.children]
+        fmin = self._combine(np.stack([a for a, _ in iv]))[0]
+        fmax = self._combine(np.stack([b for _, b in iv]))[0]
+        return fmin, fmax
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"children", "exponent", "mode"})
+        p = get_number(d, "exponent", path, 2.0, min=1.0)
+        mode = get(d, "mode", path, "union")
+        if mode not in cls.MODES:
+            raise ModelError(join(path, "mode"), f"must be one of {', '.join(cls.MODES)}, got {mode!r}")
+        return cls(cls.read_children(d, path), p, mode, name=d.get("name", ""))
+
+
+@register
+class SuperElliptic(InnerNode):
+    """Super-elliptic blend of k children with a thumbweight.
+
+    Rockwood, "The displacement method for implicit blending surfaces in
+    solid models", ACM TOG 8(4), 1989, as given in seed 001 ("Blending
+    Functions (1)-(3)"):
+
+    ``B = 1 - sum_i [1 - P_i / r_i]_+^t``, surface ``B = 0``, inside ``B < 0``,
+
+    where ``P_i`` is the algebraic distance to child ``i`` (negative inside),
+    ``r_i`` its range of influence and ``t >= 1`` the thumbweight.
+
+    **Density form used here.** Each child density is turned into a distance
+    estimate ``P_i = (T - F_i) / |grad F_i|`` (exact for signed-distance
+    children ``F_i = T - d_i``; first-order accurate near the surface of
+    kernel children), then ``u_i = [1 - P_i / r_i]_+`` and
+
+    ``F = T * (sum_i u_i^t)^(1/t)``.
+
+    Then ``F = T  <=>  sum u_i^t = 1  <=>  B = 0`` and ``F > T <=> B < 0``:
+    the same surface and inside as the seed's ``B``, expressed as a density
+    so it nests under every other node. ``t = 1`` is the sum of the
+    normalized linear densities ``T [1 - P_i/r_i]_+``; ``t -> inf`` tends to
+    ``T max_i u_i``, the hard union. ``F >= 0``, and ``F = 0`` wherever no
+    child is within its range.
+
+    **Improved variant** (``improved=True``, seed 001 "Improved
+    Super-elliptical Blending"): each range becomes ``r_i (1 - cos theta)``,
+    ``theta`` the angle between the two children's gradients, with
+    ``cos theta`` clamped to ``[0, 1]`` so ranges never grow: tangent
+    (parallel-gradient) contact gives the plain union, perpendicular or
+    concave contact the full blend. The seed defines it for two primitives,
+    so the improved node takes exactly two children (nest for more). The
+    diminished range is floored at ``1e-6 r_i``.
+
+    **Gradient.** Analytic chain rule through ``P_i`` and ``cos theta``; it
+    needs each child's Hessian, taken from ``child.hessians`` (central
+    differences of the child's analytic gradient, see
+    :meth:`Node.hessians`). ``values`` needs only child values and gradients.
+
+    **Culling.** Child ``i`` influences a point only where ``u_i > 0``, i.e.
+    ``F_i > T - r_i |grad F_i|``. Its influence box is the child's support
+    when it has one (for ``T > 0``), else ``child.bounds(T - r_i L_i)`` with
+    ``L_i`` the child's ``lipschitz()`` bound; without either the blend is
+    unbounded. ``interval`` returns ``(0, 0)`` on boxes outside every
+    influence box and ``(0, inf)`` elsewhere.
+
+    Parameters
+    ----------
+    children : sequence of Node
+    radius : float or sequence of float
+        Range(s) of influence ``r_i > 0`` (one per child, or one for all), in
+        model length units.
+    thumbweight : float
+        ``t >= 1``.
+    improved : bool
+        Use the gradient-angle variant (exactly two children).
+    """
+
+    type_name = "super_elliptic"
+
+    def __init__(self, children, radius=0.25, thumbweight=2.0, improved=False, name=""):
+        super().__init__(children, name)
+        r = np.atleast_1d(np.asarray(radius, dtype=np.float64))
+        if r.ndim != 1 or len(r) not in (1, len(self.children)):
+            raise ValueError(f"radius must be one number or one per child ({len(self.children)})")
+        if not np.all(np.isfinite(r)) or np.any(r <= 0):
+            raise ValueError("radius must be finite and > 0")
+        if not (math.isfinite(thumbweight) and thumbweight >= 1):
+            raise ValueError("thumbweight must be a finite number >= 1")
+        if improved and len(self.children) != 2:
+            raise ValueError("the improved super-elliptic blend takes exactly 2 children")
+        self._radius_input = r.tolist() if len(r) > 1 else float(r[0])
+        self.radii = np.broadcast_to(r, (len(self.children),)).copy()
+        self.thumbweight = float(thumbweight)
+        self.improved = bool(improved)
+
+    def params(self):
+        return {"radius": self._radius_input, "thumbweight": self.thumbweight, "improved": self.improved}
+
+    # -- core ------------------------------------------------------------
+    def _terms(self, evals):
+        """Per-child ``P_i``, ``|g_i|``, effective range and ``cos theta`` data."""
+        T = self.iso
+        v = np.stack([e[0] for e in evals])  # (n, N)
+        g = np.stack([e[1] for e in evals])  # (n, N, 3)
+        gn = np.linalg.norm(g, axis=2)
+        gs = np.maximum(gn, GRAD_FLOOR)
+        P = (T - v) / gs
+        r = np.repeat(self.radii[:, None], v.shape[1], axis=1)
+        cos = None
+        if self.improved:
+            gh = g / gs[:, :, None]
+            raw = np.einsum("nj,nj->n", gh[0], gh[1])
+            cos = np.clip(raw, 0.0, 1.0)
+            r = r * np.maximum(1.0 - cos, 1e-6)[None, :]
+            active = (raw > 0.0) & (raw < 1.0 - 1e-6) & (gn[0] > GRAD_FLOOR) & (gn[1] > GRAD_FLOOR)
+            cos = (cos, active, gh)
+        return v, g, gn, gs, P, r, cos
+
+    def _blend(self, u):
+        t = self.thumbweight
+        m = u.max(axis=0)
+        safe = np.where(m > 0, m, 1.0)
+        G = m * np.sum((u / safe) ** t, axis=0) ** (1.0 / t)
+        return G
+
+    def values(self, points):
+        v, g, gn, gs, P, r, _ = self._terms([c.evaluate(points) for c in self.children])
+        u = np.maximum(1.0 - P / r, 0.0)
+        return self.iso * self._blend(u)
+
+    def evaluate(self, points):
+        T, t = self.iso, self.thumbweight
+        v, g, gn, gs, P, r, cos = self._terms([c.evaluate(points) for c in self.children])
+        u = np.maximum(1.0 - P / r, 0.0)
+        G = self._blend(u)
+        n, N = v.shape
+        H = np.stack([c.hessians(points) for c in self.children])  # (n, N, 3, 3)
+        ok = gn > GRAD_FLOOR
+        ghat = g / gs[:, :, None]
+        # grad |g| = H g / |g|;  grad P = -g/|g| - (T - F) H g / |g|^3
+        Hg = np.einsum("inab,inb->ina", H, g)
+        dP = -ghat - ((T - v) / gs ** 3)[:, :, None] * Hg
+        dP = np.where(ok[:, :, None], dP, 0.0)
+        du = -dP / r[:, :, None]
+        if cos is not None:
+            c, active, gh = cos
+            # grad cos = (I - h1 h1^T) H1 h2 / |g1| + (I - h2 h2^T) H2 h1 / |g2|
+            dc = np.zeros((N, 3))
+            for i, j in ((0, 1), (1, 0)):
+                Hh = np.einsum("nab,nb->na", H[i], gh[j])
+                proj = Hh - gh[i] * np.einsum("na,na->n", gh[i], Hh)[:, None]
+                dc += proj / gs[i][:, None]
+            dc = np.where(active[:, None], dc, 0.0)
+            # u = 1 - P / (r0 (1 - c)):  du/dc = -P r0 / r^2 ... with r = r0 (1 - c)
+            for i in range(n):
+                du[i] += (-(P[i] * self.radii[i]) / r[i] ** 2)[:, None] * dc
+        du = np.where((u > 0)[:, :, None], du, 0.0)
+        safe = np.where(G > 0, G, 1.0)
+        w = np.where(G > 0, (u / safe) ** (t - 1.0), 0.0)  # dG/du_i
+        grad = T * np.einsum("in,ina->na", w, du)
+        return T * G, grad
+
+    # -- culling ----------------------------------------------------------
+    def _influence_boxes(self):
+        out = []
+        for c, r in zip(self.children, self.radii):
+            box = c.support() if self.iso > 0 else None
+            if box is None:
+                lip = child_lipschitz(c)
+                box = None if lip is None else c.bounds(self.iso - r * lip)
+            out.append(box)
+        return out
+
+    def support(self):
+        return box_union(self._influence_boxes())
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        return self.support() if level >= 0 else None
+
+    def interval(self, lo, hi):
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        hit = np.zeros(len(lo), dtype=bool)
+        for box in self._influence_boxes():
+            hit |= boxes_overlap(lo, hi, box)
+        return np.zeros(len(lo)), np.where(hit, np.inf, 0.0)
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"children", "radius", "thumbweight", "improved"})
+        children = cls.read_children(d, path)
+        rv = get(d, "radius", path, 0.25)
+        rp = join(path, "radius")
+        if isinstance(rv, list):
+            if len(rv) != len(children):
+                raise ModelError(rp, f"has {len(rv)} values but there are {len(children)} children")
+            radius = [number(x, join(rp, i), positive=True) for i, x in enumerate(rv)]
+        else:
+            radius = number(rv, rp, positive=True)
+        t = get_number(d, "thumbweight", path, 2.0, min=1.0)
+        improved = get(d, "improved", path, False)
+        if not isinstance(improved, bool):
+            raise ModelError(join(path, "improved"), "must be true or false")
+        if improved and len(children) != 2:
+            raise ModelError(join(path, "children"), "the improved super-elliptic blend takes exactly "
+                             f"2 children, got {len(children)}")
+        return cls(children, radius, t, improved, name=d.get("name", ""))
+
+
+# -- composable API -------------------------------------------------------
+def _nodes(nodes):
+    if len(nodes) == 1 and isinstance(nodes[0], (list, tuple)):
+        return list(nodes[0])
+    return list(nodes)
+
+
+def blend_sum(*nodes):
+    """Soft blend ``sum(F_i)`` of nodes (``a + b``)."""
+    return Sum(_nodes(nodes))
+
+
+def blend_max(*nodes):
+    """Union of skeletons ``max(F_i)``."""
+    return Max(_nodes(nodes))
+
+
+def ricci(*nodes, exponent=2.0, mode="union"):
+    """Ricci p-norm blend of nodes."""
+    return Ricci(_nodes(nodes), exponent, mode)
+
+
+def super_elliptic(*nodes, radius=0.25, thumbweight=2.0, improved=False):
+    """Super-elliptic blend of nodes."""
+    return SuperElliptic(_nodes(nodes), radius, thumbweight, improved)

@@ -1,0 +1,110 @@
+"""Shared machinery of the blob tree's inner nodes (blends, CSG, morphs, warps).
+
+An inner node owns a tuple of child nodes, serializes them under
+``"children"`` and knows how many it takes. The helpers here map boxes
+through affine frames (vectorized, conservative) and read the children of a
+scene dict with path-precise errors.
+"""
+
+import numpy as np
+
+from .field import Node
+from .validate import get_children
+
+
+class InnerNode(Node):
+    """Base of every non-leaf node.
+
+    Parameters
+    ----------
+    children : sequence of Node
+        The operands, in order (order matters for difference and morph).
+    name : str, optional
+        Label kept in scene files and shown by ``describe``.
+    """
+
+    type_name = "inner"
+    #: Fewest and most children the node accepts (``None`` = no limit).
+    min_children = 1
+    max_children = None
+
+    def __init__(self, children, name=""):
+        children = tuple(children)
+        for i, c in enumerate(children):
+            if not isinstance(c, Node):
+                raise TypeError(f"children[{i}] must be a Node, got {type(c).__name__}")
+        if len(children) < self.min_children:
+            raise ValueError(f"{self.type_name} needs at least {self.min_children} child node(s)")
+        if self.max_children is not None and len(children) > self.max_children:
+            raise ValueError(f"{self.type_name} takes at most {self.max_children} child node(s)")
+        self.children = children
+        self.name = str(name)
+
+    # -- serialization -------------------------------------------------
+    def params(self):
+        """JSON fields of this node other than ``type``, ``name``, ``children``."""
+        return {}
+
+    def to_dict(self):
+        d = {"type": self.type_name}
+        if self.name:
+            d["name"] = self.name
+        d.update(self.params())
+        d["children"] = [c.to_dict() for c in self.children]
+        return d
+
+    @classmethod
+    def read_children(cls, d, path):
+        return get_children(d, "children", path, cls.min_children, cls.max_children)
+
+    def describe(self):
+        args = ", ".join(f"{k}={_short(v)}" for k, v in self.params().items())
+        label = f" {self.name!r}" if self.name else ""
+        return f"{self.type_name}{label}({args})" if args else f"{self.type_name}{label}"
+
+    def lipschitz(self):
+        """Upper bound of ``|grad F|`` everywhere, or ``None`` if unknown."""
+        return None
+
+
+def _short(v):
+    if isinstance(v, float):
+        return f"{v:g}"
+    if isinstance(v, list) and len(v) > 4:
+        return f"[{len(v)} values]"
+    return repr(v) if isinstance(v, str) else str(v)
+
+
+def child_lipschitz(node):
+    """``node.lipschitz()`` if the node offers it, else ``None``."""
+    f = getattr(node, "lipschitz", None)
+    return f() if callable(f) else None
+
+
+def boxes_affine(lo, hi, matrix):
+    """Axis-aligned bounds of boxes ``[lo, hi]`` (B, 3) mapped by a 4x4 affine.
+
+    Conservative and exact for axis-aligned results (center/extent form
+    with the absolute linear part).
+    """
+    a = matrix[:3, :3]
+    c = 0.5 * (lo + hi) @ a.T + matrix[:3, 3]
+    e = 0.5 * (hi - lo) @ np.abs(a).T
+    return c - e, c + e
+
+
+def boxes_overlap(lo, hi, box):
+    """Mask of boxes ``[lo, hi]`` (B, 3) that meet ``box`` (None = everywhere)."""
+    if box is None:
+        return np.ones(len(lo), dtype=bool)
+    if box.is_empty:
+        return np.zeros(len(lo), dtype=bool)
+    return np.all((hi >= box.lo) & (lo <= box.hi), axis=1)
+
+
+def weighted_gradient(weights, grads):
+    """``sum_i weights[i][:, None] * grads[i]`` for lists of (N,) and (N, 3)."""
+    g = np.zeros_like(grads[0])
+    for w, gi in zip(weights, grads):
+        g += w[:, None] * gi
+    return g

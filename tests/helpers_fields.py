@@ -1,0 +1,214 @@
+"""Tiny exact leaves for testing inner nodes (owned by the operators engineer).
+
+Others may import these. They are registered under ``test_*`` scene types
+so round-trip tests can serialize trees built from them.
+
+- :class:`SphereSDF`: ``F = T - (|p - c| - R)`` (exact signed distance).
+- :class:`BoxSDF`: ``F = T - sdBox(p - c, half)`` (exact signed distance).
+- :class:`CylinderSDF`: infinite cylinder about an axis through ``c``.
+- :class:`KernelBall`: ``w * k(|p - c| / R)`` on :class:`field.Primitive`.
+"""
+
+import numpy as np
+
+from implicit_addon.bounds import Box
+from implicit_addon.field import Node, Primitive, as_points, central_difference_gradient
+from implicit_addon.kernels import make_kernel
+from implicit_addon.validate import check_keys, get_number, get_string, get_vec3, register
+
+
+def _box_dist_range(c, lo, hi):
+    """Min and max distance from point ``c`` to boxes ``[lo, hi]`` (B, 3)."""
+    near = np.maximum(np.maximum(lo - c, 0.0), c - hi)
+    far = np.maximum(np.abs(lo - c), np.abs(hi - c))
+    return np.linalg.norm(near, axis=1), np.linalg.norm(far, axis=1)
+
+
+@register
+class SphereSDF(Node):
+    type_name = "test_sphere_sdf"
+
+    def __init__(self, center=(0, 0, 0), radius=1.0):
+        self.center = np.asarray(center, dtype=np.float64)
+        self.radius = float(radius)
+
+    def evaluate(self, points):
+        d = as_points(points) - self.center
+        r = np.linalg.norm(d, axis=1)
+        g = -d / np.where(r > 0, r, 1.0)[:, None]
+        return self.iso - (r - self.radius), g
+
+    def values(self, points):
+        return self.iso - (np.linalg.norm(as_points(points) - self.center, axis=1) - self.radius)
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        rr = self.radius + self.iso - level
+        if rr <= 0:
+            return Box.empty()
+        return Box(self.center - rr, self.center + rr)
+
+    def interval(self, lo, hi):
+        dmin, dmax = _box_dist_range(self.center, np.asarray(lo), np.asarray(hi))
+        return self.iso - (dmax - self.radius), self.iso - (dmin - self.radius)
+
+    def lipschitz(self):
+        return 1.0
+
+    def to_dict(self):
+        return {"type": self.type_name, "center": self.center.tolist(), "radius": self.radius}
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"center", "radius"})
+        return cls(get_vec3(d, "center", path, np.zeros(3)), get_number(d, "radius", path, positive=True))
+
+
+@register
+class BoxSDF(Node):
+    type_name = "test_box_sdf"
+
+    def __init__(self, center=(0, 0, 0), half=(1, 1, 1)):
+        self.center = np.asarray(center, dtype=np.float64)
+        self.half = np.asarray(half, dtype=np.float64)
+
+    def _sd(self, p):
+        q = np.abs(p - self.center) - self.half
+        out = np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+        return out
+
+    def values(self, points):
+        return self.iso - self._sd(as_points(points))
+
+    def evaluate(self, points):
+        p = as_points(points)
+        # Exact SDF; its gradient is piecewise smooth - central differences
+        # are exact enough away from the medial axis and keep the helper small.
+        return self.values(p), central_difference_gradient(self.values, p, 1e-6)
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        pad = self.iso - level
+        if np.any(self.half + pad <= 0):
+            return Box.empty()
+        return Box(self.center - self.half - max(pad, 0.0), self.center + self.half + max(pad, 0.0))
+
+    def interval(self, lo, hi):
+        # 1-Lipschitz: value at the box centre +- half diagonal.
+        lo, hi = np.asarray(lo), np.asarray(hi)
+        c = 0.5 * (lo + hi)
+        h = np.linalg.norm(0.5 * (hi - lo), axis=1)
+        v = self.values(c)
+        return v - h, v + h
+
+    def lipschitz(self):
+        return 1.0
+
+    def to_dict(self):
+        return {"type": self.type_name, "center": self.center.tolist(), "half": self.half.tolist()}
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"center", "half"})
+        return cls(get_vec3(d, "center", path, np.zeros(3)), get_vec3(d, "half", path))
+
+
+@register
+class CylinderSDF(Node):
+    type_name = "test_cylinder_sdf"
+
+    def __init__(self, center=(0, 0, 0), radius=1.0, axis="z"):
+        self.center = np.asarray(center, dtype=np.float64)
+        self.radius = float(radius)
+        self.axis = axis
+        self._k = "xyz".index(axis)
+
+    def evaluate(self, points):
+        d = as_points(points) - self.center
+        d[:, self._k] = 0.0
+        r = np.linalg.norm(d, axis=1)
+        return self.iso - (r - self.radius), -d / np.where(r > 0, r, 1.0)[:, None]
+
+    def interval(self, lo, hi):
+        lo, hi = np.asarray(lo, dtype=np.float64).copy(), np.asarray(hi, dtype=np.float64).copy()
+        c = self.center.copy()
+        lo[:, self._k] = hi[:, self._k] = c[self._k] = 0.0
+        dmin, dmax = _box_dist_range(c, lo, hi)
+        return self.iso - (dmax - self.radius), self.iso - (dmin - self.radius)
+
+    def lipschitz(self):
+        return 1.0
+
+    def to_dict(self):
+        return {"type": self.type_name, "center": self.center.tolist(), "radius": self.radius,
+                "axis": self.axis}
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"center", "radius", "axis"})
+        return cls(get_vec3(d, "center", path, np.zeros(3)), get_number(d, "radius", path, positive=True),
+                   get_string(d, "axis", path, "z", choices=("x", "y", "z")))
+
+
+@register
+class KernelBall(Primitive):
+    """``w * k(|p - c| / R)`` with a kernel from kernels.py (density leaf)."""
+
+    type_name = "test_kernel_ball"
+
+    def __init__(self, center=(0, 0, 0), radius=1.0, weight=1.0, kernel="wyvill", transform=None):
+        super().__init__(transform)
+        self.center = np.asarray(center, dtype=np.float64)
+        self.radius = float(radius)
+        self.weight = float(weight)
+        self.kernel = make_kernel(kernel)
+
+    def bind(self, iso):
+        self.kernel = self.kernel.bind(iso)
+        return super().bind(iso)
+
+    def local_evaluate(self, q):
+        d = q - self.center
+        r = np.linalg.norm(d, axis=1)
+        s = r / self.radius
+        v = self.weight * self.kernel.value(s)
+        dk = self.weight * self.kernel.derivative(s) / self.radius
+        g = dk[:, None] * d / np.where(r > 0, r, 1.0)[:, None]
+        return v, g
+
+    def local_support(self):
+        e = self.radius * self.kernel.support
+        return Box(self.center - e, self.center + e)
+
+    def local_bounds(self, level):
+        if level < 0:
+            return None
+        if self.weight <= level:
+            return Box.empty()
+        e = self.radius * self.kernel.inverse(level / self.weight)
+        return Box(self.center - e, self.center + e)
+
+    def local_interval(self, lo, hi):
+        dmin, dmax = _box_dist_range(self.center, lo, hi)
+        a = self.weight * self.kernel.value(dmax / self.radius)
+        b = self.weight * self.kernel.value(dmin / self.radius)
+        return np.minimum(a, b), np.maximum(a, b)
+
+    def lipschitz(self):
+        return abs(self.weight) * self.kernel.max_slope / self.radius * self._inv_norm
+
+    def to_dict(self):
+        d = {"type": self.type_name, "center": self.center.tolist(), "radius": self.radius,
+             "weight": self.weight, "kernel": self.kernel.name}
+        return d
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"center", "radius", "weight", "kernel"})
+        return cls(get_vec3(d, "center", path, np.zeros(3)), get_number(d, "radius", path, positive=True),
+                   get_number(d, "weight", path, 1.0), get_string(d, "kernel", path, "wyvill"))
+
+
+def kernel_ball_radius(ball, iso):
+    """Closed-form surface radius of a lone :class:`KernelBall` at threshold ``iso``."""
+    return ball.radius * ball.kernel.inverse(iso / ball.weight)
