@@ -163,3 +163,94 @@ def test_check_many_files(tmp_path):
     assert r.returncode == 2
     assert f"ok: {good}: 3 elements" in r.stdout
     assert_one_line_error(r, "bad.json: root.radius: must be > 0")
+
+
+# ----------------------------------------------------------------------
+# mesh
+# ----------------------------------------------------------------------
+def reference_mesh(scene, **kw):
+    from implicit_addon.polygonize import polygonize
+    from implicit_addon.scene import read_scene
+
+    s = read_scene(scene)
+    settings = s.mesh_settings()
+    settings.update(kw)
+    return polygonize(s.model, **settings)
+
+
+@pytest.mark.parametrize("suffix, extra", [(".ply", []), (".ply", ["--ascii"]), (".obj", [])])
+def test_mesh_writes_a_readable_closed_mesh(tmp_path, suffix, extra):
+    from implicit_addon import meshio
+
+    scene = write_scene(tmp_path, materials=["a"])
+    out = tmp_path / f"out{suffix}"
+    out.write_bytes(PRECIOUS)  # replaced on success
+    r = run_cli("mesh", scene, "-o", out, "--resolution", 24, *extra)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr == "" and "closed" in r.stdout
+    m = meshio.read_mesh(out)
+    ref = reference_mesh(scene, resolution=24)
+    assert m.vertex_count == ref.vertex_count > 0 and m.face_count == ref.face_count
+    np.testing.assert_allclose(m.vertices, ref.vertices, atol=1e-5 * np.abs(ref.vertices).max())
+    np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1.0, atol=1e-5)
+    assert meshio.is_closed(m.faces)
+    # Normals point outward: along the offset from the blob's center at the extreme vertex.
+    i = np.argmax(m.vertices[:, 0])
+    assert m.normals[i, 0] > 0.9
+    assert sorted(os.listdir(tmp_path)) == sorted([out.name, "scene.json"])
+
+
+def test_mesh_voxel_size_and_bounds_options(tmp_path):
+    from implicit_addon import meshio
+
+    scene = write_scene(tmp_path)
+    out = tmp_path / "half.ply"
+    # A region that cuts the blobs (x < 0.4) instead of the model's own bounds.
+    r = run_cli("mesh", scene, "-o", out, "--voxel-size", 0.1, "--bounds", -2, -2, -2, 0.4, 2, 2)
+    assert r.returncode == 0, r.stderr
+    m = meshio.read_mesh(out)
+    ref = reference_mesh(scene, voxel_size=0.1, bounds=((-2, -2, -2), (0.4, 2, 2)))
+    assert m.vertex_count == ref.vertex_count
+    full = reference_mesh(scene, voxel_size=0.1)
+    assert ref.stats["voxel_size"] == 0.1
+    assert m.vertices[:, 0].max() < full.vertices[:, 0].max() - 0.5
+
+
+def test_mesh_over_budget_is_refused_before_allocating(tmp_path):
+    scene = write_scene(tmp_path)
+    out = tmp_path / "out.ply"
+    out.write_bytes(PRECIOUS)
+    r = run_cli("mesh", scene, "-o", out, "--resolution", 60000)
+    line = assert_one_line_error(r, str(scene))
+    assert "budget" in line.lower()
+    assert out.read_bytes() == PRECIOUS
+    r = run_cli("mesh", scene, "-o", out, "--resolution", 64, "--budget", "1KiB")
+    assert "budget" in assert_one_line_error(r).lower()
+    assert out.read_bytes() == PRECIOUS
+
+
+def test_mesh_of_an_empty_surface_is_an_error(tmp_path):
+    scene = write_scene(tmp_path, raw=json.dumps({"threshold": 5.0, "root": BALLS}))
+    out = tmp_path / "out.ply"
+    out.write_bytes(PRECIOUS)
+    assert_one_line_error(run_cli("mesh", scene, "-o", out, "--resolution", 16), "surface is empty")
+    assert out.read_bytes() == PRECIOUS
+    assert run_cli("mesh", scene, "-o", out, "--resolution", 16, "--allow-empty").returncode == 0
+    from implicit_addon import meshio
+
+    assert meshio.read_ply(out).vertex_count == 0
+
+
+def test_unbounded_model_needs_bounds(tmp_path):
+    from implicit_addon import meshio
+
+    root = {"type": "halfspace", "normal": [0, 0, 1], "offset": 0.25}
+    scene = write_scene(tmp_path, root=root)
+    out = tmp_path / "plane.obj"
+    r = run_cli("mesh", scene, "-o", out, "--resolution", 8)
+    assert_one_line_error(r, "bounds")
+    assert not out.exists()
+    r = run_cli("mesh", scene, "-o", out, "--resolution", 8, "--bounds", -1, -1, -1, 1, 1, 1)
+    assert r.returncode == 0, r.stderr
+    m = meshio.read_obj(out)
+    np.testing.assert_allclose(m.vertices[:, 2], 0.25, atol=1e-9)  # the plane z = 0.25, exactly

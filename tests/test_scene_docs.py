@@ -135,3 +135,32 @@ def test_stick_figure_limbs_split_anywhere_give_the_same_field():
     p = b.lo + rng.random((4000, 3)) * b.size
     np.testing.assert_allclose(split.values(p), whole.values(p), rtol=1e-9, atol=1e-12)
     assert split.root.element_count() == whole.root.element_count()
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
+def test_example_meshes_closed(path):
+    from implicit_addon.meshio import is_closed
+    from implicit_addon.polygonize import polygonize
+
+    s = read_scene(path)
+    settings = s.mesh_settings()
+    settings.update(voxel_size=None, resolution=48)  # coarse: fast, still watertight
+    mesh = polygonize(s.model, **settings)
+    assert mesh.face_count > 100
+    assert is_closed(mesh.faces), f"{path.name}: the mesh has holes or flipped faces"
+    box = s.bounds if s.bounds is not None else s.model.bounds()
+    h = mesh.stats["voxel_size"]
+    assert np.all(mesh.vertices >= box.lo - h) and np.all(mesh.vertices <= box.hi + h)
+    # Vertices sit on the surface F = T (to the lattice's interpolation error).
+    v = s.model.values(mesh.vertices) - s.model.threshold
+    g = np.linalg.norm(s.model.gradients(mesh.vertices), axis=1)
+    assert np.median(np.abs(v) / np.maximum(g, 1e-12)) < 0.25 * h
+
+
+def test_metaball_family_mesh_reaches_the_analytic_head_top():
+    from implicit_addon.polygonize import polygonize
+
+    s = read_scene(ROOT / "docs/examples/metaball-family.json")
+    mesh = polygonize(s.model, voxel_size=0.02)
+    top = 2.3 + 0.7 * np.sqrt(1 - (0.6 / 2.0) ** (1 / 3))
+    assert abs(mesh.vertices[:, 2].max() - top) < 0.02
