@@ -42,6 +42,8 @@ def parse_args(argv):
     p.add_argument("--samples", type=int, default=12, help="Cycles samples per pixel (default 12)")
     p.add_argument("--voxel", type=float, default=0.045, help="render voxel size in scene units")
     p.add_argument("--fps", type=int, default=12, help="GIF frame rate")
+    p.add_argument("--fallback", action="store_true",
+                   help="mesh with the built-in dense-grid fallback instead of the add-on")
     args = p.parse_args(argv)
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))
@@ -111,11 +113,11 @@ def main(argv=None):
             os.unlink(os.path.join(frames_dir, name))
 
     reset_scene()
-    load_extension()
+    extension = load_extension()
     scene = bpy.context.scene
     setup_render(scene, args)
     demo_scene.build_stage(scene)
-    driver = demo_scene.build_parts(scene, args)
+    driver = demo_scene.build_parts(scene, args, extension)
     print(f"demo: scene built with {driver.describe()} ({time.perf_counter() - t0:.1f} s)")
 
     paths = []

@@ -230,6 +230,169 @@ class FallbackDriver:
         return ", ".join(counts)
 
 
-def build_parts(scene, args):
-    """Create the three parts; return a driver with ``update(scene, frame)``."""
+# ----------------------------------------------------------------------------
+# The real thing: the three parts as Implicit Models built with the add-on's
+# operators and RNA properties, animated with ordinary keyframes.
+def _keyframe_loop(owner, path, values, frames, index=-1):
+    """Key ``owner.path`` to values[0] at frame 1, values[1] mid-way, values[0] at the end + 1."""
+    mid = 1 + frames // 2
+    for frame, value in ((1, values[0]), (mid, values[1]), (frames + 1, values[0])):
+        if index >= 0:
+            getattr(owner, path)[index] = value
+        else:
+            setattr(owner, path, value)
+        owner.keyframe_insert(path, index=index, frame=frame)
+
+
+def _source(obj, parent, radius, kernel="BLENDER"):
+    obj.parent = parent
+    obj.implicit.role = "SOURCE"
+    src = obj.implicit.source
+    src.radius = radius
+    src.kernel = kernel
+    return obj
+
+
+def _add_model(scene, name, x, color, voxel):
+    scene.cursor.location = (x, 0.0, 0.0)
+    bpy.ops.implicit.add_model(with_source=False)
+    model = bpy.context.view_layer.objects.active
+    model.name = name
+    model.data.name = name
+    model.data.materials.append(_material(name, color))
+    ms = model.implicit.model
+    ms.threshold = THRESHOLD
+    ms.render_voxel_size = voxel
+    ms.voxel_size = max(voxel, 0.06)
+    ms.update_mode = "MANUAL"  # the demo re-meshes each frame itself
+    return model
+
+
+def _figure_armature(scene, model, frames):
+    """An armature whose bones are the figure's limbs; the right forearm waves."""
+    arm = bpy.data.armatures.new("FigureRig")
+    rig = bpy.data.objects.new("FigureRig", arm)
+    scene.collection.objects.link(rig)
+    _source(rig, model, 1.0)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    bones = {}
+    for name, (a, b, r) in zip(BONE_NAMES, figure_segments(0.0), strict=True):
+        if a == b:  # the head: a short vertical bone
+            a, b = (a[0], a[1], a[2] - 0.12), (b[0], b[1], b[2] + 0.12)
+        eb = arm.edit_bones.new(name)
+        eb.head, eb.tail = a, b
+        eb.head_radius = eb.tail_radius = r
+        eb.roll = 0.0
+        bones[name] = eb
+    bones["Forearm.R"].parent = bones["UpperArm.R"]
+    bpy.ops.object.mode_set(mode="OBJECT")
+    pb = rig.pose.bones["Forearm.R"]
+    pb.rotation_mode = "XYZ"
+    _keyframe_loop(pb, "rotation_euler", (math.radians(35), math.radians(-35)), frames, index=2)
+    return rig
+
+
+BONE_NAMES = ("Torso", "Head", "Thigh.L", "Shin.L", "Thigh.R", "Shin.R",
+              "UpperArm.L", "Forearm.L", "UpperArm.R", "Forearm.R")
+
+
+def _morph_sources(scene, model, frames):
+    """A ball and a ring below a model whose blend is Morph (factor keyframed)."""
+    ball = bpy.data.objects.new("A_Ball", None)
+    ball.empty_display_type = "SPHERE"
+    scene.collection.objects.link(ball)
+    _source(ball, model, 1.75)
+    ball.location = (0.0, 0.0, 1.1)
+    cu = bpy.data.curves.new("B_Ring", "CURVE")
+    cu.dimensions = "3D"
+    sp = cu.splines.new("POLY")
+    pts = ring_points((0.0, 0.0, 0.0), 0.72)
+    sp.points.add(len(pts) - 1)
+    for p, c in zip(sp.points, pts, strict=True):
+        p.co = (c[0], c[1], c[2], 1.0)
+        p.radius = 1.0
+    sp.use_cyclic_u = True
+    ring = bpy.data.objects.new("B_Ring", cu)
+    scene.collection.objects.link(ring)
+    _source(ring, model, 0.55)
+    ring.location = (0.0, 0.0, 1.1)
+    g = model.implicit.group
+    g.blend = "MORPH"
+    g.morph_curve = "COSINE"
+    _keyframe_loop(g, "morph_factor", (0.0, 1.0), frames)
+    return [ball, ring]
+
+
+def _twist_sources(scene, model, frames):
+    """Three vertical bars (a mesh-edges source) under a Twist warp (amount keyframed)."""
+    bpy.context.view_layer.objects.active = model
+    bpy.ops.implicit.add_warp(warp="TWIST", move_selected=False)
+    warp = bpy.context.view_layer.objects.active
+    warp.name = "TwistWarp"
+    w = warp.implicit.warp
+    w.axis = "Z"
+    _keyframe_loop(w, "amount", (0.0, 1.8), frames)
+    me = bpy.data.meshes.new("Bars")
+    verts, edges = [], []
+    for a, b, _r in TWIST_BARS:
+        edges.append((len(verts), len(verts) + 1))
+        verts += [a, b]
+    me.from_pydata(verts, edges, [])
+    bars = bpy.data.objects.new("Bars", me)
+    scene.collection.objects.link(bars)
+    bars.display_type = "WIRE"
+    bars.hide_render = True
+    _source(bars, warp, TWIST_BARS[0][2])
+    bars.implicit.source.mesh_elements = "EDGES"
+    bars.location = (0.0, 0.0, 0.0)
+    return [warp, bars]
+
+
+class AddonDriver:
+    """Re-meshes the add-on's models for each frame at their render voxel size."""
+
+    def __init__(self, scene, args, live):
+        self.live = live
+        self.models = []
+        for name, (x, color) in PART_LAYOUT.items():
+            model = _add_model(scene, name, x, color, args.voxel)
+            if name == "Figure":
+                _figure_armature(scene, model, args.frames)
+            elif name == "Metamorphosis":
+                _morph_sources(scene, model, args.frames)
+            else:
+                _twist_sources(scene, model, args.frames)
+            self.models.append(model)
+        scene.cursor.location = (0.0, 0.0, 0.0)
+        bpy.context.view_layer.update()
+
+    def describe(self):
+        return "the Implicit Modeling add-on (armature, morph group, twist warp)"
+
+    def update(self, scene, frame):
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        out = []
+        for model in self.models:
+            self.live.update_model(model, depsgraph, render=True, force=True)
+            ms = model.implicit.model
+            if ms.last_error:
+                print(f"demo: WARNING {model.name}: {ms.last_error}", flush=True)
+            out.append(f"{model.name} {ms.last_faces} faces ({ms.last_seconds:.2f} s)")
+        return ", ".join(out)
+
+
+def build_parts(scene, args, extension=None):
+    """Create the three parts; return a driver with ``update(scene, frame)``.
+
+    With the add-on registered (``extension`` = its package module) the parts
+    are real Implicit Models; otherwise a dense-grid fallback meshes the same
+    skeletons (``--fallback`` forces it).
+    """
+    if extension is not None and not getattr(args, "fallback", False) \
+            and "add_model" in dir(bpy.ops.implicit):
+        import importlib
+
+        live = importlib.import_module(f"{extension.__name__}.operators.live")
+        return AddonDriver(scene, args, live)
     return FallbackDriver(scene, args)
