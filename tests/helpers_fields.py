@@ -212,3 +212,68 @@ class KernelBall(Primitive):
 def kernel_ball_radius(ball, iso):
     """Closed-form surface radius of a lone :class:`KernelBall` at threshold ``iso``."""
     return ball.radius * ball.kernel.inverse(iso / ball.weight)
+
+
+# -- generic checks shared by the inner-node tests ----------------------------------
+def assert_gradient_matches(node, points, h=1e-6, rtol=1e-5, atol=1e-6):
+    """Analytic ``evaluate`` gradient vs central differences of ``values``."""
+    v, g = node.evaluate(points)
+    np.testing.assert_allclose(v, node.values(points), rtol=1e-12, atol=1e-12)
+    fd = central_difference_gradient(node.values, np.asarray(points, dtype=np.float64), h)
+    np.testing.assert_allclose(g, fd, rtol=rtol, atol=atol)
+
+
+def assert_interval_conservative(node, rng, lo_range=(-2.5, 2.5), n_boxes=60, samples=200, max_size=1.5):
+    """Values sampled inside random boxes lie within ``node.interval``."""
+    lo = rng.uniform(*lo_range, size=(n_boxes, 3))
+    hi = lo + rng.uniform(0.01, max_size, size=(n_boxes, 3))
+    fmin, fmax = node.interval(lo, hi)
+    assert fmin.shape == fmax.shape == (n_boxes,)
+    for i in range(n_boxes):
+        p = rng.uniform(lo[i], hi[i], size=(samples, 3))
+        p = np.vstack([p, lo[i], hi[i]])
+        v = node.values(p)
+        tol = 1e-9 * (1.0 + np.abs(v).max())
+        assert v.min() >= fmin[i] - tol, (i, v.min(), fmin[i])
+        assert v.max() <= fmax[i] + tol, (i, v.max(), fmax[i])
+    return fmin, fmax
+
+
+def assert_bounds_conservative(node, level, rng, extent=4.0, n=40000):
+    """Every sampled point with ``F > level`` lies in ``node.bounds(level)``."""
+    p = rng.uniform(-extent, extent, size=(n, 3))
+    inside = node.values(p) > level
+    box = node.bounds(level)
+    if box is None:
+        return None
+    assert inside.sum() == 0 or not box.is_empty
+    if inside.any():
+        assert box.contains(p[inside]).all()
+    return box
+
+
+def assert_roundtrip(node, points):
+    """``build_node(node.to_dict())`` evaluates identically (and re-serializes the same)."""
+    import json
+
+    from implicit_addon.validate import build_node
+
+    d = json.loads(json.dumps(node.to_dict()))
+    copy = build_node(d, "root")
+    copy.bind(node.iso)
+    assert type(copy) is type(node)
+    assert copy.to_dict() == d
+    np.testing.assert_array_equal(copy.values(points), node.values(points))
+    return copy
+
+
+def model_error(d):
+    """The ModelError message raised by building scene dict ``d`` at ``root``."""
+    import pytest
+
+    from implicit_addon.errors import ModelError
+    from implicit_addon.validate import build_node
+
+    with pytest.raises(ModelError) as e:
+        build_node(d, "root")
+    return str(e.value)
