@@ -188,8 +188,9 @@ class Ricci(InnerNode):
         m = a.min(axis=0)
         pos = m > 0
         safe_a = np.where(a > 0, a, 1.0)
-        r = np.where(pos, m, 1.0) / safe_a
-        f = np.where(pos, m * np.sum(r ** p, axis=0) ** (-1.0 / p), 0.0)
+        r = np.where(pos, m, 0.0) / safe_a  # in [0, 1]: no overflow
+        total = np.where(pos, np.sum(r ** p, axis=0), 1.0)  # >= 1 where pos
+        f = np.where(pos, m * total ** (-1.0 / p), 0.0)
         w = np.where(pos, (f / safe_a) ** (p + 1.0), 0.0)
         return f, w
 

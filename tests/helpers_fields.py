@@ -277,3 +277,16 @@ def model_error(d):
     with pytest.raises(ModelError) as e:
         build_node(d, "root")
     return str(e.value)
+
+
+def smooth_points(node, points, h=1e-6, tol=1e-7):
+    """Rows of ``points`` where the field is smooth at the finite-difference scale.
+
+    Central differences with steps ``h`` and ``4 h`` agree to ``tol`` where
+    the field is C2 nearby; they disagree across creases and clamps (max,
+    ``[x]_+``), where no gradient test is meaningful.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    g1 = central_difference_gradient(node.values, p, h)
+    g4 = central_difference_gradient(node.values, p, 4 * h)
+    return p[np.all(np.abs(g1 - g4) <= tol * (1 + np.abs(g1)), axis=1)]

@@ -1,0 +1,248 @@
+"""Blend nodes: sum, max, Ricci p-norm, super-elliptic (plain and improved)."""
+
+import numpy as np
+import pytest
+from helpers_fields import (
+    KernelBall,
+    SphereSDF,
+    assert_bounds_conservative,
+    assert_gradient_matches,
+    assert_interval_conservative,
+    assert_roundtrip,
+    model_error,
+    smooth_points,
+)
+
+from implicit_addon.blends import Max, Ricci, Sum, SuperElliptic, blend_max, blend_sum, ricci, super_elliptic
+from implicit_addon.field import Model
+
+T = 0.5
+
+
+def bind(node, t=T):
+    Model(node, t)
+    return node
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(11)
+
+
+def balls():
+    return KernelBall((-0.5, 0, 0), 1.0), KernelBall((0.5, 0, 0), 1.0)
+
+
+def test_sum_of_wyvill_balls_closed_form():
+    """Two Wyvill balls (R = 1) at x = -+0.5: at the midpoint each gives D(R/2) = 1/2."""
+    a, b = balls()
+    node = bind(Sum([a, b]))
+    assert node.values([[0.0, 0, 0]])[0] == pytest.approx(1.0, abs=1e-15)
+    p = np.random.default_rng(0).uniform(-2, 2, (500, 3))
+    np.testing.assert_array_equal(node.values(p), a.values(p) + b.values(p))
+    assert isinstance(a + b, Sum) and isinstance(blend_sum(a, b), Sum)
+
+
+def test_max_is_pointwise_max(rng):
+    a, b = balls()
+    p = rng.uniform(-2, 2, (500, 3))
+    np.testing.assert_array_equal(bind(blend_max(a, b)).values(p), np.maximum(a.values(p), b.values(p)))
+
+
+def test_ricci_limits(rng):
+    a, b = balls()
+    p = rng.uniform(-1.5, 1.5, (2000, 3))
+    fa, fb = a.values(p), b.values(p)
+    np.testing.assert_allclose(bind(Ricci([a, b], 1.0)).values(p), fa + fb, rtol=1e-13)
+    np.testing.assert_allclose(bind(Ricci([a, b], 2.0)).values(p), np.hypot(fa, fb), rtol=1e-13)
+    for p_exp in (50.0, 400.0):
+        f = bind(ricci(a, b, exponent=p_exp)).values(p)
+        m = np.maximum(fa, fb)
+        assert np.all(f >= m - 1e-15) and np.all(f <= 2 ** (1 / p_exp) * m + 1e-15)
+    # Intersection: p = 1 is the "parallel resistance" fa fb / (fa + fb); large p -> min.
+    both = (fa > 0) & (fb > 0)
+    fi = bind(Ricci([a, b], 1.0, "intersection")).values(p)
+    np.testing.assert_allclose(fi[both], fa[both] * fb[both] / (fa[both] + fb[both]), rtol=1e-12)
+    assert np.all(fi[~both] == 0)
+    f = bind(Ricci([a, b], 400.0, "intersection")).values(p)
+    m = np.minimum(fa, fb)
+    assert np.all(f <= m + 1e-15) and np.all(f[both] >= 2 ** (-1 / 400) * m[both] - 1e-15)
+
+
+def sphere_pair(gap=1.2):
+    return SphereSDF((0, 0, 0), 1.0), SphereSDF((gap, 0, 0), 0.8)
+
+
+def seed_B(ds, radii, t):
+    """The seed's B = 1 - sum [1 - P_i / r_i]_+^t with exact distances P_i."""
+    return 1.0 - sum(np.maximum(1 - d / r, 0.0) ** t for d, r in zip(ds, radii))
+
+
+def test_super_elliptic_matches_the_seed_formula(rng):
+    a, b = sphere_pair()
+    p = rng.uniform(-1.5, 2.5, (5000, 3))
+    ds = [np.linalg.norm(p - a.center, axis=1) - 1.0, np.linalg.norm(p - b.center, axis=1) - 0.8]
+    for t in (1.0, 2.0, 3.0, 7.5):
+        node = bind(SuperElliptic([a, b], [0.3, 0.5], t))
+        B = seed_B(ds, (0.3, 0.5), t)
+        F = node.values(p)
+        # F = T (1 - B)^(1/t)  <=>  B = 1 - (F / T)^t
+        np.testing.assert_allclose(1 - (F / T) ** t, B, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(node.values(p) > T, B < 0)
+
+
+def test_super_elliptic_t1_is_sum_of_normalized_densities(rng):
+    a, b = sphere_pair(1.0)
+    p = rng.uniform(-1.5, 2.0, (3000, 3))
+    r = 0.4
+    node = bind(SuperElliptic([a, b], r, 1.0))
+    norm = [T * np.maximum(1 - (T - c.values(p)) / r, 0.0) for c in (a, b)]
+    np.testing.assert_allclose(node.values(p), norm[0] + norm[1], rtol=1e-12)
+    # Kernel children: P = (T - F) / |grad F| from the kernel's own derivative.
+    ka, kb = balls()
+    node = bind(SuperElliptic([ka, kb], r, 1.0))
+    expect = 0
+    for c in (ka, kb):
+        s = np.linalg.norm(p - c.center, axis=1) / c.radius
+        P = (T - c.kernel.value(s)) / np.maximum(np.abs(c.kernel.derivative(s)) / c.radius, 1e-12)
+        expect = expect + T * np.maximum(1 - P / r, 0.0)
+    np.testing.assert_allclose(node.values(p), expect, rtol=1e-9, atol=1e-12)
+
+
+def test_super_elliptic_large_t_approaches_max(rng):
+    a, b = sphere_pair(1.0)
+    p = rng.uniform(-1.5, 2.0, (3000, 3))
+    u = [np.maximum(1 - (T - c.values(p)) / 0.4, 0.0) for c in (a, b)]
+    m = T * np.maximum(*u)
+    for t in (100.0, 1000.0):
+        f = bind(super_elliptic(a, b, radius=0.4, thumbweight=t)).values(p)
+        assert np.all(f >= m * (1 - 1e-12)) and np.all(f <= 2 ** (1 / t) * m * (1 + 1e-12))
+
+
+def test_super_elliptic_seam_bulge_closed_form():
+    """Equal spheres at x = -+0.8: on the plane x = 0, d_a = d_b = d, the surface
+    is where 2 (1 - d/r)^t = 1, i.e. d = r (1 - 2^(-1/t))."""
+    a, b = SphereSDF((-0.8, 0, 0), 1.0), SphereSDF((0.8, 0, 0), 1.0)
+    r, t = 0.5, 3.0
+    node = bind(SuperElliptic([a, b], r, t))
+    d = r * (1 - 2 ** (-1 / t))
+    y = np.sqrt((1 + d) ** 2 - 0.64)
+    assert node.values([[0, y, 0]])[0] == pytest.approx(T, abs=1e-12)
+    assert node.values([[0, y - 1e-3, 0]])[0] > T > node.values([[0, y + 1e-3, 0]])[0]
+    # Far from the other sphere the shape is untouched.
+    assert node.values([[-1.8, 0, 0]])[0] == pytest.approx(T, abs=1e-12)
+
+
+def test_improved_variant_diminishes_range_by_gradient_angle():
+    """Spheres of radius 1 at x = 0 and x = sqrt 2 meet at right angles. On the
+    plane x = sqrt(2)/2, cos theta = (y^2 - 1/2) / (y^2 + 1/2), clamped >= 0."""
+    c = np.sqrt(2.0)
+    a, b = SphereSDF((0, 0, 0), 1.0), SphereSDF((c, 0, 0), 1.0)
+    r, t = 0.6, 2.0
+    plain, improved = bind(SuperElliptic([a, b], r, t)), bind(SuperElliptic([a, b], r, t, improved=True))
+    y = np.array([0.2, 0.5, 0.7, 0.8, 1.0, 1.3])
+    p = np.stack([np.full_like(y, c / 2), y, np.zeros_like(y)], axis=1)
+    d = np.hypot(c / 2, y) - 1.0
+    cos = np.clip((y ** 2 - 0.5) / (y ** 2 + 0.5), 0, 1)
+    expect = T * (2 * np.maximum(1 - d / (r * (1 - cos)), 0) ** t) ** (1 / t)
+    np.testing.assert_allclose(improved.values(p), expect, rtol=1e-12)
+    concave = cos == 0
+    np.testing.assert_allclose(improved.values(p)[concave], plain.values(p)[concave], rtol=1e-12)
+    assert np.all(improved.values(p)[~concave] < plain.values(p)[~concave])
+
+
+def test_improved_variant_parallel_gradients_give_union():
+    """Concentric spheres (radii 1 and 1/2, range r = 1, t = 2): gradients are
+    parallel, so the improved blend's ranges vanish and it is the union (radius
+    1); the plain blend bulges to 1 + x with (1 - x)^2 + (1/2 - x)^2 = 1,
+    x = (3 - sqrt 7) / 4."""
+    a, b = SphereSDF((0, 0, 0), 1.0), SphereSDF((0, 0, 0), 0.5)
+    improved = bind(SuperElliptic([a, b], 1.0, 2.0, improved=True))
+    plain = bind(SuperElliptic([a, b], 1.0, 2.0))
+    x = (3 - np.sqrt(7)) / 4
+    assert plain.values([[0.0, 1 + x, 0.0]])[0] == pytest.approx(T, abs=1e-12)
+    p = np.array([[0.0, 0.0, 1.0 - 1e-4], [0.0, 0.0, 1.0 + 1e-4], [0.0, 1 + x / 2, 0.0]])
+    np.testing.assert_array_equal(improved.classify(p), [1, -1, -1])
+    assert plain.classify(p)[2] == 1
+
+
+def blend_nodes():
+    a, b = sphere_pair(1.0)
+    ka, kb = balls()
+    kc = KernelBall((0, 0.7, 0), 0.8, 0.9, "blender")
+    return [
+        Sum([ka, kb, kc]), Max([ka, kb, kc]), Ricci([ka, kb, kc], 3.0), Ricci([ka, kb], 2.5, "intersection"),
+        SuperElliptic([a, b], [0.3, 0.4], 2.0), SuperElliptic([ka, kb, kc], 0.3, 3.0),
+        SuperElliptic([a, b], 0.5, 2.0, improved=True), SuperElliptic([ka, kb], 0.4, 2.0, improved=True),
+        Sum([a, SphereSDF((0.5, 0.5, 0), 0.6)]),
+    ]
+
+
+@pytest.mark.parametrize("i", range(9))
+def test_gradients_match_central_differences(i, rng):
+    node = bind(blend_nodes()[i])
+    p = rng.uniform(-1.5, 1.8, (1500, 3))
+    sp = smooth_points(node, p)
+    assert len(sp) > 0.7 * len(p)
+    # The super-elliptic gradient uses the children's Hessians from central
+    # differences of their analytic gradients (documented): 1e-4 relative.
+    tol = 1e-4 if isinstance(node, SuperElliptic) else 1e-6
+    assert_gradient_matches(node, sp, rtol=tol, atol=tol)
+
+
+@pytest.mark.parametrize("i", range(9))
+def test_intervals_and_bounds_are_conservative(i, rng):
+    node = bind(blend_nodes()[i])
+    assert_interval_conservative(node, rng, n_boxes=40, samples=100)
+    for level in (T, 0.2, 0.9):
+        assert_bounds_conservative(node, level, rng, extent=3.0, n=20000)
+
+
+def test_kernel_blends_are_bounded_by_supports():
+    ka, kb = balls()
+    for node in (Sum([ka, kb]), Max([ka, kb]), Ricci([ka, kb]), SuperElliptic([ka, kb], 0.3)):
+        bind(node)
+        b = node.bounds()
+        assert b is not None and np.all(b.lo >= -1.5 - 1e-12) and np.all(b.hi <= 1.5 + 1e-12)
+        lo = np.array([[3.0, 3, 3], [0, 0, 0]])
+        fmin, fmax = node.interval(lo, lo + 0.5)
+        assert fmin[0] == fmax[0] == 0.0 and fmax[1] > T
+
+
+@pytest.mark.parametrize("i", range(9))
+def test_roundtrip(i, rng):
+    assert_roundtrip(bind(blend_nodes()[i]), rng.uniform(-2, 2, (300, 3)))
+
+
+def _s(r=1.0):
+    return {"type": "test_sphere_sdf", "radius": r}
+
+
+def test_validation_errors_name_the_path():
+    se = {"type": "super_elliptic", "children": [_s(), _s()]}
+    assert model_error({**se, "radius": [0.1, 0.2, 0.3]}) \
+        == "root.radius: has 3 values but there are 2 children"
+    assert model_error({**se, "radius": [0.1, -0.2]}) == "root.radius[1]: must be > 0"
+    assert model_error({**se, "radius": 0}) == "root.radius: must be > 0"
+    assert model_error({**se, "thumbweight": 0.5}) == "root.thumbweight: must be >= 1.0"
+    assert model_error({**se, "improved": "yes"}) == "root.improved: must be true or false"
+    assert model_error({**se, "improved": True, "children": [_s(), _s(), _s()]}).startswith(
+        "root.children: the improved super-elliptic blend takes exactly 2 children")
+    ri = {"type": "ricci", "children": [_s()]}
+    assert model_error({**ri, "exponent": 0.5}) == "root.exponent: must be >= 1.0"
+    assert model_error({**ri, "mode": "xor"}).startswith("root.mode: must be one of")
+    assert model_error({"type": "sum", "children": []}).startswith("root.children: needs at least 1")
+    assert model_error({"type": "max", "children": [_s(), {"type": "sum", "children": [_s(0)]}]}) \
+        == "root.children[1].children[0].radius: must be > 0"
+
+
+def test_constructor_checks():
+    a, b = sphere_pair()
+    with pytest.raises(ValueError):
+        SuperElliptic([a, b], 0.0)
+    with pytest.raises(ValueError):
+        SuperElliptic([a, b], 0.2, 0.9)
+    with pytest.raises(ValueError):
+        SuperElliptic([a, b, a], 0.2, improved=True)
+    with pytest.raises(ValueError):
+        Ricci([a, b], 0.5)
