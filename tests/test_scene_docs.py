@@ -66,7 +66,7 @@ def test_every_module_that_registers_nodes_is_imported_by_the_loader():
 
 def test_examples_exist():
     names = {f.stem for f in EXAMPLES}
-    assert {"metaball-family", "stick-figure"} <= names
+    assert {"metaball-family", "stick-figure", "csg-bracket", "twisted-column", "blobs-to-torus"} <= names
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
@@ -164,3 +164,55 @@ def test_metaball_family_mesh_reaches_the_analytic_head_top():
     mesh = polygonize(s.model, voxel_size=0.02)
     top = 2.3 + 0.7 * np.sqrt(1 - (0.6 / 2.0) ** (1 / 3))
     assert abs(mesh.vertices[:, 2].max() - top) < 0.02
+
+
+def test_csg_bracket_hole_wall_is_exact():
+    s = read_scene(ROOT / "docs/examples/csg-bracket.json")
+    T = s.model.threshold
+    th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    for z in (-0.1, 0.1, 0.5):  # through the plate and the boss: a hard difference, away from fillets
+        wall = np.column_stack([0.8 + 0.2 * np.cos(th), 0.2 * np.sin(th), np.full_like(th, z)])
+        np.testing.assert_allclose(s.model.values(wall), T, atol=1e-9)
+    inside = [[0, 0.5, 0], [0.8, 0.35, 0.6], [1.3, -0.6, 0.1]]  # plate, boss, plate corner
+    outside = [[0.8, 0, 0.3], [-1.5, 0, 0], [0, 0, 0.5], [1.6, 0, 0]]  # hole, slot, above plate, beyond
+    assert np.all(s.model.values(inside) > T) and np.all(s.model.values(outside) < T)
+
+
+def test_twisted_column_carries_the_child_surface_exactly():
+    # Child: superellipsoid a = b = 0.5, c = 1.5, e1 = 0.1, centered at z = 1.5. In its y = 0
+    # plane the surface is x = a (1 - (|z'|/c)^(2/e1))^(e1/2). Taper then twist map it forward.
+    s = read_scene(ROOT / "docs/examples/twisted-column.json")
+    a, c, e1, taper, twist = 0.5, 1.5, 0.1, -0.2, 0.6
+    z = np.linspace(0.2, 2.8, 27)
+    x = a * (1 - (np.abs(z - 1.5) / c) ** (2 / e1)) ** (e1 / 2)
+    x = x * (1 + taper * z)
+    p = np.column_stack([x * np.cos(twist * z), x * np.sin(twist * z), z])
+    np.testing.assert_allclose(s.model.values(p), s.model.threshold, atol=1e-9)
+    # Just inside / outside along the same ray.
+    assert np.all(s.model.values(p * [0.97, 0.97, 1]) > 0) and np.all(s.model.values(p * [1.03, 1.03, 1]) < 0)
+
+
+def test_blobs_to_torus_morph_and_its_animation():
+    path = ROOT / "docs/examples/blobs-to-torus.json"
+    rng = np.random.default_rng(2)
+    p = rng.uniform(-1.6, 1.6, (2000, 3)) * [1, 1, 0.4]
+    start, end = read_scene(path, frame=1).model, read_scene(path, frame=48).model
+    blobs, torus = start.root.children
+    np.testing.assert_array_equal(start.values(p), blobs.values(p))  # t = 0: only the blobs
+    np.testing.assert_allclose(end.values(p), end.root.children[1].values(p), atol=1e-15)  # t = 1
+    # The torus at t = 1: its tube surface is 1.3 from the axis in the z = 0 plane.
+    th = np.linspace(0, 2 * np.pi, 12)
+    ring = np.column_stack([1.3 * np.cos(th), 1.3 * np.sin(th), np.zeros_like(th)])
+    np.testing.assert_allclose(end.values(ring), 0.5, atol=1e-12)
+    # Frame 24: ease keys give t = u^2 (3 - 2u), u = 23/47, then Wyvill's cos^2/sin^2 weights.
+    mid = read_scene(path, frame=24)
+    u = 23 / 47
+    t = u * u * (3 - 2 * u)
+    assert mid.model.root.factor == pytest.approx(t, abs=1e-12)
+    w = np.cos(np.pi * t / 2) ** 2
+    np.testing.assert_allclose(mid.model.values(p), w * blobs.values(p) + (1 - w) * torus.values(p),
+                               atol=1e-12)
+    # As written (no frame) the file's own factor 0.5 holds, and the animation is kept for saving.
+    static = read_scene(path)
+    assert static.model.root.factor == 0.5 and static.animation["tracks"][0]["path"] == "root.factor"
+    assert json.loads(dump_scene(static))["animation"] == json.loads(path.read_text())["animation"]
