@@ -65,9 +65,10 @@ class Morph(InnerNode):
         t = self.factor
         if self.mode == "linear":
             return 1.0 - t, t
-        c = math.cos(0.5 * math.pi * t)
-        s = math.sin(0.5 * math.pi * t)
-        return c * c, s * s
+        c = math.cos(0.5 * math.pi * t) ** 2
+        s = math.sin(0.5 * math.pi * t) ** 2
+        # cos(pi/2) is 6e-17 in floating point: snap so t = 0, 1 give a child exactly.
+        return (0.0 if c < 1e-15 else c), (0.0 if s < 1e-15 else s)
 
     def _active(self):
         """``(weight, child)`` pairs with non-zero weight (skip dead children)."""
