@@ -226,6 +226,85 @@ def surface_velocity(points, model, model_before, model_after, dt=DEFAULT_DT, mo
     return v
 
 
+def normal_offset(points, normals, model, reach, steps=32, iterations=30):
+    """Signed distance ``s`` along ``normals`` to the surface of ``model``.
+
+    For each point ``p`` with unit normal ``n``, the root of
+    ``F(p + s n) = T`` nearest to ``s = 0`` on the side the field says
+    (``F(p) > T``: ``p`` is inside, the surface lies outward, ``s > 0``),
+    found by marching ``steps`` steps up to ``reach`` and bisecting. Points
+    whose line does not meet the surface within ``reach`` get ``nan``.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    iso = model.threshold
+    g0 = model.values(p) - iso
+    direction = np.where(g0 > 0, 1.0, -1.0)
+    out = np.where(g0 == 0, 0.0, np.nan)
+    lo = np.zeros(len(p))
+    hi = np.full(len(p), np.nan)
+    open_ = g0 != 0
+    h = reach / steps
+    for k in range(1, steps + 1):
+        if not open_.any():
+            break
+        idx = np.nonzero(open_)[0]
+        s = direction[idx] * h * k
+        g = model.values(p[idx] + s[:, None] * n[idx]) - iso
+        crossed = np.sign(g) != np.sign(g0[idx])
+        hi[idx[crossed]] = s[crossed]
+        lo[idx[~crossed]] = s[~crossed]
+        open_[idx[crossed]] = False
+    found = np.isfinite(hi)
+    a, b = lo[found], hi[found]
+    sign0 = np.sign(g0[found])
+    pts, nrm = p[found], n[found]
+    for _ in range(iterations):
+        m = 0.5 * (a + b)
+        same = np.sign(model.values(pts + m[:, None] * nrm) - iso) == sign0
+        a = np.where(same, m, a)
+        b = np.where(same, b, m)
+    out[found] = 0.5 * (a + b)
+    return out
+
+
+def frame_difference_velocity(points, model, model_before, dt=1.0, mode="full", fps=None, reach=None):
+    """Velocity from the previous frame's model (a backward difference).
+
+    Where the central difference in time is not available (a frame handler
+    cannot evaluate other times), the surface's normal speed comes from how
+    far the previous surface lies along each vertex normal:
+    ``v_n = -s / dt`` with ``F_before(p + s n) = T`` (:func:`normal_offset`).
+    Unlike ``-(dF/dt) / |grad F|`` over a whole frame this stays right for
+    large motions. The tangential part (``mode="full"``) is the backward
+    difference of the element frames. Points whose previous surface is out
+    of ``reach`` (default: the model's size) fall back to the linearized
+    formula.
+
+    Returns
+    -------
+    ndarray (N, 3)
+        Units per frame, or per second with ``fps``.
+    """
+    if mode not in MODES:
+        raise ValueError(f"velocity mode must be one of {', '.join(MODES)}, got {mode!r}")
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0:
+        return np.zeros((0, 3))
+    n, _ = _unit_normals(model.gradients(p))
+    if reach is None:
+        b = model.bounds()
+        reach = 1.0 if b is None or b.is_empty else float(b.size.max())
+    s = normal_offset(p, n, model_before, reach)
+    linear = normal_velocity(p, model, model_before, model, dt)
+    vn = np.where(np.isfinite(s), -s / dt, np.sum(linear * n, axis=1))
+    v = vn[:, None] * n
+    if mode == "full":
+        u = skeleton_velocity(p, model, model_before, model, dt)
+        v = v + u - np.sum(u * n, axis=1)[:, None] * n
+    return v if fps is None else v * float(fps)
+
+
 def animated_velocity(points, model_at, frame, dt=DEFAULT_DT, mode="full", fps=None, max_speed=None):
     """:func:`surface_velocity` of a model given as a function of the frame.
 

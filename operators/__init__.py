@@ -17,7 +17,7 @@ and unregistration runs in reverse.
 
 import importlib
 
-_MODULE_NAMES = ("properties", "live", "ops", "ui", "overlay")
+_MODULE_NAMES = ("properties", "live", "ops", "ui", "overlay", "animation")
 _registered = []
 
 

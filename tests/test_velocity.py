@@ -84,3 +84,27 @@ def test_static_model_has_zero_velocity_and_bad_arguments_raise():
     with pytest.raises(ValueError, match="dt"):
         surface_velocity(pts, m, m, m, dt=0)
     assert surface_velocity(np.zeros((0, 3)), m, m, m).shape == (0, 3)
+
+
+def test_frame_difference_velocity_is_exact_for_large_steps():
+    from implicit_addon.velocity import frame_difference_velocity
+
+    # One frame: the center jumps 0.5 and R grows 1.5 -> 2 (surface radius 1.5 K -> 2 K).
+    def ball(c, r):
+        return scene_from_dict({"threshold": 0.5, "root": {
+            "type": "ball", "center": [c, 0, 0], "radius": r}}).model
+    now, before = ball(0.5, 2.0), ball(0.0, 1.5)
+    pts, n = sphere_points([0.5, 0, 0], 2.0 * K)
+    v = frame_difference_velocity(pts, now, before, dt=1.0, mode="field")
+    # The previous sphere (center 0, radius 1.5 K) along each normal: |p + s n| = 1.5 K, the
+    # root the march meets (inside it: the outward one; outside: the nearer one, inward).
+    b = np.sum(pts * n, axis=1)
+    s = -b + np.sqrt(b * b - (np.sum(pts * pts, axis=1) - (1.5 * K) ** 2))
+    np.testing.assert_allclose(v, (-s)[:, None] * n, atol=1e-6)
+    # The leading side moved out (by about 0.5 + 0.5 K), the trailing side in.
+    vn = np.sum(v * n, axis=1)
+    assert vn[np.argmin(n[:, 0])] < 0 < 0.5 < vn[np.argmax(n[:, 0])]
+    full = frame_difference_velocity(pts, now, before, dt=1.0, mode="full", fps=10)
+    tangential = full - np.sum(full * n, axis=1)[:, None] * n
+    expect_t = 10 * (np.array([0.5, 0, 0]) - (n @ [0.5, 0, 0])[:, None] * n)
+    np.testing.assert_allclose(tangential, expect_t, atol=1e-6)
