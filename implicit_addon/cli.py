@@ -293,6 +293,8 @@ def scene_summary(scene):
             for k, v in scene.mesh_settings().items()
         },
         "metadata": scene.metadata,
+        "frame": scene.frame,
+        "animated": scene.animation is not None,
     }
 
 
@@ -327,6 +329,15 @@ def cmd_info(args):
         print("bounds:     empty (no point of the field exceeds the threshold)")
     else:
         print(f"bounds:     {_fmt_vec(b.lo)} .. {_fmt_vec(b.hi)}  size {_fmt_vec(b.size)}")
+    if scene.animation is not None:
+        from .animation import Animation
+
+        a = Animation.from_dict(scene.animation)
+        paths = [t.path for t in a.tracks]
+        print(f"animation:  frames {a.frame_start}..{a.frame_end} at {a.fps:g} fps, {len(paths)} track(s): "
+              + ", ".join(paths[:6]) + (" ..." if len(paths) > 6 else ""))
+        if scene.frame is not None:
+            print(f"frame:      {scene.frame:g} (tracks applied)")
     ms = {k: v for k, v in s["mesh_settings"].items() if v not in (None, "auto", 0.0)}
     if ms:
         print("meshing:    " + ", ".join(f"{k}={v}" for k, v in ms.items()))

@@ -290,9 +290,16 @@ def scene_from_dict(d, frame=None):
         animation = d["animation"]
         anim = Animation.from_dict(animation, d)
         if frame is not None:
-            d = anim.apply(d, frame)
+            try:
+                return _build_scene(anim.apply(d, frame), animation, float(frame))
+            except ModelError as e:  # a track drove a value out of range: say when
+                raise ModelError(e.path, f"{e.message} (at frame {float(frame):g})") from None
     elif frame is not None and not math.isfinite(frame):
         raise ModelError("frame", "must be finite")
+    return _build_scene(d, animation, None)
+
+
+def _build_scene(d, animation, frame):
     unknown = sorted(set(d) - set(TOP_LEVEL_KEYS))
     if unknown:
         hint = " (a node? put it under \"root\")" if "type" in d else ""
@@ -339,7 +346,7 @@ def scene_from_dict(d, frame=None):
         adaptivity=adaptivity,
         metadata=dict(metadata),
         animation=animation,
-        frame=None if frame is None or animation is None else float(frame),
+        frame=frame,
     )
     model.scene = scene
     return scene

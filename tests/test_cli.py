@@ -254,3 +254,27 @@ def test_unbounded_model_needs_bounds(tmp_path):
     assert r.returncode == 0, r.stderr
     m = meshio.read_obj(out)
     np.testing.assert_allclose(m.vertices[:, 2], 0.25, atol=1e-9)  # the plane z = 0.25, exactly
+
+
+def test_frame_applies_the_animation(tmp_path):
+    from implicit_addon import meshio
+
+    example = ROOT / "docs/examples/blobs-to-torus.json"
+    r = run_cli("info", example, "--frame", 48)
+    assert r.returncode == 0 and "factor=1" in r.stdout and "frame:      48" in r.stdout, r.stdout
+    outs = []
+    for frame in (1, 48):
+        out = tmp_path / f"f{frame}.ply"
+        r = run_cli("mesh", example, "-o", out, "--resolution", 32, "--frame", frame)
+        assert r.returncode == 0, r.stderr
+        outs.append(meshio.read_ply(out))
+    # Frame 48 is the torus R = 1, r = 0.3: vertices 0.7..1.3 from the axis, |z| <= 0.3.
+    v = outs[1].vertices
+    rho = np.hypot(v[:, 0], v[:, 1])
+    h = 3.26 / 32
+    assert rho.min() > 0.7 - h and rho.max() < 1.3 + h and np.abs(v[:, 2]).max() < 0.3 + h
+    assert outs[0].vertex_count != outs[1].vertex_count
+    bad = write_scene(tmp_path, raw=json.dumps({"root": {"type": "ball"}, "animation": {
+        "tracks": [{"path": "root.radius", "keys": [[1, 1.0], [10, -1.0]]}]}}))
+    assert_one_line_error(run_cli("mesh", bad, "-o", tmp_path / "x.ply", "--frame", 10), "root.radius")
+    assert not (tmp_path / "x.ply").exists()
