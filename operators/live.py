@@ -50,9 +50,22 @@ def _polygonize():
     return polygonize
 
 
+def _rounded(v):
+    """Floats to 10 significant digits: moving the model re-derives its
+    sources' model-space matrices with 1e-16 noise, which must not count
+    as a change."""
+    if isinstance(v, float):
+        return float(f"{v:.10g}")
+    if isinstance(v, dict):
+        return {k: _rounded(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_rounded(x) for x in v]
+    return v
+
+
 def signature(scene_dict):
     """Stable hash of a scene dict (what the mesh depends on)."""
-    text = json.dumps(scene_dict, sort_keys=True, separators=(",", ":"))
+    text = json.dumps(_rounded(scene_dict), sort_keys=True, separators=(",", ":"))
     return hashlib.sha1(text.encode()).hexdigest()
 
 

@@ -129,9 +129,41 @@ def _mean_scale(mat):
     return det ** (1.0 / 3.0) if det > 0 else 0.0
 
 
-def _model_space(model_eval, obj_eval):
-    """4x4 of ``obj`` in the model's local space (mathutils Matrix)."""
-    return model_eval.matrix_world.inverted_safe() @ obj_eval.matrix_world
+class ModelSpace:
+    """Matrices of evaluated objects in the model's local space.
+
+    Blender's world matrices are float32: going through them
+    (``model_world^-1 @ obj_world``) loses digits as soon as the model sits
+    far from the origin, and moving the model would then change every
+    source a little. So for plain object parenting without constraints the
+    matrix is composed down the parent chain from each object's own
+    ``matrix_parent_inverse @ matrix_basis`` (evaluated: animation and
+    drivers included); anything else (constraints, bone or vertex
+    parenting, an object outside the model's hierarchy like a lattice)
+    goes through world space.
+    """
+
+    def __init__(self, model, depsgraph):
+        self.model = model
+        self.depsgraph = depsgraph
+        self.model_eval = model.evaluated_get(depsgraph)
+        self.world_inv = self.model_eval.matrix_world.inverted_safe()
+
+    def of(self, obj_eval):
+        chain = []
+        o = obj_eval.original
+        while o is not None and o != self.model:
+            if o.parent is None or o.parent_type != "OBJECT" or len(o.constraints):
+                return self.world_inv @ obj_eval.matrix_world
+            chain.append(o)
+            o = o.parent
+        if o is None:
+            return self.world_inv @ obj_eval.matrix_world
+        m = Matrix.Identity(4)
+        for o in reversed(chain):
+            e = o.evaluated_get(self.depsgraph)
+            m = m @ e.matrix_parent_inverse @ e.matrix_basis
+        return m
 
 
 def _common(src, obj):
@@ -160,7 +192,7 @@ def _surface(src):
 
 def empty_source(obj, obj_eval, to_model, src):
     """Empty -> point blob / ellipsoid or an algebraic primitive."""
-    m = to_model @ obj_eval.matrix_world
+    m = to_model.of(obj_eval)
     d = _common(src, obj)
     shape = src.shape
     if shape == "POINT":
@@ -333,7 +365,7 @@ def _polyline(src, obj, name, pts, radii, closed):
 
 def curve_source(obj, obj_eval, to_model, src):
     """Curve object -> one curve skeleton per spline."""
-    m = _np_matrix(to_model @ obj_eval.matrix_world)
+    m = _np_matrix(to_model.of(obj_eval))
     s = _mean_scale(m) * src.radius
     nodes = []
     for i, (co, rad, closed) in enumerate(curve_polylines(obj_eval, src.curve_resolution)):
@@ -416,7 +448,7 @@ def mesh_source(obj, obj_eval, to_model, src):
     """Mesh object -> point blobs (vertices), segments (edges) or triangles (faces)."""
     mesh = obj_eval.to_mesh()
     try:
-        m = _np_matrix(to_model @ obj_eval.matrix_world)
+        m = _np_matrix(to_model.of(obj_eval))
         n = len(mesh.vertices)
         co = np.zeros(n * 3)
         mesh.vertices.foreach_get("co", co)
@@ -460,7 +492,7 @@ def mesh_source(obj, obj_eval, to_model, src):
 
 def armature_source(obj, obj_eval, to_model, src):
     """Armature -> its (posed) bones as segments with head and tail radii."""
-    m = _np_matrix(to_model @ obj_eval.matrix_world)
+    m = _np_matrix(to_model.of(obj_eval))
     s = _mean_scale(m) * src.radius
     nodes = []
     for pb in obj_eval.pose.bones:
@@ -526,7 +558,7 @@ def group_node(group_settings, children, name):
 def warp_node(obj, obj_eval, to_model, children, depsgraph):
     w = obj.implicit.warp
     child = children[0] if len(children) == 1 else {"type": "sum", "children": children}
-    m = to_model @ obj_eval.matrix_world
+    m = to_model.of(obj_eval)
     if obj.type == "LATTICE" or w.warp == "FFD":
         lat = obj if obj.type == "LATTICE" else w.lattice
         if lat is None:
@@ -548,7 +580,7 @@ def lattice_node(lat, lat_eval, to_model, child, name):
     u, v, w = data.points_u, data.points_v, data.points_w
     rest = np.array([p.co[:] for p in data.points], dtype=np.float64)
     deformed = np.array([p.co_deform[:] for p in data.points], dtype=np.float64)
-    m = _np_matrix(to_model @ lat_eval.matrix_world)
+    m = _np_matrix(to_model.of(lat_eval))
     return {
         "type": "ffd",
         "name": name,
@@ -585,8 +617,7 @@ def _subtree(obj, depsgraph, to_model):
 
 def root_dict(model, depsgraph):
     """The model's blob tree as a node dict, or ``None`` if it has no sources."""
-    model_eval = model.evaluated_get(depsgraph)
-    to_model = model_eval.matrix_world.inverted_safe()
+    to_model = ModelSpace(model, depsgraph)
     kids = _subtree(model, depsgraph, to_model)
     if not kids:
         return None

@@ -18,7 +18,7 @@ from . import scene_from_blender as sfb
 _KERNELS = {v: k for k, v in sfb.KERNEL_NAMES.items()}
 _BLENDS = {v[0]: k for k, v in sfb.BLENDS.items()}
 _WARPS = {"twist", "bend", "taper"}
-_LEAVES = {"ball", "balls", "curve", "segments", "triangles"}
+_LEAVES = {"ball", "balls", "curve", "polyline", "segment", "triangle_mesh", "rectangle", "box"}
 
 
 def check_importable(d, path="root"):
@@ -72,7 +72,7 @@ def _radius_attribute(obj, radii):
 
 def _leaf(d, name):
     t = d["type"]
-    if t == "ball":
+    if t in {"ball", "rectangle", "box"} or (t == "segment" and _is_capsule(d)):
         obj = bpy.data.objects.new(name, None)
         obj.empty_display_type = "SPHERE"
         src = _common(obj, d)
@@ -83,6 +83,11 @@ def _leaf(d, name):
             m = m.copy()
             m[:3, 3] += d["center"]
         obj.matrix_basis = Matrix(m.tolist())
+        if t == "segment":
+            src.extent = (abs(d["end"][0]), 0.0, 0.0)
+        elif t in {"rectangle", "box"}:
+            hs = list(d["half_size"]) + [0.0]
+            src.extent = hs[:3]
         return obj
     if t == "balls":
         obj = _mesh_object(name, d["centers"])
@@ -91,13 +96,14 @@ def _leaf(d, name):
         radii = np.broadcast_to(np.asarray(d["radii"], dtype=np.float64), (len(d["centers"]),))
         _radius_attribute(obj, radii)
         return obj
-    if t == "curve":
+    if t in {"curve", "polyline"}:
         cu = bpy.data.curves.new(name, "CURVE")
         cu.dimensions = "3D"
         sp = cu.splines.new("POLY")
         pts = d["points"]
         sp.points.add(len(pts) - 1)
-        for p, r, q in zip(sp.points, d["radii"], pts):
+        radii = np.broadcast_to(np.asarray(d.get("radii", d.get("radius", 1.0)), dtype=float), (len(pts),))
+        for p, r, q in zip(sp.points, radii, pts):
             p.co = (*q, 1.0)
             p.radius = r
         sp.use_cyclic_u = bool(d.get("closed", False))
@@ -105,13 +111,26 @@ def _leaf(d, name):
         src = _common(obj, d)
         src.radius = 1.0
         return obj
-    key = "edges" if t == "segments" else "triangles"
-    obj = _mesh_object(name, d["points"], d[key] if t == "segments" else (),
-                       d[key] if t == "triangles" else ())
-    src = _common(obj, d)
-    src.mesh_elements = "EDGES" if t == "segments" else "FACES"
-    _radius_attribute(obj, d["radii"])
+    if t == "segment":
+        obj = _mesh_object(name, [d["start"], d["end"]], edges=[(0, 1)])
+        src = _common(obj, d)
+        src.mesh_elements = "EDGES"
+        _radius_attribute(obj, np.broadcast_to(d.get("radii", d.get("radius", 1.0)), (2,)))
+    else:
+        obj = _mesh_object(name, d["vertices"], faces=d["faces"])
+        src = _common(obj, d)
+        src.mesh_elements = "FACES"
+        _radius_attribute(obj, np.broadcast_to(d.get("radii", d.get("radius", 1.0)), (len(d["vertices"]),)))
+    if "transform" in d:
+        obj.matrix_basis = Matrix(d["transform"])
     return obj
+
+
+def _is_capsule(d):
+    """A segment written by an empty with an X extent (Blender capsule)."""
+    a, b = d.get("start"), d.get("end")
+    return ("transform" in d and a is not None and b is not None
+            and a[1:] == [0.0, 0.0] and b[1:] == [0.0, 0.0] and a[0] == -b[0])
 
 
 def _build(context, d, parent, index, coll):

@@ -1,0 +1,505 @@
+"""The Blender layer end to end, headless: registration, operators, live
+updates, each source type against an analytic size / topology, blends,
+native metaball import against Blender's own tessellation, save/reopen."""
+
+import math
+
+import bpy
+import numpy as np
+import pytest
+from bl_helpers import add_empty, new_model, verts
+
+VOXEL = 0.05
+#: Extremes of a mesh (max z...) sit up to a fraction of a voxel inside the surface.
+EXTREME = 0.3 * VOXEL
+
+
+def update(model):
+    from implicit_modeling.operators import live
+
+    assert live.update_model(model, force=True) or model.implicit.model.last_error == ""
+    return model
+
+
+def euler(model):
+    me = model.data
+    return len(me.vertices) - len(me.edges) + len(me.polygons)
+
+
+def components(model):
+    """Connected components of the model's mesh (union-find over edges)."""
+    me = model.data if hasattr(model, "data") else model
+    e = np.zeros(len(me.edges) * 2, dtype=np.int64)
+    me.edges.foreach_get("vertices", e)
+    parent = np.arange(len(me.vertices))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for a, b in e.reshape(-1, 2):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[ra] = rb
+    return len({find(i) for i in range(len(parent))})
+
+
+def volume(model):
+    """Enclosed volume by the divergence theorem (outward triangles)."""
+    me = model.data
+    me.calc_loop_triangles()
+    t = np.zeros(len(me.loop_triangles) * 3, dtype=np.int64)
+    me.loop_triangles.foreach_get("vertices", t)
+    v = verts(model)[t.reshape(-1, 3)]
+    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+
+
+def genus(model):
+    """Genus of a closed connected surface: chi = 2 - 2g."""
+    assert components(model) == 1
+    return (2 - euler(model)) // 2
+
+
+def analytic_radius(kernel, R, weight, T):
+    from implicit_modeling.implicit_addon.kernels import make_kernel
+
+    return R * make_kernel(kernel).inverse(T / weight)
+
+
+# --------------------------------------------------------------------------
+# registration
+
+
+def test_register_unregister_twice(addon):
+    from implicit_modeling.operators import live
+
+    for _ in range(2):
+        addon.unregister()
+        assert not hasattr(bpy.types.Object, "implicit")
+        assert not hasattr(bpy.types, "IMPLICIT_OT_add_model")
+        assert live.on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post
+        assert live.on_load_post not in bpy.app.handlers.load_post
+        assert not bpy.app.timers.is_registered(live._timer)
+        assert not hasattr(bpy.types, "VIEW3D_MT_implicit_add")
+        addon.register()
+        assert hasattr(bpy.types.Object, "implicit")
+        assert hasattr(bpy.types, "IMPLICIT_OT_add_model")
+        assert bpy.app.handlers.depsgraph_update_post.count(live.on_depsgraph_update) == 1
+        assert bpy.app.handlers.load_post.count(live.on_load_post) == 1
+
+
+# --------------------------------------------------------------------------
+# operators
+
+
+def test_every_operator_runs(scene, tmp_path):
+    ops = bpy.ops.implicit
+    assert ops.add_model() == {"FINISHED"}
+    model = bpy.context.active_object
+    assert model.implicit.role == "MODEL" and len(model.data.vertices) > 0
+    for kind in ("POINT", "ELLIPSOID", "CURVE", "RING", "MESH_VERTICES", "MESH_EDGES", "MESH_FACES",
+                 "ARMATURE"):
+        bpy.context.view_layer.objects.active = model
+        assert ops.add_source(kind=kind) == {"FINISHED"}
+        assert bpy.context.active_object.parent is model
+        assert model.implicit.model.last_error == "", kind
+    bpy.context.view_layer.objects.active = model
+    assert ops.add_group(blend="RICCI") == {"FINISHED"}
+    group = bpy.context.active_object
+    assert group.implicit.role == "GROUP" and group.parent is model
+    assert ops.add_source(kind="POINT") == {"FINISHED"}
+    assert bpy.context.active_object.parent is group  # new sources go into the active group
+    bpy.context.view_layer.objects.active = model
+    assert ops.select_sources() == {"FINISHED"}
+    assert len(bpy.context.selected_objects) >= 10
+    assert ops.update(all=True) == {"FINISHED"}
+    path = str(tmp_path / "scene.json")
+    bpy.context.view_layer.objects.active = model
+    assert ops.export_scene(filepath=path) == {"FINISHED"}
+    assert ops.import_scene(filepath=path) == {"FINISHED"}
+    imported = bpy.context.active_object
+    assert imported.implicit.role == "MODEL" and imported is not model
+    assert abs(volume(imported) - volume(model)) < 0.02 * volume(model)
+    bpy.context.view_layer.objects.active = model
+    assert ops.convert_to_mesh(keep_model=True) == {"FINISHED"}
+    copy = bpy.context.active_object
+    assert copy.implicit.role == "NONE" and len(copy.data.vertices) == len(model.data.vertices)
+    bpy.context.view_layer.objects.active = model
+    n_before = len(bpy.data.objects)
+    assert ops.convert_to_mesh(keep_model=False) == {"FINISHED"}
+    assert model.implicit.role == "NONE" and len(bpy.data.objects) < n_before - 10
+    from implicit_modeling.operators import ops as my_ops
+
+    for op_cls in my_ops.CLASSES:
+        assert {"REGISTER", "UNDO"} <= set(op_cls.bl_options), op_cls.bl_idname
+
+
+def test_poll_explains_why(scene):
+    bpy.context.view_layer.objects.active = None
+    assert not bpy.ops.implicit.add_source.poll()
+    assert not bpy.ops.implicit.import_metaballs.poll()
+    assert not bpy.ops.implicit.update.poll()
+    with pytest.raises(RuntimeError, match="not an Implicit Model"):
+        bpy.ops.implicit.add_source(kind="POINT")
+    with pytest.raises(RuntimeError, match="Metaball"):
+        bpy.ops.implicit.import_metaballs()
+
+
+# --------------------------------------------------------------------------
+# geometry against analytic expectations
+
+
+@pytest.mark.parametrize("kernel,weight", [("WYVILL", 1.0), ("BLENDER", 2.0)])
+def test_one_empty_is_a_sphere_of_the_analytic_radius(scene, kernel, weight):
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "Ball", radius=1.2, kernel=kernel, weight=weight)
+    update(model)
+    r = np.linalg.norm(verts(model), axis=1)
+    expected = analytic_radius(kernel.lower(), 1.2, weight, 0.5)
+    assert len(r) > 100
+    assert np.abs(r - expected).max() < 0.1 * VOXEL
+    assert genus(model) == 0
+
+
+def test_moving_the_empty_moves_the_mesh_live(scene):
+    model = new_model(voxel=VOXEL)
+    ball = add_empty(model, "Ball", radius=1.0)
+    bpy.context.view_layer.update()  # the depsgraph handler re-meshes (background: at once)
+    c0 = verts(model).mean(axis=0)
+    assert np.allclose(c0, 0.0, atol=0.01)
+    ball.location = (0.7, -0.2, 0.3)
+    bpy.context.view_layer.update()
+    assert np.allclose(verts(model).mean(axis=0), (0.7, -0.2, 0.3), atol=0.01)
+    # moving the model itself moves the surface without re-meshing (local space)
+    n = model.implicit.model.last_seconds
+    model.location = (5, 0, 0)
+    bpy.context.view_layer.update()
+    assert np.allclose(verts(model).mean(axis=0), (0.7, -0.2, 0.3), atol=0.01)
+    assert model.implicit.model.last_seconds == n
+
+
+def test_manual_mode_waits_for_update(scene):
+    model = new_model(voxel=VOXEL)
+    ball = add_empty(model, "Ball")
+    update(model)
+    model.implicit.model.update_mode = "MANUAL"
+    ball.location.x = 1.0
+    bpy.context.view_layer.update()
+    assert abs(verts(model).mean(axis=0)[0]) < 0.01
+    bpy.context.view_layer.objects.active = model
+    bpy.ops.implicit.update()
+    assert abs(verts(model).mean(axis=0)[0] - 1.0) < 0.01
+
+
+def test_ellipsoid_from_non_uniform_scale_and_rotation(scene):
+    model = new_model(voxel=VOXEL)
+    e = add_empty(model, "Ell", radius=1.0)
+    e.scale = (1.0, 0.5, 0.25)
+    e.rotation_euler = (0, 0, math.pi / 2)  # long axis now along Y
+    update(model)
+    r = analytic_radius("wyvill", 1.0, 1.0, 0.5)
+    size = verts(model).max(axis=0) - verts(model).min(axis=0)
+    assert np.allclose(size, 2 * r * np.array([0.5, 1.0, 0.25]), atol=VOXEL)
+
+
+def _ring_curve(name, radius=1.0, point_radius=1.0, n=8):
+    cu = bpy.data.curves.new(name, "CURVE")
+    cu.dimensions = "3D"
+    sp = cu.splines.new("POLY")
+    sp.points.add(n - 1)
+    for i, p in enumerate(sp.points):
+        a = 2 * math.pi * i / n
+        p.co = (radius * math.cos(a), radius * math.sin(a), 0, 1)
+        p.radius = point_radius
+    sp.use_cyclic_u = True
+    return cu
+
+
+def _source(model, name, data, **settings):
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.parent = model
+    obj.implicit.role = "SOURCE"
+    for k, v in settings.items():
+        setattr(obj.implicit.source, k, v)
+    return obj
+
+
+def test_curve_ring_is_genus_one_and_radii_set_thickness(scene):
+    model = new_model(voxel=VOXEL)
+    _source(model, "Ring", _ring_curve("Ring", radius=1.0, point_radius=1.0, n=24), radius=0.3)
+    update(model)
+    assert genus(model) == 1
+    tube = analytic_radius("wyvill", 0.3, 1.0, 0.5)
+    z = verts(model)[:, 2]
+    assert abs(z.max() - tube) < EXTREME  # polyline of 24 points: tiny chord error
+    # doubling the control points' radius doubles the tube
+    model.children[0].data.splines[0].points.foreach_set("radius", [2.0] * 24)
+    model.children[0].data.update_tag()
+    update(model)
+    assert abs(verts(model)[:, 2].max() - 2 * tube) < EXTREME
+
+
+def test_bezier_and_nurbs_curves(scene):
+    model = new_model(voxel=VOXEL)
+    cu = bpy.data.curves.new("Bez", "CURVE")
+    cu.dimensions = "3D"
+    sp = cu.splines.new("BEZIER")
+    sp.bezier_points.add(1)
+    a, b = sp.bezier_points
+    a.co, a.handle_left, a.handle_right = (-1, 0, 0), (-1.3, 0, 0), (-0.7, 0, 0)
+    b.co, b.handle_left, b.handle_right = (1, 0, 0), (0.7, 0, 0), (1.3, 0, 0)
+    _source(model, "Bez", cu, radius=0.4)
+    update(model)
+    v = verts(model)
+    r = analytic_radius("wyvill", 0.4, 1.0, 0.5)
+    assert genus(model) == 0
+    assert abs(v[:, 0].max() - (1 + r)) < EXTREME and abs(v[:, 1].max() - r) < EXTREME
+    nu = bpy.data.curves.new("Nurbs", "CURVE")
+    nu.dimensions = "3D"
+    sp = nu.splines.new("NURBS")
+    sp.points.add(3)
+    for p, x in zip(sp.points, (-1, -0.3, 0.3, 1)):
+        p.co = (x, 0, 2, 1)
+    sp.use_endpoint_u = True
+    sp.order_u = 3
+    _source(model, "Nurbs", nu, radius=0.4)
+    update(model)
+    v = verts(model)
+    top = v[v[:, 2] > 1.0]
+    assert abs(top[:, 0].max() - (1 + r)) < EXTREME  # clamped NURBS ends at its end point
+    assert components(model) == 2
+
+
+def _mesh(name, verts_, edges=(), faces=()):
+    me = bpy.data.meshes.new(name)
+    me.from_pydata(verts_, list(edges), list(faces))
+    return me
+
+
+def test_mesh_vertices_edges_faces(scene):
+    sq = [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)]
+    r = analytic_radius("wyvill", 0.4, 1.0, 0.5)
+    model = new_model(voxel=VOXEL)
+    src = _source(model, "Pts", _mesh("Pts", sq), radius=0.4, mesh_elements="VERTICES")
+    update(model)
+    assert components(model) == 4 and euler(model) == 8
+    src.implicit.source.mesh_elements = "EDGES"
+    src.data = _mesh("Edges", sq, edges=[(0, 1), (1, 2), (2, 3), (3, 0)])
+    update(model)
+    assert genus(model) == 1  # a ring of edges is a torus-like tube
+    assert abs(verts(model)[:, 0].max() - (1 + r)) < EXTREME
+    src.implicit.source.mesh_elements = "FACES"
+    src.data = _mesh("Faces", sq, faces=[(0, 1, 2, 3)])
+    update(model)
+    v = verts(model)
+    assert genus(model) == 0
+    assert abs(v[:, 2].max() - r) < EXTREME and abs(v[:, 0].max() - (1 + r)) < EXTREME
+
+
+def test_mesh_thickness_from_vertex_group_and_attribute(scene):
+    pts = [(-1, 0, 0), (1, 0, 0)]
+    model = new_model(voxel=VOXEL)
+    src = _source(model, "Pts", _mesh("Pts", pts), radius=0.5, mesh_elements="VERTICES",
+                  thickness="VERTEX_GROUP", vertex_group="thick")
+    vg = src.vertex_groups.new(name="thick")
+    vg.add([0], 1.0, "REPLACE")
+    vg.add([1], 0.5, "REPLACE")
+    update(model)
+    v = verts(model)
+    r = analytic_radius("wyvill", 1.0, 1.0, 0.5)
+    left, right = v[v[:, 0] < 0], v[v[:, 0] > 0]
+    assert abs(left[:, 1].max() - 0.5 * r) < EXTREME
+    assert abs(right[:, 1].max() - 0.25 * r) < EXTREME
+    attr = src.data.attributes.new("size", "FLOAT", "POINT")
+    attr.data.foreach_set("value", [0.6, 0.6])
+    src.implicit.source.thickness = "ATTRIBUTE"
+    src.implicit.source.attribute = "size"
+    update(model)
+    assert abs(verts(model)[:, 1].max() - 0.3 * r) < EXTREME
+    src.implicit.source.attribute = "missing"
+    n = len(model.data.vertices)
+    from implicit_modeling.operators import live
+
+    assert not live.update_model(model)
+    assert "missing" in model.implicit.model.last_error and len(model.data.vertices) == n
+
+
+def test_armature_bones_follow_the_pose(scene):
+    model = new_model(voxel=VOXEL)
+    bpy.context.view_layer.objects.active = model
+    bpy.ops.implicit.add_source(kind="ARMATURE")
+    arm = bpy.context.active_object
+    assert arm.type == "ARMATURE" and len(arm.data.bones) == 2
+    update(model)
+    v = verts(model)
+    r_tail = analytic_radius("wyvill", 0.15, 1.0, 0.5)
+    assert genus(model) == 0
+    assert abs(v[:, 2].max() - (1.8 + r_tail)) < EXTREME
+    arm.pose.bones["Lower"].rotation_mode = "XYZ"
+    arm.pose.bones["Lower"].rotation_euler = (math.pi / 2, 0, 0)  # bend the lower bone 90 degrees
+    bpy.context.view_layer.update()
+    v = verts(model)
+    assert v[:, 2].max() < 1.5  # the tip no longer points up
+    assert abs(v[:, 1]).max() > 0.7
+
+
+# --------------------------------------------------------------------------
+# groups / blends
+
+
+def _two_balls(blend, **group):
+    model = new_model(voxel=VOXEL, blend=blend)
+    for k, v in group.items():
+        setattr(model.implicit.group, k, v)
+    add_empty(model, "A", location=(-0.35, 0, 0), radius=1.0)
+    add_empty(model, "B", location=(0.35, 0, 0), radius=1.0)
+    update(model)
+    assert model.implicit.model.last_error == ""
+    return model
+
+
+def test_blend_types_change_the_result(scene):
+    r = analytic_radius("wyvill", 1.0, 1.0, 0.5)
+    ball = 4 / 3 * math.pi * r ** 3
+    vol = {b: volume(_two_balls(b)) for b in ("SUM", "UNION", "MAX", "INTERSECTION", "DIFFERENCE",
+                                               "SMOOTH_UNION")}
+    # hard union of two balls of radius r at distance 0.7: exact lens formula
+    d = 0.7
+    lens = math.pi * (4 * r + d) * (2 * r - d) ** 2 / 12
+    assert abs(vol["UNION"] - (2 * ball - lens)) < 0.02 * ball
+    assert abs(vol["MAX"] - (2 * ball - lens)) < 0.02 * ball
+    assert abs(vol["INTERSECTION"] - lens) < 0.03 * ball
+    assert abs(vol["DIFFERENCE"] - (ball - lens)) < 0.03 * ball
+    assert vol["SMOOTH_UNION"] > vol["UNION"] * 1.005  # the fillet adds matter
+    assert vol["SUM"] > vol["SMOOTH_UNION"]  # the soft blend bulges the most here
+    m0 = volume(_two_balls("MORPH", morph_factor=0.0))
+    assert abs(m0 - ball) < 0.02 * ball
+
+
+def test_nested_groups_and_negative_weight(scene):
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "A", radius=1.0)
+    hole = add_empty(model, "B", radius=0.5, weight=-1.0)
+    update(model)
+    full = 4 / 3 * math.pi * analytic_radius("wyvill", 1.0, 1.0, 0.5) ** 3
+    assert volume(model) < full * 0.95  # the negative source carves
+    grp = add_empty(model, "G", role="GROUP")
+    grp.implicit.group.blend = "UNION"
+    hole.parent = grp
+    hole.implicit.source.weight = 1.0
+    update(model)
+    d = model.implicit.model
+    assert d.last_error == "" and abs(volume(model) - full) < 0.02 * full
+
+
+def test_error_keeps_last_mesh_and_others_update(scene):
+    from implicit_modeling.operators import live
+
+    good = new_model(voxel=VOXEL, name="Good")
+    add_empty(good, "G1")
+    bad = new_model(voxel=VOXEL, name="Bad")
+    b = add_empty(bad, "B1")
+    live.update_all()
+    n = len(bad.data.vertices)
+    assert n > 0
+    b.implicit.source.kernel = "GAUSSIAN"
+    bad.implicit.source  # noqa: B018 (touch)
+    b.implicit.source.surface = "CONVOLUTION"
+    bpy.data.objects["B1"].data  # noqa: B018
+    bad.implicit.model.voxel_size = 1e-4  # absurd resolution: refused by the memory budget
+    good.children[0].location.x = 0.5
+    live.update_all()
+    assert bad.implicit.model.last_error  # a clear message ...
+    assert len(bad.data.vertices) == n  # ... and the last good mesh stays
+    assert good.implicit.model.last_error == ""
+    assert abs(verts(good).mean(axis=0)[0] - 0.5) < 0.01
+
+
+# --------------------------------------------------------------------------
+# native metaballs
+
+
+def test_import_metaballs_matches_blenders_tessellation(scene):
+    from mathutils.bvhtree import BVHTree
+
+    res = 0.05
+    mb = bpy.data.metaballs.new("Mball")
+    basis = bpy.data.objects.new("Mball", mb)
+    bpy.context.scene.collection.objects.link(basis)
+    mb.resolution = res
+    mb.threshold = 0.6
+    basis.location = (0.3, 0.1, 0)
+    basis.rotation_euler = (0.2, 0, 0.4)
+
+    def elem(t, co, radius, **kw):
+        e = mb.elements.new(type=t)
+        e.co, e.radius = co, radius
+        for k, v in kw.items():
+            setattr(e, k, v)
+
+    elem("BALL", (0, 0, 0), 1.0)
+    elem("ELLIPSOID", (1.2, 0.4, 0), 0.7, size_x=1.5, size_y=0.6, size_z=0.8, rotation=(0.92, 0.2, 0.3, 0.1))
+    elem("CAPSULE", (-1.0, 0.6, 0.2), 0.5, size_x=0.6, stiffness=3.0, rotation=(0.7, 0, 0.7, 0))
+    elem("PLANE", (0, -1.3, 0), 0.5, size_x=0.7, size_y=0.4)
+    elem("CUBE", (0, 0, 1.3), 0.5, size_x=0.3, size_y=0.4, size_z=0.35)
+    elem("BALL", (0.2, 0, 0.2), 0.45, use_negative=True, stiffness=4.0)
+    # a second member of the family (elements join the basis's surface)
+    mb2 = bpy.data.metaballs.new("Mball.001")
+    other = bpy.data.objects.new("Mball.001", mb2)
+    bpy.context.scene.collection.objects.link(other)
+    other.location = (-2.2, 0, 0)
+    e = mb2.elements.new(type="BALL")
+    e.radius = 0.8
+    mb2.resolution, mb2.threshold = res, 0.6  # Blender's UI keeps a family's settings equal
+
+    dg = bpy.context.evaluated_depsgraph_get()
+    ref = basis.evaluated_get(dg).to_mesh()
+    ref_v = np.array([v.co[:] for v in ref.vertices])
+    ref_f = [tuple(p.vertices) for p in ref.polygons]
+    ref_components = components(ref)
+    basis.evaluated_get(dg).to_mesh_clear()
+    assert len(ref_v) > 1000
+
+    bpy.context.view_layer.objects.active = basis
+    assert bpy.ops.implicit.import_metaballs() == {"FINISHED"}
+    model = bpy.context.active_object
+    assert model.implicit.model.last_error == ""
+    assert model.implicit.model.threshold == pytest.approx(0.6)
+    ours = verts(model)  # model sits at the basis transform: same local space
+    tree = BVHTree.FromPolygons([tuple(v) for v in ref_v], ref_f)
+    d_ours = np.array([(tree.find_nearest(tuple(p))[3]) for p in ours])
+    assert d_ours.mean() < 0.1 * res
+    assert d_ours.max() < 1.0 * res  # nothing added
+    me = model.data
+    me.calc_loop_triangles()
+    t = np.zeros(len(me.loop_triangles) * 3, dtype=np.int64)
+    me.loop_triangles.foreach_get("vertices", t)
+    ours_tree = BVHTree.FromPolygons([tuple(v) for v in ours], [tuple(x) for x in t.reshape(-1, 3)])
+    d_ref = np.array([ours_tree.find_nearest(tuple(p))[3] for p in ref_v])
+    assert d_ref.mean() < 0.1 * res
+    assert d_ref.max() < 1.0 * res  # nothing missing
+    assert components(model) == ref_components
+
+
+# --------------------------------------------------------------------------
+# files
+
+
+def test_saved_and_reopened_file_remeshes(scene, tmp_path):
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "Ball", radius=1.0)
+    update(model)
+    n = len(model.data.vertices)
+    model.data.clear_geometry()  # saved without its mesh: reopening must re-mesh it
+    path = str(tmp_path / "blobs.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    model = bpy.data.objects["Model"]
+    assert len(model.data.vertices) == n
+    bpy.data.objects["Ball"].location.z = 1.0  # and it is still live
+    bpy.context.view_layer.update()
+    assert abs(verts(model).mean(axis=0)[2] - 1.0) < 0.01
