@@ -278,3 +278,37 @@ def test_frame_applies_the_animation(tmp_path):
         "tracks": [{"path": "root.radius", "keys": [[1, 1.0], [10, -1.0]]}]}}))
     assert_one_line_error(run_cli("mesh", bad, "-o", tmp_path / "x.ply", "--frame", 10), "root.radius")
     assert not (tmp_path / "x.ply").exists()
+
+
+# ----------------------------------------------------------------------
+# dispatch and internal errors (in process)
+# ----------------------------------------------------------------------
+def test_bench_and_bake_get_their_arguments(monkeypatch):
+    import types
+
+    from implicit_addon import cli
+
+    seen = {}
+    for name in ("bench", "bake"):
+        fake = types.ModuleType(f"implicit_addon.{name}")
+        fake.main = lambda argv, name=name: seen.setdefault(name, argv) and 7
+        monkeypatch.setitem(sys.modules, f"implicit_addon.{name}", fake)
+    assert cli.main(["bench", "--quick", "-o", "x.json"]) == 7
+    assert cli.main(["bake", "s.json", "--frames", "1-4"]) == 7
+    assert seen == {"bench": ["--quick", "-o", "x.json"], "bake": ["s.json", "--frames", "1-4"]}
+
+
+def test_engine_bug_is_reported_as_internal_error(tmp_path, monkeypatch, capsys):
+    from implicit_addon import cli, scene
+
+    def broken(*args, **kwargs):
+        raise KeyError("oops")
+
+    monkeypatch.setattr(cli, "read_scene", broken)
+    f = write_scene(tmp_path)
+    assert cli.main(["info", str(f)]) == cli.EXIT_INTERNAL
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: internal error") and "KeyError" in err[0]
+    with pytest.raises(KeyError):
+        cli.main(["--debug", "info", str(f)])
+    assert scene.read_scene is not broken
