@@ -23,3 +23,34 @@ __all__ = [
     "Kernel",
     "make_kernel",
 ]
+
+# Inner nodes of the blob tree (operators engineer): blends, CSG, morph, warps.
+from .blends import Max, Ricci, Sum, SuperElliptic, blend_max, blend_sum, ricci, super_elliptic  # noqa: E402
+from .csg import (  # noqa: E402
+    Difference,
+    Intersection,
+    RDifference,
+    RIntersection,
+    RUnion,
+    SmoothDifference,
+    SmoothIntersection,
+    SmoothUnion,
+    Union,
+    difference,
+    intersection,
+    r_difference,
+    r_intersection,
+    r_union,
+    union,
+)
+from .morph import Morph, morph  # noqa: E402
+from .warps import Bend, FreeFormDeformation, Taper, Twist, bend, ffd, taper, twist  # noqa: E402
+
+__all__ += [
+    "Sum", "Max", "Ricci", "SuperElliptic", "blend_sum", "blend_max", "ricci", "super_elliptic",
+    "Union", "Intersection", "Difference", "SmoothUnion", "SmoothIntersection", "SmoothDifference",
+    "RUnion", "RIntersection", "RDifference", "union", "intersection", "difference",
+    "r_union", "r_intersection", "r_difference",
+    "Morph", "morph",
+    "Twist", "Taper", "Bend", "FreeFormDeformation", "twist", "taper", "bend", "ffd",
+]
