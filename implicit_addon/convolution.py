@@ -65,10 +65,14 @@ from .kernels import CauchyKernel
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
 
-#: Polynomial kernels as coefficients of ``k`` in powers of ``u = s^2``.
+#: Polynomial kernels as coefficients of ``k`` in powers of ``v = 1 - s^2``
+#: (derived: ``(1 - s^2)^3 = v^3``; Wyvill's ``1 - 22/9 u + 17/9 u^2 - 4/9 u^3``
+#: with ``u = 1 - v`` is ``5/9 v^2 + 4/9 v^3``). Positive coefficients in ``v``
+#: keep the evaluation free of cancellation near the support, where
+#: ``k`` is tiny (the expanded form in ``s^2`` loses 8 digits there).
 POLYNOMIALS = {
-    "blender": (1.0, -3.0, 3.0, -1.0),
-    "wyvill": (1.0, -22.0 / 9.0, 17.0 / 9.0, -4.0 / 9.0),
+    "blender": (0.0, 0.0, 0.0, 1.0),
+    "wyvill": (0.0, 0.0, 5.0 / 9.0, 4.0 / 9.0),
 }
 
 #: Kernels whose convolution has a closed form here.
@@ -121,43 +125,47 @@ class LineProfile:
 
 
 class PolynomialProfile(LineProfile):
-    """Exact integrals of a kernel polynomial in ``s^2`` (Gauss-Legendre exact)."""
+    """Exact integrals of a kernel polynomial in ``s^2`` (Gauss-Legendre exact).
+
+    ``f(d^2) = Q(v)``, ``v = (R^2 - d^2) / R^2``, ``df/d(d^2) = -Q'(v) / R^2``.
+    """
 
     def __init__(self, name):
         self.name = name
         self.c = np.asarray(POLYNOMIALS[name], dtype=np.float64)
-        self.dc = self.c[1:] * np.arange(1, len(self.c))  # dP/du
+        self.dc = -self.c[1:] * np.arange(1, len(self.c))  # dk/du = -dQ/dv
 
     def line_moments(self, rho2, ta, tb, R):
         mid = 0.5 * (ta + tb)[:, None]
         half = 0.5 * (tb - ta)[:, None]
         tau = mid + half * _GL_X
-        u = (tau * tau + rho2[:, None]) / (R * R)
+        v = ((R * R - rho2)[:, None] - tau * tau) / (R * R)
         w = half * _GL_W
-        f = _poly(self.c, u) * w
-        fp = _poly(self.dc, u) * w / (R * R)
+        f = _poly(self.c, v) * w
+        fp = _poly(self.dc, v) * w / (R * R)
         return (f.sum(1), (f * tau).sum(1), fp.sum(1), (fp * tau).sum(1), (fp * tau * tau).sum(1))
 
-    def _psi(self, coeffs, r2, z2, R):
-        # Psi(r^2) = Phi(r) / r^2 = 1/2 int_0^1 f(r^2 v + z^2) dv (substituting r'^2 = r^2 v).
-        v = 0.5 * (_GL_X + 1.0)
-        u = (r2[..., None] * v + z2[..., None]) / (R * R)
-        return 0.25 * (_poly(coeffs, u) * _GL_W).sum(-1)
+    def _psi(self, coeffs, r2, rc2, R):
+        # Psi(r^2) = Phi(r) / r^2 = 1/2 int_0^1 f(r^2 t + z^2) dt (substituting r'^2 = r^2 t);
+        # v = (R^2 - z^2 - r^2 t) / R^2 = (rc^2 - r^2 t) / R^2.
+        t = 0.5 * (_GL_X + 1.0)
+        v = (rc2[..., None] - r2[..., None] * t) / (R * R)
+        return 0.25 * (_poly(coeffs, v) * _GL_W).sum(-1)
 
     def fan_line(self, d, z, s1, s2, R):
         mid = 0.5 * (s1 + s2)[:, None]
         half = 0.5 * (s2 - s1)[:, None]
         s = mid + half * _GL_X
         r2 = d[:, None] ** 2 + s * s
-        z2 = np.broadcast_to((z * z)[:, None], r2.shape)
+        rc2 = np.broadcast_to((R * R - z * z)[:, None], r2.shape)
         w = half * _GL_W * d[:, None]
-        return ((self._psi(self.c, r2, z2, R) * w).sum(1),
-                (self._psi(self.dc, r2, z2, R) * w).sum(1) / (R * R))
+        return ((self._psi(self.c, r2, rc2, R) * w).sum(1),
+                (self._psi(self.dc, r2, rc2, R) * w).sum(1) / (R * R))
 
     def radial(self, rc, z, R):
         r2 = rc * rc
-        z2 = z * z
-        return (r2 * self._psi(self.c, r2, z2, R), r2 * self._psi(self.dc, r2, z2, R) / (R * R))
+        rc2 = R * R - z * z
+        return (r2 * self._psi(self.c, r2, rc2, R), r2 * self._psi(self.dc, r2, rc2, R) / (R * R))
 
 
 class CauchyProfile(LineProfile):
