@@ -130,6 +130,8 @@ class Scene:
         :class:`.animation.Animation`), written back unchanged on save.
     frame : float or None
         The frame the model was built at (``None``: the values as written).
+    comment : any
+        The top-level ``"comment"``, written back on save.
     source : str
         File name (or ``"<string>"``) it was read from.
     """
@@ -145,6 +147,7 @@ class Scene:
     metadata: dict = field(default_factory=dict)
     animation: dict = None
     frame: float = None
+    comment: object = None
     source: str = "<string>"
 
     def mesh_settings(self):
@@ -347,6 +350,7 @@ def _build_scene(d, animation, frame):
         metadata=dict(metadata),
         animation=animation,
         frame=frame,
+        comment=d.get("comment"),
     )
     model.scene = scene
     return scene
@@ -428,6 +432,7 @@ def scene_to_dict(model, **settings):
             adaptivity=scene.adaptivity,
             metadata=scene.metadata,
             animation=scene.animation,
+            comment=scene.comment,
         )
     unknown = sorted(set(settings) - set(TOP_LEVEL_KEYS) - {"root"})
     if unknown:
@@ -442,7 +447,12 @@ def scene_to_dict(model, **settings):
     for k, dv in defaults.items():
         if k in out and _same(out[k], dv):
             del out[k]
-    out["root"] = model.root.to_dict()
+    if "root" not in out:
+        out["root"] = model.root.to_dict()
+    # Settings first, then the tree, then the animation that refers into it.
+    order = ["format", "version", "name", "comment", "threshold", "materials", "voxel_size", "resolution",
+             "bounds", "mesher", "adaptivity", "metadata", "root", "animation"]
+    out = {k: out[k] for k in order if k in out}
     return _plain(out, "")
 
 

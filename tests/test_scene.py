@@ -165,10 +165,11 @@ def assert_round_trip(scene):
 
 def test_round_trip_keeps_field_and_settings():
     s = read_scene(scene_text(BALLS, name="trio", materials=["a", "b"], resolution=80,
-                              metadata={"k": [1, 2]}))
+                              metadata={"k": [1, 2]}, comment="keep me"))
     again = assert_round_trip(s)
-    assert (again.name, again.materials, again.resolution, again.metadata) == (
-        "trio", ["a", "b"], 80, {"k": [1, 2]})
+    assert (again.name, again.materials, again.resolution, again.metadata, again.comment) == (
+        "trio", ["a", "b"], 80, {"k": [1, 2]}, "keep me")
+    assert list(json.loads(dump_scene(again)))[:4] == ["format", "version", "name", "comment"]
 
 
 def test_round_trip_of_a_model_without_scene():
