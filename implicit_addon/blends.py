@@ -23,7 +23,7 @@ import numpy as np
 from .bounds import intersection as box_intersection
 from .bounds import union as box_union
 from .errors import ModelError
-from .inner import InnerNode, boxes_overlap, child_lipschitz, weighted_gradient
+from .inner import BlockValuesMixin, InnerNode, boxes_overlap, child_lipschitz, weighted_gradient
 from .validate import check_keys, get, get_number, join, number, register
 
 #: Gradient magnitudes below this are treated as zero by the super-elliptic
@@ -38,7 +38,7 @@ def _stack(evals):
 
 
 @register
-class Sum(InnerNode):
+class Sum(BlockValuesMixin, InnerNode):
     """Sum of the children's fields, ``F = sum_i F_i``.
 
     The soft-object blend of Blinn, Nishimura and the Wyvills ("Union of
@@ -86,6 +86,9 @@ class Sum(InnerNode):
         ls = [child_lipschitz(c) for c in self.children]
         return None if any(v is None for v in ls) else float(sum(ls))
 
+    def _combine_blocks(self, arrays):
+        return sum(arrays[1:], arrays[0])
+
     @classmethod
     def from_dict(cls, d, path):
         check_keys(d, path, {"children"})
@@ -93,7 +96,7 @@ class Sum(InnerNode):
 
 
 @register
-class Max(InnerNode):
+class Max(BlockValuesMixin, InnerNode):
     """Maximum of the children's fields, ``F = max_i F_i``.
 
     The "union of skeletons" of seed 001 (``f(S, p) = max_s ...``): each point
@@ -128,6 +131,9 @@ class Max(InnerNode):
         ls = [child_lipschitz(c) for c in self.children]
         return None if any(v is None for v in ls) else float(max(ls))
 
+    def _combine_blocks(self, arrays):
+        return np.max(np.stack(arrays), axis=0)
+
     @classmethod
     def from_dict(cls, d, path):
         check_keys(d, path, {"children"})
@@ -135,7 +141,7 @@ class Max(InnerNode):
 
 
 @register
-class Ricci(InnerNode):
+class Ricci(BlockValuesMixin, InnerNode):
     """Ricci's p-norm blend of non-negative densities.
 
     Ricci, "An constructive geometry for computer graphics", The Computer
@@ -196,6 +202,10 @@ class Ricci(InnerNode):
 
     def values(self, points):
         return self._combine(np.stack([c.values(points) for c in self.children]))[0]
+
+    def _combine_blocks(self, arrays):
+        shape = arrays[0].shape
+        return self._combine(np.stack([a.reshape(-1) for a in arrays]))[0].reshape(shape)
 
     def evaluate(self, points):
         v, grads = _stack([c.evaluate(points) for c in self.children])

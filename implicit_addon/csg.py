@@ -30,7 +30,7 @@ import numpy as np
 
 from .bounds import intersection as box_intersection
 from .bounds import union as box_union
-from .inner import InnerNode, child_lipschitz, weighted_gradient
+from .inner import BlockValuesMixin, InnerNode, child_lipschitz, weighted_gradient
 from .validate import check_keys, get_number, register
 
 
@@ -78,7 +78,7 @@ def op_r_intersection(a, b, k=None):
     return a + b - rho, np.where(rho > 0, 1.0 - a / safe, 1.0), np.where(rho > 0, 1.0 - b / safe, 1.0)
 
 
-class CSGNode(InnerNode):
+class CSGNode(BlockValuesMixin, InnerNode):
     """Fold of a binary operator over the children's ``phi_i = F_i - T``.
 
     Subclasses set ``op`` (a function above), ``kind`` ("union",
@@ -123,6 +123,10 @@ class CSGNode(InnerNode):
     def values(self, points):
         T = self.iso
         return T + self._fold([c.values(points) - T for c in self.children], False)[0]
+
+    def _combine_blocks(self, arrays):
+        T = np.asarray(self.iso, dtype=arrays[0].dtype)
+        return T + self._fold([a - T for a in arrays], False)[0]
 
     def evaluate(self, points):
         T = self.iso

@@ -108,3 +108,27 @@ def weighted_gradient(weights, grads):
     for w, gi in zip(weights, grads):
         g += w[:, None] * gi
     return g
+
+
+class BlockValuesMixin:
+    """Polygonizer fast path for elementwise inner nodes.
+
+    ``block_values(origins, step, n, dtype)`` (see ``balls.Balls``) is
+    offered only when every child offers it: the node then combines the
+    children's lattices elementwise, so shared block faces stay bitwise
+    identical. Otherwise the attribute is ``None`` and the polygonizer falls
+    back to ``values``. Subclasses implement ``_combine_blocks(arrays)``.
+    """
+
+    @property
+    def block_values(self):
+        if all(getattr(c, "block_values", None) is not None for c in self.children):
+            return self._block_values
+        return None
+
+    def _block_values(self, origins, step, n, dtype=np.float32):
+        arrays = [c.block_values(origins, step, n, dtype) for c in self.children]
+        return np.asarray(self._combine_blocks(arrays), dtype=dtype)
+
+    def _combine_blocks(self, arrays):
+        raise NotImplementedError

@@ -17,12 +17,12 @@ import math
 import numpy as np
 
 from .bounds import union as box_union
-from .inner import InnerNode, child_lipschitz
+from .inner import BlockValuesMixin, InnerNode, child_lipschitz
 from .validate import check_keys, get_number, get_string, register
 
 
 @register
-class Morph(InnerNode):
+class Morph(BlockValuesMixin, InnerNode):
     """Morph between two children with factor ``t``.
 
     Parameters
@@ -81,6 +81,18 @@ class Morph(InnerNode):
         out = terms[0][0] * terms[0][1].values(points)
         for w, c in terms[1:]:
             out = out + w * c.values(points)
+        return out
+
+    @property
+    def block_values(self):
+        if all(getattr(c, "block_values", None) is not None for _, c in self._active()):
+            return self._block_values
+        return None
+
+    def _block_values(self, origins, step, n, dtype=np.float32):
+        out = np.zeros((len(np.reshape(origins, (-1, 3))), n, n, n), dtype=dtype)
+        for w, c in self._active():
+            out += (w * c.block_values(origins, step, n, dtype)).astype(dtype)
         return out
 
     def evaluate(self, points):

@@ -246,3 +246,29 @@ def test_constructor_checks():
         SuperElliptic([a, b, a], 0.2, improved=True)
     with pytest.raises(ValueError):
         Ricci([a, b], 0.5)
+
+
+def test_block_values_fast_path_combines_children():
+    """Inner nodes offer the polygonizer's block lattice only when every child
+    does, and then agree with ``values`` on the lattice points."""
+    from implicit_addon.balls import Balls
+    from implicit_addon.csg import SmoothUnion, Union
+    from implicit_addon.morph import Morph
+
+    g1 = Balls([[0, 0, 0], [0.6, 0, 0]], 0.8)
+    g2 = Balls([[0, 0.7, 0.1]], 0.9, 1.5)
+    origins = np.array([[-1.0, -1.0, -1.0], [0.0, -0.5, -0.25]])
+    step, n = 0.125, 9
+    ramp = np.arange(n) * step
+    grid = np.stack(np.meshgrid(ramp, ramp, ramp, indexing="ij"), -1).reshape(-1, 3)
+    pts = (origins[:, None, :] + grid[None]).reshape(-1, 3)
+    for node in (Sum([g1, g2]), Max([g1, g2]), Ricci([g1, g2], 3.0), Union([g1, g2]),
+                 SmoothUnion([Sum([g1, g2]), g2], 0.2), Morph(g1, g2, 0.3, "cosine")):
+        bind(node)
+        fast = node.block_values
+        assert fast is not None, node.describe()
+        vals = fast(origins, step, n, np.float64)
+        assert vals.shape == (2, n, n, n)
+        np.testing.assert_allclose(vals.reshape(-1), node.values(pts), rtol=1e-9, atol=1e-12)
+    assert Sum([g1, SphereSDF()]).block_values is None
+    assert getattr(SuperElliptic([g1, g2], 0.3), "block_values", None) is None
