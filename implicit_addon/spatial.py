@@ -81,21 +81,48 @@ def candidate_pairs(points, lo, hi, cell_size=None):
         return _EMPTY, _EMPTY
     pc = np.minimum(np.floor((p[pts] - origin) / c).astype(np.int64), dims - 1)
     pkey = (pc[:, 0] * dims[1] + pc[:, 1]) * dims[2] + pc[:, 2]
-    left = np.searchsorted(keys, pkey, side="left")
-    right = np.searchsorted(keys, pkey, side="right")
-    n = right - left
+    ncells = int(np.prod(dims))
+    if ncells <= 4 * (len(keys) + len(pts)) + 4096:
+        # Dense cell directory: O(1) lookups.
+        count = np.bincount(keys, minlength=ncells)
+        start = np.cumsum(count) - count
+        left, n = start[pkey], count[pkey]
+    else:
+        left = np.searchsorted(keys, pkey, side="left")
+        n = np.searchsorted(keys, pkey, side="right") - left
+    # Expand and test in chunks of points so the candidate list stays
+    # bounded in memory however much the boxes overlap.
+    total = np.cumsum(n)
+    out_p, out_e = [], []
+    start = 0
+    while start < len(pts):
+        base = total[start - 1] if start else 0
+        stop = max(int(np.searchsorted(total, base + _CHUNK, side="right")), start + 1)
+        pi, ei = _expand(p, pts[start:stop], left[start:stop], n[start:stop], owner, elo, ehi)
+        out_p.append(pi)
+        out_e.append(ei)
+        start = stop
+    point_idx = np.concatenate(out_p)
+    e = np.concatenate(out_e)
+    return point_idx, elems[e]
+
+
+#: Candidate pairs expanded at once (bounds the working memory).
+_CHUNK = 4_000_000
+
+
+def _expand(p, pts, left, n, owner, elo, ehi):
     point_idx = np.repeat(pts, n)
     pos = np.arange(len(point_idx)) - np.repeat(np.cumsum(n) - n, n) + np.repeat(left, n)
     e = owner[pos]
-
-    # Exact test (a cell is coarser than a box).
-    q = p[point_idx]
-    keep = np.all((q >= elo[e]) & (q <= ehi[e]), axis=1)
-    point_idx = point_idx[keep]
-    elem_idx = elems[e[keep]]
-    # Sort by (point, element) for a deterministic order.
-    order = np.lexsort((elem_idx, point_idx))
-    return point_idx[order].astype(np.int64), elem_idx[order].astype(np.int64)
+    # Exact test (a cell is coarser than a box), one axis at a time.
+    keep = np.ones(len(e), dtype=bool)
+    for axis in range(3):
+        q = p[:, axis][point_idx]
+        keep &= (q >= elo[:, axis][e]) & (q <= ehi[:, axis][e])
+    # Sorted by point (np.repeat of sorted points) and, within a point, by
+    # element (a stable sort kept the element order per cell).
+    return point_idx[keep], e[keep]
 
 
 def _cell_size(elo, ehi, n_points, origin, top, cell_size):
@@ -106,8 +133,10 @@ def _cell_size(elo, ehi, n_points, origin, top, cell_size):
         if not (c > 0 and np.isfinite(c)):
             raise ValueError("cell_size must be > 0")
     else:
+        # A third of the typical box size: a point's cell then holds few boxes
+        # that miss it, and a box spans only a few cells.
         ext = (ehi - elo).max(axis=1)
-        c = float(np.median(ext))
+        c = 0.3 * float(np.median(ext))
         if not c > 0:
             c = max(float(ext.max()), span / 64.0, 1e-12)
     limit = max(8 * len(elo), 4 * n_points, 1024)

@@ -65,3 +65,20 @@ def test_box_pairs_match_brute_force():
     ov = np.all((a_lo[:, None] <= b_hi[None]) & (a_hi[:, None] >= b_lo[None]), axis=2)
     ref = set(zip(*[x.tolist() for x in np.nonzero(ov)]))
     assert set(zip(ai.tolist(), bj.tolist())) == ref and len(ref) > 0
+
+
+def test_chunked_expansion_same_answer(monkeypatch):
+    import implicit_addon.spatial as S
+
+    rng = np.random.default_rng(9)
+    pts = rng.uniform(0, 1, (3000, 3))
+    c = rng.uniform(0, 1, (400, 3))
+    lo, hi = c - 0.3, c + 0.3  # heavy overlap
+    ref = candidate_pairs(pts, lo, hi)
+    monkeypatch.setattr(S, "_CHUNK", 1000)
+    got = candidate_pairs(pts, lo, hi)
+    np.testing.assert_array_equal(got[0], ref[0])
+    np.testing.assert_array_equal(got[1], ref[1])
+    bp, be = brute(pts, lo, hi)
+    np.testing.assert_array_equal(ref[0], bp)
+    np.testing.assert_array_equal(ref[1], be)
