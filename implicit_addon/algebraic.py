@@ -442,6 +442,7 @@ class HalfSpace(AlgebraicPrimitive):
         ln = np.linalg.norm(n)
         if not (np.isfinite(ln) and ln > 0):
             raise ValueError("normal must be a finite nonzero vector")
+        self._normal_in = n  # as given (kept for to_dict)
         self.normal = n / ln
         self.offset = float(offset)
         if not np.isfinite(self.offset):
@@ -460,7 +461,7 @@ class HalfSpace(AlgebraicPrimitive):
         return f"halfspace (n=({n[0]:g}, {n[1]:g}, {n[2]:g}), offset={self.offset:g})"
 
     def to_dict(self):
-        d = {"type": self.type_name, "normal": self.normal.tolist(), "offset": self.offset}
+        d = {"type": self.type_name, "normal": self._normal_in.tolist(), "offset": self.offset}
         d.update(self._common_dict())
         return d
 
