@@ -369,6 +369,9 @@ def _delegate(name, argv):
 def main(argv=None):
     """Run the CLI; returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    for stream in (sys.stdout, sys.stderr):  # names in any script on any console, never a crash
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
     debug = "--debug" in argv[:1]
     rest = argv[1:] if debug else argv
     try:

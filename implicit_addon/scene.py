@@ -330,14 +330,18 @@ def _build_scene(d, animation, frame):
         raise ModelError("metadata", f"must be an object, got {validate.type_name(metadata)}")
 
     register_node_types()
-    root = validate.build_node(validate.get(d, "root", ""), "root")
-    _check_materials(d["root"], "root", len(materials))
     try:
-        model = Model(root, threshold, name=name)
-    except ModelError:
-        raise
-    except (ValueError, TypeError) as e:  # e.g. a Gaussian kernel needs T > 0
-        raise ModelError("threshold", str(e)) from None
+        root = validate.build_node(validate.get(d, "root", ""), "root")
+        _check_materials(d["root"], "root", len(materials))
+        try:
+            model = Model(root, threshold, name=name)
+        except ModelError:
+            raise
+        except (ValueError, TypeError) as e:  # e.g. a Gaussian kernel needs T > 0
+            raise ModelError("threshold", str(e)) from None
+    except RecursionError:
+        raise ModelError("root", "the tree is nested too deeply; flatten it (a sum or union takes any "
+                         "number of children)") from None
     scene = Scene(
         model=model,
         name=name,

@@ -133,6 +133,14 @@ def test_bad_input_names_the_exact_path(text, path, words):
     assert "\n" not in str(e)
 
 
+def test_absurdly_deep_tree_is_a_clear_error():
+    root = {"type": "ball"}
+    for _ in range(400):
+        root = {"type": "sum", "children": [root]}
+    e = error_of(json.dumps({"root": root}))
+    assert e.path == "root" and "nested too deeply" in str(e)
+
+
 def test_non_utf8_and_missing_files(tmp_path):
     assert "UTF-8" in str(error_of(b"\xff\xfe{"))
     assert "no such file" in str(error_of(str(tmp_path / "nope.json")))
