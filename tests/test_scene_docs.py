@@ -216,3 +216,13 @@ def test_blobs_to_torus_morph_and_its_animation():
     static = read_scene(path)
     assert static.model.root.factor == 0.5 and static.animation["tracks"][0]["path"] == "root.factor"
     assert json.loads(dump_scene(static))["animation"] == json.loads(path.read_text())["animation"]
+
+
+def test_every_kernel_and_example_is_documented():
+    from implicit_addon.kernels import KERNELS
+
+    text = DOC.read_text()
+    for name in KERNELS:
+        assert f"| `{name}` |" in text, f"kernel {name!r} missing from the kernel table"
+    for f in EXAMPLES:
+        assert f"(examples/{f.name})" in text, f"{f.name} is not listed under Examples"
