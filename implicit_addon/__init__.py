@@ -54,3 +54,21 @@ __all__ += [
     "Morph", "morph",
     "Twist", "Taper", "Bend", "FreeFormDeformation", "twist", "taper", "bend", "ffd",
 ]
+
+# Leaf primitives (primitives engineer): skeletal (distance/convolution) and algebraic.
+from .algebraic import HalfSpace, Quadric, Sphere, Superellipsoid, Torus  # noqa: E402
+from .skeletons import (  # noqa: E402
+    BoxSkeleton,
+    Curve,
+    Polyline,
+    Rectangle,
+    Ring,
+    Segment,
+    Triangle,
+    TriangleMesh,
+)
+
+__all__ += [
+    "Segment", "Polyline", "Curve", "Ring", "Triangle", "TriangleMesh", "Rectangle", "BoxSkeleton",
+    "Sphere", "Torus", "Superellipsoid", "Quadric", "HalfSpace",
+]

@@ -818,7 +818,7 @@ class Rectangle(_Clamped):
 
 
 @V.register
-class Box(_Clamped):
+class BoxSkeleton(_Clamped):
     """Blender's *cube* element: a box of half-sizes ``(a, b, c)``.
 
     ``F = w k(d / R)``, ``d`` the distance to the box (0 inside: a plateau).

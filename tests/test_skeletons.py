@@ -164,7 +164,7 @@ def blender_densfunc(p, kind, expx, expy, expz, rad, s):
 def test_plane_and_cube_match_blender_convention():
     p = RNG.uniform(-2.5, 2.5, (4000, 3))
     rect = bound(S.Rectangle([1.0, 0.4], radius=0.8, weight=2.0))
-    box = bound(S.Box([1.0, 0.4, 0.3], radius=0.8, weight=2.0))
+    box = bound(S.BoxSkeleton([1.0, 0.4, 0.3], radius=0.8, weight=2.0))
     assert np.allclose(rect.values(p), blender_densfunc(p, "plane", 1.0, 0.4, 0.0, 0.8, 2.0), atol=1e-13)
     assert np.allclose(box.values(p), blender_densfunc(p, "cube", 1.0, 0.4, 0.3, 0.8, 2.0), atol=1e-13)
     # A Blender capsule (tube) element is a segment along x.
@@ -188,7 +188,7 @@ def all_primitives():
         S.Triangle([[0, 0, 0], [1, 0, 0.1], [0.2, 1, 0]], radius=[0.2, 0.5, 0.3], transform=TX),
         S.TriangleMesh(verts, [[0, 1, 2], [2, 3, 4], [4, 5, 6], [1, 6, 7]], radius=RNG.uniform(0.3, 0.5, 8)),
         S.Rectangle([0.8, 0.3], radius=0.4, transform=TX),
-        S.Box([0.5, 0.3, 0.2], radius=0.4, weight=1.5),
+        S.BoxSkeleton([0.5, 0.3, 0.2], radius=0.4, weight=1.5),
         # convolution surfaces share the culling contract
         S.Segment([0, 0, 0], [1, 0.5, 0.2], radius=[0.3, 0.7], surface="convolution", kernel="blender"),
         S.Polyline(pts, radius=RNG.uniform(0.2, 0.6, 12), surface="convolution", kernel="cauchy",
