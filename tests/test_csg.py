@@ -287,3 +287,27 @@ def test_validation_errors_name_the_path():
         == "root.children[1].radius: must be > 0"
     assert model_error({"type": "r_union", "children": [_sphere(), _sphere(-2)]}) \
         == "root.children[1].radius: must be > 0"
+
+
+def _euler(mesh):
+    f = mesh.faces
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    e = len(np.unique(edges, axis=0))
+    return mesh.vertex_count - e + mesh.face_count
+
+
+def test_polygonized_csg_has_the_expected_topology():
+    """A ball drilled through by a cylinder is a genus-1 solid (Euler 0); the
+    smooth union of two balls is one genus-0 surface (Euler 2)."""
+    from helpers_fields import CylinderSDF
+
+    from implicit_addon.polygonize import polygonize
+
+    drilled = Model(Difference([SphereSDF((0, 0, 0), 1.0), CylinderSDF((0, 0, 0), 0.35, "z")]), T)
+    mesh = polygonize(drilled, resolution=40)
+    assert _euler(mesh) == 0
+    assert np.abs(drilled.values(mesh.vertices) - T).max() < 2.0 / 40
+    fused = Model(SmoothUnion([SphereSDF((-0.6, 0, 0), 0.5), SphereSDF((0.6, 0, 0), 0.5)], 0.4), T)
+    assert _euler(polygonize(fused, resolution=40)) == 2
+    apart = Model(Union([SphereSDF((-0.6, 0, 0), 0.5), SphereSDF((0.6, 0, 0), 0.5)]), T)
+    assert _euler(polygonize(apart, resolution=40)) == 4  # two separate spheres

@@ -268,3 +268,20 @@ def test_validation_errors_name_the_path():
         == "root.shape: give either points or shape, not both"
     assert model_error({**tw, "children": [{"type": "twist", "amount": 1, "children": [_s(-1)]}]}) \
         == "root.children[0].children[0].radius: must be > 0"
+
+
+def test_polygonized_warps_are_closed_and_on_the_surface():
+    from implicit_addon.polygonize import polygonize
+
+    for node in (Twist(BoxSDF((0, 0, 0), (0.6, 0.3, 1.0)), 1.2),
+                 Bend(BoxSDF((0, 0, 0), (1.5, 0.25, 0.25)), 0.8, "x", "z"),
+                 Taper(SphereSDF((0, 0, 0), 0.8), 0.5, "y")):
+        model = Model(node, T)
+        mesh = polygonize(model, resolution=40)
+        edges = np.sort(np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]]),
+                        axis=1)
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        assert np.all(counts == 2)  # closed, manifold
+        assert mesh.vertex_count - len(counts) + mesh.face_count == 2  # genus 0
+        size = float(model.bounds().size.max())
+        assert np.abs(model.values(mesh.vertices) - T).max() < 2 * size / 40
