@@ -426,6 +426,46 @@ class IMPLICIT_OT_clear_cache(bpy.types.Operator):
 
 
 # ---------------------------------------------------------------------------
+# panel
+
+
+class IMPLICIT_PT_animation(bpy.types.Panel):
+    """Sidebar > Implicit > Implicit Model > Animation & Cache."""
+
+    bl_label = "Animation & Cache"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Implicit"
+    bl_parent_id = "IMPLICIT_PT_model"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return context.object is not None and sfb.find_model(context.object) is not None
+
+    def draw(self, context):
+        model = sfb.find_model(context.object)
+        cs = model.implicit_cache
+        layout = self.layout
+        layout.use_property_split = True
+        layout.prop(cs, "velocity")
+        layout.prop(cs, "use_cache")
+        layout.prop(cs, "directory")
+        row = layout.row(align=True)
+        row.operator("implicit.bake", icon="RENDER_ANIMATION")
+        row.operator("implicit.clear_cache", icon="TRASH")
+        d = cache_dir(model)
+        cache = open_cache(model) if d else None
+        if d is None:
+            layout.label(text="Save the .blend to bake (the cache goes next to it)", icon="INFO")
+        elif cache is None:
+            layout.label(text="Not baked: frames re-mesh live", icon="INFO")
+        else:
+            f = cache.frames
+            layout.label(text=f"Baked {len(f)} frames ({f[0]}-{f[-1]})", icon="CHECKMARK")
+
+
+# ---------------------------------------------------------------------------
 # demo
 
 
@@ -484,7 +524,7 @@ def build_metamorphosis_demo(context, frame_start=1, frame_end=48, mode="COSINE"
 # ---------------------------------------------------------------------------
 # registration
 
-CLASSES = (ImplicitCacheSettings, IMPLICIT_OT_bake, IMPLICIT_OT_clear_cache)
+CLASSES = (ImplicitCacheSettings, IMPLICIT_OT_bake, IMPLICIT_OT_clear_cache, IMPLICIT_PT_animation)
 
 HANDLERS = (
     ("frame_change_post", on_frame_change),
