@@ -139,6 +139,7 @@ class Balls(Node):
         if len(self.names) != m:
             raise ValueError(f"balls: {len(self.names)} names for {m} balls")
         self._support_cache = None
+        self.name = ""
 
     # -- tree -------------------------------------------------------------
     def bind(self, iso):
@@ -151,8 +152,12 @@ class Balls(Node):
         return len(self.centers)
 
     def describe(self):
+        label = f" {self.name!r}" if self.name else ""
+        if len(self.centers) == 1 and self.type_name != "balls":
+            return f"{self.type_name}{label} (radius {self.radii[0]:g}, weight {self.weights[0]:g}, " \
+                f"kernel {self.kernel.name})"
         kind = "ellipsoids" if self.linear is not None else "balls"
-        return f"{self.type_name} ({len(self.centers)} {kind}, kernel {self.kernel.name})"
+        return f"{self.type_name}{label} ({len(self.centers)} {kind}, kernel {self.kernel.name})"
 
     # -- geometry helpers -------------------------------------------------------
     def _half_extent(self, rho):
@@ -369,6 +374,8 @@ class Balls(Node):
         d["colors"] = self.colors.tolist()
         d["materials"] = self.materials.tolist()
         d["names"] = list(self.names)
+        if self.name:
+            d["name"] = self.name
         return d
 
     @classmethod
@@ -412,10 +419,13 @@ class Balls(Node):
             for i, s in enumerate(names):
                 if not isinstance(s, str):
                     raise ModelError(f"{p}[{i}]", f"must be a string, got {V.type_name(s)}")
+        node_name = V.get_string(d, "name", path, "")
         try:
-            return cls(c, radii, weights, mats, kernel, colors, materials, names, transform)
+            node = cls(c, radii, weights, mats, kernel, colors, materials, names, transform)
         except ValueError as e:
             raise ModelError(path, str(e)) from None
+        node.name = node_name
+        return node
 
 
 def _per_ball(d, key, path, m, default, **limits):

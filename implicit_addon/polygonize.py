@@ -39,7 +39,9 @@ every hole or gap that leaves one out.
 Mesh properties
 ---------------
 One welded mesh; closed 2-manifold wherever the surface lies inside the
-domain (the ``"numpy"`` and ``"skimage"`` backends; OpenVDB's adaptive
+domain; where ``bounds`` cuts the model, lattice samples outside the box
+count as outside, so the cut is capped (within a voxel of the box face) and
+the mesh stays closed (the ``"numpy"`` and ``"skimage"`` backends; OpenVDB's adaptive
 meshing is closed but may be non-manifold at high adaptivity); faces
 counter-clockwise seen from outside; no degenerate faces (a vertex stays at
 least 0.001 voxel from the lattice points).
@@ -240,6 +242,7 @@ class Lattice:
 
     def __init__(self, box, h):
         self.h = float(h)
+        self.clip = box
         pad = box.grown(self.h)
         self.g0 = np.floor(pad.lo / self.h - 0.5).astype(np.int64)
         g1 = np.ceil(pad.hi / self.h - 0.5).astype(np.int64)
@@ -295,6 +298,12 @@ class Lattice:
             fmin, fmax = root.interval(lo, hi)
             keep = (fmax >= T - eps) & (fmin <= T + eps)
             full = fmin > T + eps
+            # Samples outside the domain box count as outside, so a block the
+            # box cuts through holds the cap; one wholly outside holds nothing.
+            meets = np.all((lo <= self.clip.hi) & (hi >= self.clip.lo), axis=1)
+            within = np.all((lo >= self.clip.lo) & (hi <= self.clip.hi), axis=1)
+            keep = meets & (keep | (full & ~within))
+            full &= within
             if full.any():
                 inside.append((coords[full] * size, coords[full] * size + size))
             coords = coords[keep]
@@ -335,7 +344,28 @@ class Lattice:
                 pts = (g + self.g0 + 0.5) * self.h
                 vals[s:s + chunk] = root.values(pts).reshape(-1, n, n, n)
         vals -= np.float32(T)
+        self._clamp_outside(vals, blocks)
         return vals
+
+    def _clamp_outside(self, vals, blocks):
+        """Make samples outside the domain box outside (``<= 0``): closes cuts."""
+        n = BLOCK + 1
+        lo = self.block_lo(blocks)
+        hi = lo + BLOCK * self.h
+        cut = np.flatnonzero(~np.all((lo >= self.clip.lo) & (hi <= self.clip.hi), axis=1))
+        if len(cut) == 0:
+            return
+        ramp = np.arange(n) * self.h
+        out = np.zeros((len(cut), n, n, n), dtype=bool)
+        for a in range(3):
+            x = lo[cut, a, None] + ramp  # (C, n)
+            o = (x < self.clip.lo[a]) | (x > self.clip.hi[a])
+            shape = [len(cut), 1, 1, 1]
+            shape[a + 1] = n
+            out |= o.reshape(shape)
+        sub = vals[cut]
+        sub[out] = -np.abs(sub[out])
+        vals[cut] = sub
 
 
 _OCT = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.int64)

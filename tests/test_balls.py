@@ -213,3 +213,13 @@ def test_bad_input_names_the_path(d, path):
     with pytest.raises(ModelError) as e:
         build_node(d, "root")
     assert str(e.value).startswith(path)
+
+
+def test_node_name_round_trip_and_describe():
+    d = {"type": "balls", "centers": [[0, 0, 0], [1, 0, 0]], "radii": 1, "name": "cluster"}
+    node = build_node(d, "root")
+    assert node.name == "cluster" and node.to_dict()["name"] == "cluster"
+    assert "cluster" in node.describe() and "2 balls" in node.describe()
+    assert "1 balls" not in Ball(radius=2.0).describe()
+    with pytest.raises(ModelError, match="root.name"):
+        build_node(dict(d, name=5), "root")

@@ -243,3 +243,17 @@ def test_bad_parameters(kw, msg):
 def test_empty_model_gives_empty_mesh():
     m = polygonize(Model(Balls([[0, 0, 0]], [1.0], [0.3]), T), resolution=20)  # peak 0.3 < T
     assert len(m.vertices) == 0 and len(m.faces) == 0
+
+
+def test_bounds_cut_is_capped_and_clipped():
+    # A ball cut by a box through its middle: the mesh stays inside the box
+    # (within a voxel) and is closed by a cap on the cut.
+    box = ([-2.0, -2.0, -2.0], [0.1, 2.0, 2.0])
+    for mesher in MESHERS:
+        m = polygonize(Model(Balls([[0, 0, 0]], [1.0]), T), voxel_size=0.05, bounds=box, mesher=mesher)
+        h = m.stats["voxel_size"]
+        assert m.vertices[:, 0].max() <= 0.1 + h
+        assert m.vertices[:, 0].max() >= 0.1 - h  # the cap is at the cut
+        rep = A.analyze(m)
+        assert rep["watertight"] and rep["genus"] == 0, mesher
+        assert rep["volume"] > 0
