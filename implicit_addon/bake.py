@@ -682,8 +682,8 @@ def main(argv=None):
         cache = bake(args.scene, args.out, frames=args.frames, jobs=args.jobs, settings=settings,
                      overwrite=args.overwrite, progress=report)
     except ModelError as e:
-        src = getattr(e, "source", None)
-        return fail(f"{src}: {e}" if src else e)
+        where = getattr(e, "source", None) or (args.scene if e.path or "animation" in str(e) else None)
+        return fail(f"{where}: {e}" if where else e)
     except KeyboardInterrupt:
         print("error: interrupted; the frames finished so far are in the cache", file=sys.stderr)
         return 130

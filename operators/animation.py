@@ -169,6 +169,8 @@ def update_for_frame(model, scene, depsgraph):
     frame = scene.frame_current + scene.frame_subframe
     if render and scene.frame_subframe != 0.0:
         return "skip"  # Cycles motion-blur steps: keep the frame's mesh and velocity
+    if model.mode == "EDIT":
+        return "skip"  # never rewrite a mesh the user is editing
     if not render and ms.update_mode == "MANUAL" and not model.implicit_cache.use_cache:
         return "skip"
     t0 = time.perf_counter()
