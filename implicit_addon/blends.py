@@ -23,7 +23,16 @@ import numpy as np
 from .bounds import intersection as box_intersection
 from .bounds import union as box_union
 from .errors import ModelError
-from .inner import BlockValuesMixin, InnerNode, boxes_overlap, child_lipschitz, weighted_gradient
+from .inner import (
+    BlockValuesMixin,
+    InnerNode,
+    boxes_overlap,
+    child_lipschitz,
+    culled_evaluate,
+    culled_hessians,
+    culled_values,
+    weighted_gradient,
+)
 from .validate import check_keys, get, get_number, join, number, register
 
 #: Gradient magnitudes below this are treated as zero by the super-elliptic
@@ -53,16 +62,16 @@ class Sum(BlockValuesMixin, InnerNode):
     type_name = "sum"
 
     def values(self, points):
-        out = self.children[0].values(points)
+        out = culled_values(self.children[0], points)
         for c in self.children[1:]:
-            out = out + c.values(points)
+            out = out + culled_values(c, points)
         return out
 
     def evaluate(self, points):
-        v, g = self.children[0].evaluate(points)
+        v, g = culled_evaluate(self.children[0], points)
         v, g = v.copy(), g.copy()
         for c in self.children[1:]:
-            cv, cg = c.evaluate(points)
+            cv, cg = culled_evaluate(c, points)
             v += cv
             g += cg
         return v, g
@@ -107,10 +116,10 @@ class Max(BlockValuesMixin, InnerNode):
     type_name = "max"
 
     def values(self, points):
-        return np.max(np.stack([c.values(points) for c in self.children]), axis=0)
+        return np.max(np.stack([culled_values(c, points) for c in self.children]), axis=0)
 
     def evaluate(self, points):
-        v, grads = _stack([c.evaluate(points) for c in self.children])
+        v, grads = _stack([culled_evaluate(c, points) for c in self.children])
         i = np.argmax(v, axis=0)
         n = np.arange(v.shape[1])
         g = np.stack(grads)[i, n]
@@ -201,14 +210,14 @@ class Ricci(BlockValuesMixin, InnerNode):
         return f, w
 
     def values(self, points):
-        return self._combine(np.stack([c.values(points) for c in self.children]))[0]
+        return self._combine(np.stack([culled_values(c, points) for c in self.children]))[0]
 
     def _combine_blocks(self, arrays):
         shape = arrays[0].shape
         return self._combine(np.stack([a.reshape(-1) for a in arrays]))[0].reshape(shape)
 
     def evaluate(self, points):
-        v, grads = _stack([c.evaluate(points) for c in self.children])
+        v, grads = _stack([culled_evaluate(c, points) for c in self.children])
         f, w = self._combine(v)
         return f, weighted_gradient(list(w), grads)
 
@@ -352,17 +361,17 @@ class SuperElliptic(InnerNode):
         return G
 
     def values(self, points):
-        v, g, gn, gs, P, r, _ = self._terms([c.evaluate(points) for c in self.children])
+        v, g, gn, gs, P, r, _ = self._terms([culled_evaluate(c, points) for c in self.children])
         u = np.maximum(1.0 - P / r, 0.0)
         return self.iso * self._blend(u)
 
     def evaluate(self, points):
         T, t = self.iso, self.thumbweight
-        v, g, gn, gs, P, r, cos = self._terms([c.evaluate(points) for c in self.children])
+        v, g, gn, gs, P, r, cos = self._terms([culled_evaluate(c, points) for c in self.children])
         u = np.maximum(1.0 - P / r, 0.0)
         G = self._blend(u)
         n, N = v.shape
-        H = np.stack([c.hessians(points) for c in self.children])  # (n, N, 3, 3)
+        H = np.stack([culled_hessians(c, points) for c in self.children])  # (n, N, 3, 3)
         ok = gn > GRAD_FLOOR
         ghat = g / gs[:, :, None]
         # grad |g| = H g / |g|;  grad P = -g/|g| - (T - F) H g / |g|^3

@@ -30,7 +30,14 @@ import numpy as np
 
 from .bounds import intersection as box_intersection
 from .bounds import union as box_union
-from .inner import BlockValuesMixin, InnerNode, child_lipschitz, weighted_gradient
+from .inner import (
+    BlockValuesMixin,
+    InnerNode,
+    child_lipschitz,
+    culled_evaluate,
+    culled_values,
+    weighted_gradient,
+)
 from .validate import check_keys, get_number, register
 
 
@@ -122,7 +129,7 @@ class CSGNode(BlockValuesMixin, InnerNode):
 
     def values(self, points):
         T = self.iso
-        return T + self._fold([c.values(points) - T for c in self.children], False)[0]
+        return T + self._fold([culled_values(c, points) - T for c in self.children], False)[0]
 
     def _combine_blocks(self, arrays):
         T = np.asarray(self.iso, dtype=arrays[0].dtype)
@@ -130,7 +137,7 @@ class CSGNode(BlockValuesMixin, InnerNode):
 
     def evaluate(self, points):
         T = self.iso
-        ev = [c.evaluate(points) for c in self.children]
+        ev = [culled_evaluate(c, points) for c in self.children]
         v, w = self._fold([e[0] - T for e in ev], True)
         return T + v, weighted_gradient(w, [e[1] for e in ev])
 

@@ -8,7 +8,7 @@ scene dict with path-precise errors.
 
 import numpy as np
 
-from .field import Node
+from .field import Node, as_points
 from .validate import get_children
 
 
@@ -132,3 +132,51 @@ class BlockValuesMixin:
 
     def _combine_blocks(self, arrays):
         raise NotImplementedError
+
+
+def _support_mask(child, p):
+    box = child.support()
+    if box is None:
+        return None
+    return box.contains(p)
+
+
+def culled_values(child, points):
+    """``child.values`` evaluated only inside the child's support box.
+
+    Outside ``support()`` a node is exactly 0 (the contract of
+    :meth:`Node.support`), so inner nodes skip those points: a child far
+    from the query region costs one box test per point.
+    """
+    p = as_points(points)
+    m = _support_mask(child, p)
+    if m is None or m.all():
+        return child.values(p)
+    out = np.zeros(len(p))
+    if m.any():
+        out[m] = child.values(p[m])
+    return out
+
+
+def culled_evaluate(child, points):
+    """``child.evaluate`` inside the support box, ``(0, 0)`` outside it."""
+    p = as_points(points)
+    m = _support_mask(child, p)
+    if m is None or m.all():
+        return child.evaluate(p)
+    v, g = np.zeros(len(p)), np.zeros((len(p), 3))
+    if m.any():
+        v[m], g[m] = child.evaluate(p[m])
+    return v, g
+
+
+def culled_hessians(child, points):
+    """``child.hessians`` inside the support box; 0 outside (F is 0 on an open set there)."""
+    p = as_points(points)
+    m = _support_mask(child, p)
+    if m is None or m.all():
+        return child.hessians(p)
+    out = np.zeros((len(p), 3, 3))
+    if m.any():
+        out[m] = child.hessians(p[m])
+    return out

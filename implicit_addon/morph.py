@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from .bounds import union as box_union
-from .inner import BlockValuesMixin, InnerNode, child_lipschitz
+from .inner import BlockValuesMixin, InnerNode, child_lipschitz, culled_evaluate, culled_values
 from .validate import check_keys, get_number, get_string, register
 
 
@@ -80,7 +80,7 @@ class Morph(BlockValuesMixin, InnerNode):
             return np.zeros(len(np.atleast_2d(points)))
         out = terms[0][0] * terms[0][1].values(points)
         for w, c in terms[1:]:
-            out = out + w * c.values(points)
+            out = out + w * culled_values(c, points)
         return out
 
     @property
@@ -97,10 +97,10 @@ class Morph(BlockValuesMixin, InnerNode):
 
     def evaluate(self, points):
         terms = self._active()
-        v, g = terms[0][1].evaluate(points)
+        v, g = culled_evaluate(terms[0][1], points)
         v, g = terms[0][0] * v, terms[0][0] * g
         for w, c in terms[1:]:
-            cv, cg = c.evaluate(points)
+            cv, cg = culled_evaluate(c, points)
             v = v + w * cv
             g = g + w * cg
         return v, g

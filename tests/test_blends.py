@@ -272,3 +272,31 @@ def test_block_values_fast_path_combines_children():
         np.testing.assert_allclose(vals.reshape(-1), node.values(pts), rtol=1e-9, atol=1e-12)
     assert Sum([g1, SphereSDF()]).block_values is None
     assert getattr(SuperElliptic([g1, g2], 0.3), "block_values", None) is None
+
+
+def test_children_are_only_evaluated_inside_their_support():
+    """Inner nodes skip points outside a child's support box (F == 0 there)."""
+    from implicit_addon.csg import SmoothUnion, Union
+    from implicit_addon.morph import Morph
+
+    class Counting(KernelBall):
+        seen = 0
+
+        def local_evaluate(self, q):
+            Counting.seen += len(q)
+            return super().local_evaluate(q)
+
+    near, far = KernelBall((0, 0, 0), 1.0), Counting((10, 0, 0), 1.0)
+    p = np.random.default_rng(2).uniform(-1, 1, (1000, 3))
+    for node in (Sum([near, far]), Max([near, far]), Ricci([near, far]), Union([near, far]),
+                 SmoothUnion([near, far], 0.2), Morph(near, far, 0.5), SuperElliptic([near, far], 0.2)):
+        bind(node)
+        Counting.seen = 0
+        v, g = node.evaluate(p)
+        node.values(p)
+        assert Counting.seen == 0, node.describe()
+    # ... and the values are what full evaluation gives (far contributes 0 here).
+    np.testing.assert_array_equal(bind(Sum([near, far])).values(p), near.values(p))
+    Counting.seen = 0
+    bind(Sum([near, far])).values(np.array([[10.0, 0, 0], [0, 0, 0]]))
+    assert Counting.seen == 1
