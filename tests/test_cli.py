@@ -211,9 +211,10 @@ def test_mesh_voxel_size_and_bounds_options(tmp_path):
     m = meshio.read_mesh(out)
     ref = reference_mesh(scene, voxel_size=0.1, bounds=((-2, -2, -2), (0.4, 2, 2)))
     assert m.vertex_count == ref.vertex_count
-    full = reference_mesh(scene, voxel_size=0.1)
     assert ref.stats["voxel_size"] == 0.1
-    assert m.vertices[:, 0].max() < full.vertices[:, 0].max() - 0.5
+    # The region is the region: nothing beyond x = 0.4 (cut capped within a voxel), still closed.
+    assert m.vertices[:, 0].max() <= 0.4 + 0.1 + 1e-6
+    assert m.vertices[:, 0].max() > 0.3 and meshio.is_closed(m.faces)
 
 
 def test_mesh_over_budget_is_refused_before_allocating(tmp_path):
@@ -253,7 +254,11 @@ def test_unbounded_model_needs_bounds(tmp_path):
     r = run_cli("mesh", scene, "-o", out, "--resolution", 8, "--bounds", -1, -1, -1, 1, 1, 1)
     assert r.returncode == 0, r.stderr
     m = meshio.read_obj(out)
-    np.testing.assert_allclose(m.vertices[:, 2], 0.25, atol=1e-9)  # the plane z = 0.25, exactly
+    # A slab capped by the bounds: its top is the plane z = 0.25, exactly (linear field).
+    top = m.vertices[:, 2] > 0.2  # lattice planes are at z = ..., -0.125, 0.125 (voxel 0.25)
+    np.testing.assert_allclose(m.vertices[top, 2], 0.25, atol=1e-9)
+    assert top.sum() > 10 and np.all(np.abs(m.vertices) <= 1 + 0.25 + 1e-9)
+    assert meshio.is_closed(m.faces)
 
 
 def test_frame_applies_the_animation(tmp_path):
