@@ -79,6 +79,7 @@ class ImplicitCacheSettings(bpy.types.PropertyGroup):
     )
     directory: StringProperty(
         name="Cache Folder", default=CACHE_ROOT, subtype="DIR_PATH",
+        options={"PATH_SUPPORTS_BLEND_RELATIVE"},
         description="Folder holding one cache folder per model (relative to the .blend)",
     )
     velocity: EnumProperty(name="Velocity", items=VELOCITY_ITEMS, default="FULL",
