@@ -33,7 +33,7 @@ from .inner import (
     culled_values,
     weighted_gradient,
 )
-from .validate import check_keys, get, get_number, join, number, register
+from .validate import check_keys, get, get_number, get_string, join, number, register
 
 #: Gradient magnitudes below this are treated as zero by the super-elliptic
 #: blend's distance estimate (avoids 0/0 at skeleton centers and outside
@@ -279,6 +279,14 @@ class SuperElliptic(InnerNode):
     ``T max_i u_i``, the hard union. ``F >= 0``, and ``F = 0`` wherever no
     child is within its range.
 
+    **Distance form.** ``T G`` (``G = (sum u_i^t)^(1/t)``) degenerates for a
+    threshold ``T <= 0`` (signed-distance scenes use ``T = 0``), so there, or
+    with ``output="distance"``, the node returns
+    ``F = T + l (G - 1)``, ``l = min_i r_i``: the same surface and inside
+    (``G = 1``), and for a lone distance child of range ``r`` exactly
+    ``F = T - d``, a distance field that smooth CSG above can use. Far from
+    every child it is ``T - l`` instead of 0 (no compact support).
+
     **Improved variant** (``improved=True``, seed 001 "Improved
     Super-elliptical Blending"): each range becomes ``r_i (1 - cos theta)``,
     ``theta`` the angle between the two children's gradients, with
@@ -310,11 +318,16 @@ class SuperElliptic(InnerNode):
         ``t >= 1``.
     improved : bool
         Use the gradient-angle variant (exactly two children).
+    output : {"auto", "distance"}
+        ``"auto"``: density form ``T G`` when ``T > 0``, distance form
+        otherwise; ``"distance"``: always the distance form.
     """
 
     type_name = "super_elliptic"
 
-    def __init__(self, children, radius=0.25, thumbweight=2.0, improved=False, name=""):
+    OUTPUTS = ("auto", "distance")
+
+    def __init__(self, children, radius=0.25, thumbweight=2.0, improved=False, output="auto", name=""):
         super().__init__(children, name)
         r = np.atleast_1d(np.asarray(radius, dtype=np.float64))
         if r.ndim != 1 or len(r) not in (1, len(self.children)):
@@ -329,9 +342,27 @@ class SuperElliptic(InnerNode):
         self.radii = np.broadcast_to(r, (len(self.children),)).copy()
         self.thumbweight = float(thumbweight)
         self.improved = bool(improved)
+        if output not in self.OUTPUTS:
+            raise ValueError(f"output must be one of {', '.join(self.OUTPUTS)}")
+        self.output = output
 
     def params(self):
-        return {"radius": self._radius_input, "thumbweight": self.thumbweight, "improved": self.improved}
+        d = {"radius": self._radius_input, "thumbweight": self.thumbweight, "improved": self.improved}
+        if self.output != "auto":
+            d["output"] = self.output
+        return d
+
+    @property
+    def distance_form(self):
+        """True when the node returns ``T + l (G - 1)`` rather than ``T G``."""
+        return self.output == "distance" or self.iso <= 0
+
+    def _out(self, G):
+        """Field value from ``G = (sum u_i^t)^(1/t)``, and ``dF/dG``."""
+        if self.distance_form:
+            ell = float(self.radii.min())
+            return self.iso + ell * (G - 1.0), ell
+        return self.iso * G, self.iso
 
     # -- core ------------------------------------------------------------
     def _terms(self, evals):
@@ -363,7 +394,7 @@ class SuperElliptic(InnerNode):
     def values(self, points):
         v, g, gn, gs, P, r, _ = self._terms([culled_evaluate(c, points) for c in self.children])
         u = np.maximum(1.0 - P / r, 0.0)
-        return self.iso * self._blend(u)
+        return self._out(self._blend(u))[0]
 
     def evaluate(self, points):
         T, t = self.iso, self.thumbweight
@@ -394,8 +425,8 @@ class SuperElliptic(InnerNode):
         du = np.where((u > 0)[:, :, None], du, 0.0)
         safe = np.where(G > 0, G, 1.0)
         w = np.where(G > 0, (u / safe) ** (t - 1.0), 0.0)  # dG/du_i
-        grad = T * np.einsum("in,ina->na", w, du)
-        return T * G, grad
+        F, dFdG = self._out(G)
+        return F, dFdG * np.einsum("in,ina->na", w, du)
 
     # -- culling ----------------------------------------------------------
     def _influence_boxes(self):
@@ -409,22 +440,27 @@ class SuperElliptic(InnerNode):
         return out
 
     def support(self):
+        if self.distance_form:
+            return None  # F = T - l far away
         return box_union(self._influence_boxes())
 
     def bounds(self, level=None):
         level = self.iso if level is None else level
-        return self.support() if level >= 0 else None
+        # G >= 0 everywhere and G = 0 outside every influence box.
+        g_min = self._out(0.0)[0]  # the value where no child reaches
+        return box_union(self._influence_boxes()) if level >= g_min else None
 
     def interval(self, lo, hi):
         lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
         hit = np.zeros(len(lo), dtype=bool)
         for box in self._influence_boxes():
             hit |= boxes_overlap(lo, hi, box)
-        return np.zeros(len(lo)), np.where(hit, np.inf, 0.0)
+        floor = self._out(0.0)[0]
+        return np.full(len(lo), floor), np.where(hit, np.inf, floor)
 
     @classmethod
     def from_dict(cls, d, path):
-        check_keys(d, path, {"children", "radius", "thumbweight", "improved"})
+        check_keys(d, path, {"children", "radius", "thumbweight", "improved", "output"})
         children = cls.read_children(d, path)
         rv = get(d, "radius", path, 0.25)
         rp = join(path, "radius")
@@ -441,7 +477,8 @@ class SuperElliptic(InnerNode):
         if improved and len(children) != 2:
             raise ModelError(join(path, "children"), "the improved super-elliptic blend takes exactly "
                              f"2 children, got {len(children)}")
-        return cls(children, radius, t, improved, name=d.get("name", ""))
+        output = get_string(d, "output", path, "auto", choices=cls.OUTPUTS)
+        return cls(children, radius, t, improved, output, name=d.get("name", ""))
 
 
 # -- composable API -------------------------------------------------------
@@ -466,6 +503,6 @@ def ricci(*nodes, exponent=2.0, mode="union"):
     return Ricci(_nodes(nodes), exponent, mode)
 
 
-def super_elliptic(*nodes, radius=0.25, thumbweight=2.0, improved=False):
+def super_elliptic(*nodes, radius=0.25, thumbweight=2.0, improved=False, output="auto"):
     """Super-elliptic blend of nodes."""
-    return SuperElliptic(_nodes(nodes), radius, thumbweight, improved)
+    return SuperElliptic(_nodes(nodes), radius, thumbweight, improved, output)

@@ -175,10 +175,11 @@ def blend_nodes():
         SuperElliptic([a, b], [0.3, 0.4], 2.0), SuperElliptic([ka, kb, kc], 0.3, 3.0),
         SuperElliptic([a, b], 0.5, 2.0, improved=True), SuperElliptic([ka, kb], 0.4, 2.0, improved=True),
         Sum([a, SphereSDF((0.5, 0.5, 0), 0.6)]),
+        SuperElliptic([a, b], [0.3, 0.5], 3.0, output="distance"),
     ]
 
 
-@pytest.mark.parametrize("i", range(9))
+@pytest.mark.parametrize("i", range(10))
 def test_gradients_match_central_differences(i, rng):
     node = bind(blend_nodes()[i])
     p = rng.uniform(-1.5, 1.8, (1500, 3))
@@ -190,7 +191,7 @@ def test_gradients_match_central_differences(i, rng):
     assert_gradient_matches(node, sp, rtol=tol, atol=tol)
 
 
-@pytest.mark.parametrize("i", range(9))
+@pytest.mark.parametrize("i", range(10))
 def test_intervals_and_bounds_are_conservative(i, rng):
     node = bind(blend_nodes()[i])
     assert_interval_conservative(node, rng, n_boxes=40, samples=100)
@@ -209,7 +210,7 @@ def test_kernel_blends_are_bounded_by_supports():
         assert fmin[0] == fmax[0] == 0.0 and fmax[1] > T
 
 
-@pytest.mark.parametrize("i", range(9))
+@pytest.mark.parametrize("i", range(10))
 def test_roundtrip(i, rng):
     assert_roundtrip(bind(blend_nodes()[i]), rng.uniform(-2, 2, (300, 3)))
 
@@ -300,3 +301,27 @@ def test_children_are_only_evaluated_inside_their_support():
     Counting.seen = 0
     bind(Sum([near, far])).values(np.array([[10.0, 0, 0], [0, 0, 0]]))
     assert Counting.seen == 1
+
+
+def test_super_elliptic_distance_form():
+    """T <= 0 (or output="distance"): F = T + l (G - 1), l = min r_i. Same
+    surface as the seed's B; a lone distance child stays an exact distance."""
+    a, b = sphere_pair(1.0)
+    p = np.random.default_rng(4).uniform(-1.5, 2.0, (4000, 3))
+    ds = [np.linalg.norm(p - a.center, axis=1) - 1.0, np.linalg.norm(p - b.center, axis=1) - 0.8]
+    B = seed_B(ds, (0.3, 0.5), 3.0)
+    for t_model in (0.0, -0.25):
+        node = bind(SuperElliptic([a, b], [0.3, 0.5], 3.0), t_model)
+        assert node.distance_form
+        np.testing.assert_array_equal(node.values(p) > t_model, B < 0)
+        np.testing.assert_allclose(node.values(p), t_model + 0.3 * ((1 - B) ** (1 / 3) - 1), rtol=1e-9,
+                                   atol=1e-9)
+    lone = bind(SuperElliptic([a], 0.4, 2.0, output="distance"))
+    q = p[ds[0] < 0.39]
+    np.testing.assert_allclose(lone.values(q), T - ds[0][ds[0] < 0.39], atol=1e-12)
+    far = np.array([[5.0, 5.0, 5.0]])
+    assert lone.values(far)[0] == pytest.approx(T - 0.4)
+    assert lone.support() is None and lone.bounds(T) is not None and lone.bounds(T - 0.5) is None
+    assert bind(SuperElliptic([a, b], 0.3, 2.0)).distance_form is False
+    assert model_error({"type": "super_elliptic", "output": "sdf", "children": [_s()]}).startswith(
+        "root.output: must be one of")
