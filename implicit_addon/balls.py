@@ -28,7 +28,7 @@ from .bounds import Box
 from .errors import ModelError
 from .field import Node, as_points
 from .kernels import KERNELS, make_kernel
-from .spatial import box_pairs, candidate_pairs
+from .spatial import box_pairs, candidate_pairs, lattice_coords
 
 _GREY = (0.8, 0.8, 0.8, 1.0)
 
@@ -216,8 +216,11 @@ class Balls(Node):
     def block_values(self, origins, step, n, dtype=np.float32):
         """Field on ``n^3`` lattices ``origins[b] + step * (i, j, k)``.
 
-        The polygonizer's fast path: separable per-axis offsets, one
-        (block, ball) pair at a time in vectorized chunks, no point array.
+        The polygonizer's fast path: separable per-axis offsets, (block,
+        ball) pairs in vectorized chunks, no point array. Coordinates come
+        from :func:`.spatial.lattice_coords` and each block sums its balls
+        in one fixed order, so a lattice point shared by two blocks gets
+        bitwise the same value in both (no cracks at block seams).
 
         Returns
         -------
@@ -228,45 +231,72 @@ class Balls(Node):
         out = np.zeros((nb, n, n, n), dtype=dtype)
         if nb == 0:
             return out
+        axes = lattice_coords(origins, step, n)  # (B, 3, n)
+        blo, bhi = axes[:, :, 0], axes[:, :, -1]
+        # Pair tests get a margin far above float32 rounding: a ball whose
+        # rounded value is nonzero at a shared face sample must be paired
+        # with every block holding that sample, or the sums would differ.
         slo, shi = self.support_boxes()
-        bi, ei = box_pairs(origins, origins + step * (n - 1), slo, shi)
+        pad = 1e-3 * (shi - slo)
+        bi, ei = box_pairs(blo, bhi, slo - pad, shi + pad)
         if len(bi) == 0:
             return out
-        order = np.argsort(bi, kind="stable")
+        # Drop pairs whose support ball misses the block (box corners).
+        qc = 0.5 * (blo[bi] + bhi[bi]) - self.centers[ei]
+        qh = 0.5 * (bhi[bi] - blo[bi])
+        if self.inv is not None:
+            qc = np.einsum("kij,kj->ki", self.inv[ei], qc)
+            qh = np.einsum("kij,kj->ki", np.abs(self.inv[ei]), qh)
+        near = np.maximum(np.abs(qc) - qh, 0.0)
+        hit = np.einsum("ki,ki->k", near, near) < (1.002 * self.radii[ei] * self.kernel.support) ** 2
+        bi, ei = bi[hit], ei[hit]
+        if len(bi) == 0:
+            return out
+        order = np.argsort(bi, kind="stable")  # per block, balls in ascending order
         bi, ei = bi[order], ei[order]
-        ramp = (np.arange(n) * step).astype(dtype)
         blender = self.kernel.name == "blender"
-        chunk = max(1, 2_000_000 // (n ** 3))
         flat = out.reshape(nb, -1)
-        for start in range(0, len(bi), chunk):
-            b, e = bi[start:start + chunk], ei[start:start + chunk]
-            d0 = (origins[b] - self.centers[e]).astype(dtype)  # (P, 3)
+        # Chunk boundaries fall between blocks, so no block's sum is split.
+        limit = max(1, 2_000_000 // n**3)
+        starts = np.flatnonzero(np.r_[True, bi[1:] != bi[:-1]])
+        cuts = [0]
+        for s in starts[1:]:
+            if s - cuts[-1] >= limit:
+                cuts.append(int(s))
+        cuts.append(len(bi))
+        for start, stop in zip(cuts[:-1], cuts[1:]):
+            b, e = bi[start:stop], ei[start:stop]
+            d = (axes[b] - self.centers[e][:, :, None]).astype(dtype)  # (P, 3, n)
             inv_r2 = (1.0 / self.radii[e] ** 2).astype(dtype)
             if self.inv is None:
-                dx = d0[:, 0, None] + ramp
-                dy = d0[:, 1, None] + ramp
-                dz = d0[:, 2, None] + ramp
-                r2 = (dx * dx)[:, :, None, None] + (dy * dy)[:, None, :, None] + (dz * dz)[:, None, None, :]
+                sq = d * d * inv_r2[:, None, None]
+                r2 = sq[:, 0, :, None, None] + sq[:, 1, None, :, None] + sq[:, 2, None, None, :]
             else:
                 a = self.inv[e].astype(dtype)  # (P, 3, 3)
-                base = np.einsum("pij,pj->pi", a, d0)  # (P, 3)
                 r2 = None
                 for comp in range(3):
-                    q = (base[:, comp, None, None, None]
-                         + (a[:, comp, 0, None] * ramp)[:, :, None, None]
-                         + (a[:, comp, 1, None] * ramp)[:, None, :, None]
-                         + (a[:, comp, 2, None] * ramp)[:, None, None, :])
+                    t = a[:, comp, :, None] * d  # (P, 3, n)
+                    q = t[:, 0, :, None, None] + t[:, 1, None, :, None] + t[:, 2, None, None, :]
                     r2 = q * q if r2 is None else r2 + q * q
-            r2 *= inv_r2[:, None, None, None]
+                r2 *= inv_r2[:, None, None, None]
             if blender:
-                t = np.maximum(1.0 - r2, 0.0, dtype=dtype)
-                v = t * t * t
+                t = np.maximum(np.subtract(1.0, r2, out=r2), 0.0, out=r2)
+                v = t * t
+                v *= t
             else:
                 v = self.kernel.value(np.sqrt(r2)).astype(dtype)
             v *= self.weights[e].astype(dtype)[:, None, None, None]
             v = v.reshape(len(b), -1)
-            ub, first = np.unique(b, return_index=True)
-            flat[ub] += np.add.reduceat(v, first, axis=0)
+            # Strictly sequential sums in ball order (np.add.reduceat may sum
+            # pairwise, whose grouping depends on how many zero terms a
+            # block has): add the r-th ball of every block at once.
+            first = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
+            rank = np.arange(len(b)) - np.repeat(first, np.diff(np.r_[first, len(b)]))
+            by_rank = np.argsort(rank, kind="stable")
+            bounds = np.searchsorted(rank[by_rank], np.arange(rank.max() + 2))
+            for r0, r1 in zip(bounds[:-1], bounds[1:]):
+                sel = by_rank[r0:r1]
+                flat[b[sel]] += v[sel]
         return out
 
     # -- culling ---------------------------------------------------------------

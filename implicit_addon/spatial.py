@@ -173,3 +173,24 @@ def box_pairs(lo_a, hi_a, lo_b, hi_b):
     keep = np.all((lo_a[ai] <= hi_b[bj]) & (hi_a[ai] >= lo_b[bj]), axis=1)
     keep &= np.all(hi_a[ai] >= lo_a[ai], axis=1)
     return ai[keep], bj[keep]
+
+
+def lattice_coords(origins, step, n):
+    """World coordinates of block lattices, identical for shared lattice points.
+
+    Blocks ``origins[b] + step * (i, j, k)`` of a polygonizer lattice share
+    their face samples with their neighbours; computing ``origin + step * i``
+    directly rounds differently in the two blocks, which can flip the sign
+    of a sample right at the threshold and crack the mesh. Here the origin
+    is snapped to the nearest half-integer multiple of ``step`` and each
+    coordinate is ``step * (k + i)``, with ``k + i`` exact, so a lattice
+    point gets the very same float64 coordinate in every block.
+
+    Returns
+    -------
+    ndarray (B, 3, n) float64
+        ``out[b, axis, i]``.
+    """
+    origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    k = np.rint(2.0 * origins / step) / 2.0
+    return (k[:, :, None] + np.arange(n)) * step

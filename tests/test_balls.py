@@ -152,13 +152,30 @@ def test_block_values_match_values():
     for ell in (False, True):
         for kernel in ("blender", "cauchy"):
             model = Model(random_balls(5, ell, kernel), threshold=T)
-            origins = np.array([[-1.0, -0.5, 0.0], [0.2, 0.1, -0.3], [5.0, 5.0, 5.0]])
             n, h = 5, 0.13
+            # origins on the polygonizer's lattice h * (g + 1/2)
+            origins = h * (np.array([[-8, -4, 0], [2, 1, -2], [40, 40, 40]]) + 0.5)
             got = model.root.block_values(origins, h, n, dtype=np.float64)
             idx = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1).reshape(-1, 3)
             for b, o in enumerate(origins):
                 ref = model.values(o + h * idx).reshape(n, n, n)
                 np.testing.assert_allclose(got[b], ref, atol=1e-9)
+            assert np.abs(got).max() > 0.1
+
+
+def test_block_values_bitwise_equal_on_shared_faces():
+    model = Model(random_balls(8, True), threshold=T)
+    h, c = 0.037, 8
+    g = np.array([[i, j, k] for i in range(-3, 3) for j in range(-3, 3) for k in range(-3, 3)])
+    vals = model.root.block_values(h * (g * c + 0.5), h, c + 1)
+    at = {tuple(x): i for i, x in enumerate(g.tolist())}
+    checked = 0
+    for i, x in enumerate(g.tolist()):
+        j = at.get((x[0] + 1, x[1], x[2]))
+        if j is not None:
+            assert np.array_equal(vals[i, -1], vals[j, 0])
+            checked += np.count_nonzero(vals[i, -1])
+    assert checked > 100
 
 
 def test_attributes_per_ball():
