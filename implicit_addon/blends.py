@@ -166,6 +166,11 @@ class Ricci(BlockValuesMixin, InnerNode):
     to hard. Gradients are analytic: ``dF/dF_i = (F_i / F)^(p-1)`` (union),
     ``(F / F_i)^(p+1)`` (intersection).
 
+    The blend is defined for densities, so it needs a threshold ``T > 0``
+    (with ``T <= 0`` the clamped field would sit at ``T`` on the whole
+    outside); binding it to ``T <= 0`` raises :class:`ModelError` naming the
+    node. Use the CSG or super-elliptic nodes in signed-distance scenes.
+
     Parameters
     ----------
     children : sequence of Node
@@ -188,6 +193,12 @@ class Ricci(BlockValuesMixin, InnerNode):
 
     def params(self):
         return {"exponent": self.exponent, "mode": self.mode}
+
+    def bind(self, iso):
+        if not iso > 0:
+            raise ModelError(getattr(self, "path", "") or "threshold",
+                             f"the ricci blend works on densities and needs a threshold > 0, got {iso:g}")
+        return super().bind(iso)
 
     def _combine(self, v):
         """Blend of stacked child values ``v`` (n, N); returns ``(F, dF/dF_i)``."""
@@ -249,7 +260,9 @@ class Ricci(BlockValuesMixin, InnerNode):
         mode = get(d, "mode", path, "union")
         if mode not in cls.MODES:
             raise ModelError(join(path, "mode"), f"must be one of {', '.join(cls.MODES)}, got {mode!r}")
-        return cls(cls.read_children(d, path), p, mode, name=d.get("name", ""))
+        node = cls(cls.read_children(d, path), p, mode, name=d.get("name", ""))
+        node.path = path  # named by bind() if the model's threshold does not suit it
+        return node
 
 
 @register

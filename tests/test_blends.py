@@ -325,3 +325,13 @@ def test_super_elliptic_distance_form():
     assert bind(SuperElliptic([a, b], 0.3, 2.0)).distance_form is False
     assert model_error({"type": "super_elliptic", "output": "sdf", "children": [_s()]}).startswith(
         "root.output: must be one of")
+
+
+def test_ricci_refuses_a_non_positive_threshold():
+    from implicit_addon.errors import ModelError
+    from implicit_addon.validate import build_node
+
+    node = build_node({"type": "sum", "children": [{"type": "ricci", "children": [_s()]}]}, "root")
+    with pytest.raises(ModelError, match=r"^root\.children\[0\]: the ricci blend works on densities"):
+        Model(node, 0.0)
+    Model(node, 0.5)
