@@ -230,9 +230,8 @@ def cmd_mesh(args):
             "inside the bounds); nothing written (use --allow-empty to write it anyway)",
         )
 
-    kwargs = {"attributes": not args.no_attributes}
+    kwargs = {"attributes": not args.no_attributes, "material_names": scene.materials}
     if fmt == "obj":
-        kwargs["material_names"] = scene.materials
         kwargs["object_name"] = scene.name
     try:
         atomic_write(out, lambda f: meshio.write_mesh(f, mesh, fmt, **kwargs))

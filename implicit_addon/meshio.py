@@ -62,7 +62,7 @@ def _vertex_columns(mesh, attributes):
     return cols
 
 
-def write_ply(target, mesh, binary=True, attributes=True, comment="Implicit Modeling"):
+def write_ply(target, mesh, binary=True, attributes=True, comment="Implicit Modeling", material_names=()):
     """Write ``mesh`` as PLY to a path or binary file object.
 
     Parameters
@@ -73,11 +73,14 @@ def write_ply(target, mesh, binary=True, attributes=True, comment="Implicit Mode
         ``binary_little_endian`` (default) or ``ascii``.
     attributes : bool
         Also write colors, material slots and other vertex attributes.
+    material_names : sequence of str
+        Names of the material slots, recorded as ``comment material <slot> <name>``
+        header lines (PLY has no material table).
     """
-    return _open_for(target, _write_ply, mesh, binary, attributes, comment)
+    return _open_for(target, _write_ply, mesh, binary, attributes, comment, material_names)
 
 
-def _write_ply(f, mesh, binary, attributes, comment):
+def _write_ply(f, mesh, binary, attributes, comment, material_names=()):
     cols = _vertex_columns(mesh, attributes)
     faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
     fmat = mesh.face_attributes.get("material") if attributes else None
@@ -85,6 +88,8 @@ def _write_ply(f, mesh, binary, attributes, comment):
         fmat = None
     header = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0"]
     header += [f"comment {line}" for line in str(comment).splitlines() if line]
+    if attributes:
+        header += [f"comment material {i} {' '.join(str(n).split())}" for i, n in enumerate(material_names)]
     header.append(f"element vertex {len(mesh.vertices)}")
     header += [f"property {t} {name}" for name, t, _ in cols]
     header.append(f"element face {len(faces)}")
@@ -169,13 +174,11 @@ def write_mesh(target, mesh, fmt=None, **kwargs):
     """Write by format name (``"ply"``, ``"ply-ascii"``, ``"obj"``) or path suffix."""
     if fmt is None:
         fmt = mesh_format(target)
-    if fmt == "ply":
-        return write_ply(target, mesh, binary=kwargs.pop("binary", True), **kwargs)
-    if fmt == "ply-ascii":
-        kwargs.pop("binary", None)
-        return write_ply(target, mesh, binary=False, **kwargs)
+    binary = kwargs.pop("binary", True) and fmt != "ply-ascii"
+    if fmt in ("ply", "ply-ascii"):
+        kwargs.pop("object_name", None)
+        return write_ply(target, mesh, binary=binary, **kwargs)
     if fmt == "obj":
-        kwargs.pop("binary", None)
         return write_obj(target, mesh, **kwargs)
     raise ValueError(f"unknown mesh format {fmt!r}")
 

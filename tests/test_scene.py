@@ -272,10 +272,11 @@ def test_mesh_writers_round_trip(fmt):
 
 def test_ply_header_is_what_blender_reads():
     buf = io.BytesIO()
-    meshio.write_ply(buf, octahedron())
+    meshio.write_ply(buf, octahedron(), material_names=["skin", "hard shell"])
     head = buf.getvalue().split(b"end_header")[0].decode()
     for line in ("format binary_little_endian 1.0", "element vertex 6", "property float nx",
-                 "property uchar red", "element face 8", "property list uchar int vertex_indices"):
+                 "property uchar red", "element face 8", "property list uchar int vertex_indices",
+                 "comment material 1 hard shell"):
         assert line in head
 
 
