@@ -195,16 +195,7 @@ def update_for_frame(model, scene, depsgraph):
         if not render and ms.update_mode == "MANUAL":
             return "skip"
         mesh, _, elements = live.mesh_model(model, depsgraph, render, scene_dict=d)
-        velocity = None
-        mode = model.implicit_cache.velocity
-        prev = _history.get(model.name, {}).get(frame - 1)
-        if mode != "NONE" and prev is not None and prev["root"] is not None and d["root"] is not None \
-                and len(mesh.vertices):
-            # Backward difference over one frame: a handler cannot evaluate other times.
-            from ..implicit_addon.velocity import frame_difference_velocity
-
-            velocity = frame_difference_velocity(mesh.vertices, _engine_model(d), _engine_model(prev),
-                                                 dt=1.0, mode=mode.lower(), fps=scene_fps(scene))
+        velocity = _live_velocity(model, scene, frame, d, mesh)
     except (ModelError, ValueError, MemoryError) as e:
         live._record(ms, error=str(e))
         return "error"
@@ -217,6 +208,27 @@ def update_for_frame(model, scene, depsgraph):
                  error="" if d["root"] is not None else "no sources: add sources below the model")
     _remember(model, frame, render, d, sig)
     return "mesh"
+
+
+def _live_velocity(model, scene, frame, d, mesh):
+    """Backward-difference velocity to the previous frame, or ``None``.
+
+    A handler cannot evaluate other times, so this needs the previous frame's
+    scene dict (sequential playback and animation renders). A failure here
+    only costs the velocity, never the frame's mesh.
+    """
+    mode = model.implicit_cache.velocity
+    prev = _history.get(model.name, {}).get(frame - 1)
+    if mode == "NONE" or prev is None or prev["root"] is None or d["root"] is None or not len(mesh.vertices):
+        return None
+    from ..implicit_addon.velocity import frame_difference_velocity
+
+    try:
+        return frame_difference_velocity(mesh.vertices, _engine_model(d), _engine_model(prev),
+                                         dt=1.0, mode=mode.lower(), fps=scene_fps(scene))
+    except Exception:  # e.g. the previous frame's model is invalid
+        traceback.print_exc()
+        return None
 
 
 def _remember(model, frame, render, d, sig):
