@@ -94,7 +94,10 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
     if d["root"] is None:
         return Mesh.empty(), d, 0
     scene = sfb.model_from_scene_dict(d)
-    kwargs = sfb.polygonize_settings(model, render)
+    kwargs = sfb.polygonize_settings(model, render, depsgraph)
+    if kwargs["bounds"] is None and scene.model.bounds() is None:
+        # planes and quadrics are infinite: mesh them inside the model's box
+        kwargs["bounds"] = sfb.bounds_box(model.evaluated_get(depsgraph).implicit.model)
     mesh = _polygonize()(scene.model, attributes=True, **kwargs)
     return mesh, d, scene.model.root.element_count()
 

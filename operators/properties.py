@@ -169,6 +169,14 @@ class ImplicitModelSettings(bpy.types.PropertyGroup):
         name="Memory Limit (MB)", default=1024, min=16, soft_max=8192,
         description="Refuse (with a message) any update that would need more memory",
     )
+    use_bounds: BoolProperty(
+        name="Limit to Box", default=False, update=_tag_update,
+        description="Mesh only inside the Bounds box (always used for unbounded fields: planes, quadrics)",
+    )
+    bounds_size: FloatVectorProperty(
+        name="Bounds", size=3, min=1e-3, default=(2.0, 2.0, 2.0), subtype="XYZ", unit="LENGTH",
+        update=_tag_update, description="Half size of the meshing box around the model's origin",
+    )
     show_overlay: BoolProperty(
         name="Show Skeletons", default=True,
         description="Draw source skeletons and radii of influence in the viewport",
@@ -311,6 +319,10 @@ class ImplicitWarpSettings(bpy.types.PropertyGroup):
 
     warp: EnumProperty(name="Warp", items=WARP_ITEMS, default="TWIST", update=_tag_update)
     axis: EnumProperty(name="Axis", items=AXIS_ITEMS, default="Z", update=_tag_update)
+    bend_toward: EnumProperty(
+        name="Toward", items=AXIS_ITEMS, default="X", update=_tag_update,
+        description="Bend: the axis the bent part curves toward",
+    )
     amount: FloatProperty(
         name="Amount", default=0.5, soft_min=-10.0, soft_max=10.0, update=_tag_update,
         description="Twist: radians per unit; Bend: curvature (1/radius); Taper: scale change per unit",

@@ -148,6 +148,7 @@ class ModelSpace:
         self.depsgraph = depsgraph
         self.model_eval = model.evaluated_get(depsgraph)
         self.world_inv = self.model_eval.matrix_world.inverted_safe()
+        self.threshold = float(self.model_eval.implicit.model.threshold)
 
     def of(self, obj_eval):
         chain = []
@@ -211,31 +212,50 @@ def empty_source(obj, obj_eval, to_model, src):
     # (a scaled transform would distort the distance) and pass sizes.
     loc, rot, scale = m.decompose()
     rigid = Matrix.LocRotScale(loc, rot, Vector((1.0, 1.0, 1.0)))
-    size = [abs(float(s)) for s in scale]
-    d.pop("kernel", None)
-    d.pop("kernel_params", None)
-    d["transform"] = _rows(rigid)
+    size = np.abs(np.array(scale[:], dtype=np.float64))
     if shape == "BOX":
-        d.update(type="box", half_size=[s * src.radius for s in size], rounding=float(src.rounding))
-    elif shape == "PLANE":
-        d.update(type="plane", normal=[0.0, 0.0, 1.0], offset=0.0)
+        return _rounded_box(d, src, rigid, size, to_model.threshold)
+    d = {"name": obj.name, "color": d["color"], "material": d["material"], "transform": _rows(rigid)}
+    if shape == "PLANE":
+        d.update(type="halfspace", normal=[0.0, 0.0, 1.0], offset=0.0)
     elif shape == "TORUS":
-        s = _mean_scale(_np_matrix(m))
+        s = float(np.cbrt(size.prod()))
         d.update(type="torus", major_radius=float(src.radius) * s, minor_radius=float(src.minor_radius) * s)
     elif shape == "SUPERQUADRIC":
-        d.update(
-            type="superquadric",
-            radii=[s * src.radius for s in size],
-            exponents=[float(src.exponent_1), float(src.exponent_2)],
-        )
+        d.update(type="superellipsoid", radii=(size * src.radius).tolist(),
+                 e1=float(src.exponent_1), e2=float(src.exponent_2))
     elif shape == "QUADRIC":
         a, b, c = src.quadric_diagonal
         xy, yz, zx = src.quadric_cross
+        gx, gy, gz = src.quadric_linear
+        # engine order: A x^2 + B y^2 + C z^2 + 2D xy + 2E xz + 2F yz + 2G x + 2H y + 2J z + K
         d["transform"] = _rows(m)
-        d.update(
-            type="quadric",
-            coefficients=[a, b, c, xy, yz, zx, *src.quadric_linear, src.quadric_constant],
-        )
+        d.update(type="quadric", coefficients=[a, b, c, xy / 2, zx / 2, yz / 2, gx / 2, gy / 2, gz / 2,
+                                               src.quadric_constant])
+    return d
+
+
+def _rounded_box(d, src, rigid, size, threshold):
+    """Box of outer half-size ``scale * radius`` with rounded corners.
+
+    A box skeleton (distance to a solid box through the kernel) has the
+    surface ``dist = R k^-1(T / w)``: a box grown by that offset with round
+    edges of that radius. So the skeleton is the outer box shrunk by the
+    rounding ``rho`` and ``R = rho / k^-1(T / w)`` (``T`` is bound later by
+    the model; the offset is solved here for the model's threshold).
+    """
+    from ..implicit_addon.kernels import make_kernel
+
+    outer = size * src.radius
+    rho = max(float(src.rounding), 0.02 * float(outer.min()))
+    rho = min(rho, float(outer.min()))
+    kernel = make_kernel(d["kernel"], **d.get("kernel_params", {})).bind(threshold)
+    w = abs(float(src.weight)) or 1.0
+    s = kernel.inverse(min(threshold / w, 0.999999))
+    if not s > 0:
+        raise ValueError(f"{d['name']}: weight {src.weight:g} is too small to reach the threshold")
+    d.update(type="box", half_size=np.maximum(outer - rho, 0.0).tolist(), radius=rho / s,
+             transform=_rows(rigid))
     return d
 
 
@@ -509,8 +529,12 @@ def armature_source(obj, obj_eval, to_model, src):
 
 
 def source_nodes(obj, obj_eval, to_model):
-    """Node dicts for one source object (a list: one object may give several)."""
-    src = obj.implicit.source
+    """Node dicts for one source object (a list: one object may give several).
+
+    Settings are read from the *evaluated* object: during an animation
+    render only the evaluated copies carry the animated values.
+    """
+    src = obj_eval.implicit.source
     if not src.enabled:
         return []
     if obj.type == "EMPTY":
@@ -556,38 +580,57 @@ def group_node(group_settings, children, name):
 
 
 def warp_node(obj, obj_eval, to_model, children, depsgraph):
-    w = obj.implicit.warp
-    child = children[0] if len(children) == 1 else {"type": "sum", "children": children}
-    m = to_model.of(obj_eval)
+    """Twist / taper / bend about the warp empty's frame, or a lattice FFD."""
+    w = obj_eval.implicit.warp
+    kids = children if len(children) == 1 else [{"type": "sum", "children": children}]
     if obj.type == "LATTICE" or w.warp == "FFD":
         lat = obj if obj.type == "LATTICE" else w.lattice
         if lat is None:
             raise ValueError(f"{obj.name}: lattice warp has no Lattice object")
-        return lattice_node(lat, lat.evaluated_get(depsgraph), to_model, child, obj.name)
-    return {
+        return lattice_node(lat, lat.evaluated_get(depsgraph), to_model, kids, obj.name)
+    d = {
         "type": w.warp.lower(),
         "name": obj.name,
-        "transform": _rows(m),
+        "transform": _rows(to_model.of(obj_eval)),
         "axis": w.axis.lower(),
         "amount": float(w.amount),
-        "child": child,
+        "children": kids,
     }
+    if w.warp == "BEND":
+        toward = w.bend_toward.lower()
+        if toward == d["axis"]:
+            raise ValueError(f"{obj.name}: bend 'Toward' axis must differ from its axis")
+        d["toward"] = toward
+    return d
 
 
-def lattice_node(lat, lat_eval, to_model, child, name):
-    """Lattice -> free-form deformation: rest grid box and deformed points."""
+def lattice_node(lat, lat_eval, to_model, kids, name):
+    """Lattice -> free-form deformation (Sederberg & Parry) of its rest box.
+
+    The engine's FFD box is axis-aligned in model space, so the lattice may
+    be moved and scaled but not rotated relative to the model.
+    """
     data = lat_eval.data
     u, v, w = data.points_u, data.points_v, data.points_w
-    rest = np.array([p.co[:] for p in data.points], dtype=np.float64)
-    deformed = np.array([p.co_deform[:] for p in data.points], dtype=np.float64)
+    if min(u, v, w) < 2:
+        raise ValueError(f"{lat.name}: the lattice needs at least 2 points along each axis")
     m = _np_matrix(to_model.of(lat_eval))
+    lin = m[:3, :3]
+    if np.abs(lin - np.diag(np.diag(lin))).max() > 1e-6 * np.abs(lin).max():
+        raise ValueError(f"{lat.name}: a lattice warp must not be rotated relative to the model")
+    co = np.zeros(len(data.points) * 3)
+    data.points.foreach_get("co_deform", co)
+    rest = np.zeros(len(data.points) * 3)
+    data.points.foreach_get("co", rest)
+    rest = _apply(m, rest.reshape(-1, 3))
+    pts = _apply(m, co.reshape(-1, 3)).reshape(w, v, u, 3).transpose(2, 1, 0, 3)
     return {
         "type": "ffd",
         "name": name,
-        "shape": [u, v, w],
-        "rest_points": _apply(m, rest).tolist(),
-        "points": _apply(m, deformed).tolist(),
-        "child": child,
+        "lo": rest.min(axis=0).tolist(),
+        "hi": rest.max(axis=0).tolist(),
+        "points": pts.tolist(),
+        "children": kids,
     }
 
 
@@ -600,14 +643,14 @@ def _subtree(obj, depsgraph, to_model):
         if r == "SOURCE":
             out.extend(source_nodes(c, c_eval, to_model))
         elif r == "GROUP":
-            g = c.implicit.group
+            g = c_eval.implicit.group
             if not g.enabled:
                 continue
             kids = _subtree(c, depsgraph, to_model)
             if kids:
                 out.append(group_node(g, kids, c.name))
         elif r == "WARP":
-            if not c.implicit.warp.enabled:
+            if not c_eval.implicit.warp.enabled:
                 continue
             kids = _subtree(c, depsgraph, to_model)
             if kids:
@@ -621,18 +664,32 @@ def root_dict(model, depsgraph):
     kids = _subtree(model, depsgraph, to_model)
     if not kids:
         return None
-    return group_node(model.implicit.group, kids, model.name)
+    return group_node(model.evaluated_get(depsgraph).implicit.group, kids, model.name)
 
 
-def polygonize_settings(model, render=False):
-    """Keyword arguments for ``polygonize`` from the model's settings."""
-    ms = model.implicit.model
-    return {
+def polygonize_settings(model, render=False, depsgraph=None):
+    """Keyword arguments for ``polygonize`` from the model's settings.
+
+    ``bounds`` is the model's bounds box when "Limit to Box" is on, else
+    ``None`` (the engine derives the region from the field).
+    """
+    ms = (model.evaluated_get(depsgraph) if depsgraph is not None else model).implicit.model
+    kw = {
         "voxel_size": float(ms.render_voxel_size if render else ms.voxel_size),
         "mesher": MESHER_NAMES[ms.mesher],
         "adaptivity": float(ms.adaptivity),
         "budget_bytes": int(ms.memory_limit) * (1 << 20),
+        "bounds": None,
     }
+    if ms.use_bounds:
+        kw["bounds"] = bounds_box(ms)
+    return kw
+
+
+def bounds_box(ms):
+    """The model's meshing box (model local space) as ``(lo, hi)`` lists."""
+    h = np.abs(np.array(ms.bounds_size[:], dtype=np.float64))
+    return (-h).tolist(), h.tolist()
 
 
 def scene_dict_for(model, depsgraph, render=False):
@@ -642,9 +699,9 @@ def scene_dict_for(model, depsgraph, render=False):
     model without (enabled) sources. Raises ``ValueError`` for Blender-side
     problems (a missing vertex group or lattice), naming the object.
     """
-    ms = model.implicit.model
     model_eval = model.evaluated_get(depsgraph)
-    settings_ = polygonize_settings(model, render)
+    ms = model_eval.implicit.model
+    settings_ = polygonize_settings(model, render, depsgraph)
     materials = [s.material.name if s.material else "" for s in model_eval.material_slots]
     d = {
         "format": engine_scene.FORMAT,
@@ -658,6 +715,8 @@ def scene_dict_for(model, depsgraph, render=False):
     }
     if materials:
         d["materials"] = materials
+    if settings_["bounds"] is not None:
+        d["bounds"] = list(settings_["bounds"])
     return d
 
 

@@ -28,7 +28,8 @@ def check_importable(d, path="root"):
         for i, c in enumerate(d.get("children", [])):
             check_importable(c, f"{path}.children[{i}]")
     elif t in _WARPS:
-        check_importable(d["child"], f"{path}.child")
+        for i, c in enumerate(d.get("children", [])):
+            check_importable(c, f"{path}.children[{i}]")
     elif t not in _LEAVES:
         raise ModelError(f"{path}.type", f"node type {t!r} cannot be imported as Blender objects yet")
 
@@ -145,7 +146,7 @@ def _build(context, d, parent, index, coll):
             w.axis = d.get("axis", "z").upper()
             w.amount = d.get("amount", 0.0)
             obj.matrix_basis = Matrix(d.get("transform", np.eye(4).tolist()))
-            kids = [d["child"]]
+            kids = d["children"]
         else:
             obj.implicit.role = "GROUP"
             _set_group(obj.implicit.group, d)

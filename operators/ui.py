@@ -65,6 +65,8 @@ def draw_model_settings(layout, model):
     col.prop(ms, "update_mode")
     col.prop(ms, "smooth_shading")
     col.prop(ms, "memory_limit")
+    col.prop(ms, "use_bounds")
+    col.prop(ms, "bounds_size")
     col.prop(ms, "show_overlay")
     col.prop(model.implicit.group, "blend", text="Root Blend")
     draw_group_params(col, model.implicit.group)
@@ -169,6 +171,8 @@ def draw_object_settings(layout, obj):
             else:
                 col.prop(w, "axis")
                 col.prop(w, "amount")
+                if w.warp == "BEND":
+                    col.prop(w, "bend_toward")
 
 
 class _ImplicitPanel:

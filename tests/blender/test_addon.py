@@ -503,3 +503,186 @@ def test_saved_and_reopened_file_remeshes(scene, tmp_path):
     bpy.data.objects["Ball"].location.z = 1.0  # and it is still live
     bpy.context.view_layer.update()
     assert abs(verts(model).mean(axis=0)[2] - 1.0) < 0.01
+
+
+# --------------------------------------------------------------------------
+# primitives, warps, attributes
+
+
+def _primitive(model, shape, scale=(1, 1, 1), **settings):
+    obj = add_empty(model, shape.title(), radius=settings.pop("radius", 1.0))
+    obj.scale = scale
+    obj.implicit.source.shape = shape
+    for k, v in settings.items():
+        setattr(obj.implicit.source, k, v)
+    return obj
+
+
+def test_box_torus_superquadric_plane_quadric(scene):
+    model = new_model(voxel=VOXEL)
+    box = _primitive(model, "BOX", scale=(0.8, 0.5, 0.3), rounding=0.1)
+    update(model)
+    size = verts(model).max(axis=0) - verts(model).min(axis=0)
+    assert np.allclose(size, [1.6, 1.0, 0.6], atol=EXTREME)  # outer size = 2 * scale * radius
+    assert genus(model) == 0
+    box.implicit.source.shape = "TORUS"
+    box.scale = (1, 1, 1)
+    box.implicit.source.radius, box.implicit.source.minor_radius = 0.8, 0.25
+    update(model)
+    v = verts(model)
+    assert genus(model) == 1
+    rho = np.hypot(np.hypot(v[:, 0], v[:, 1]) - 0.8, v[:, 2])
+    assert np.abs(rho - 0.25).max() < 0.1 * VOXEL
+    box.implicit.source.shape = "SUPERQUADRIC"
+    box.implicit.source.radius = 0.5
+    box.scale = (1, 1, 2)
+    box.implicit.source.exponent_1 = box.implicit.source.exponent_2 = 1.0  # e = 1: an ellipsoid
+    update(model)
+    v = verts(model)
+    q = (v[:, 0] / 0.5) ** 2 + (v[:, 1] / 0.5) ** 2 + (v[:, 2] / 1.0) ** 2
+    assert np.abs(np.sqrt(q) - 1).max() < 0.1 * VOXEL / 0.5
+    box.implicit.source.shape = "PLANE"  # half space z < 0, meshed inside the model's box
+    model.implicit.model.bounds_size = (1.0, 1.0, 1.0)
+    update(model)
+    v = verts(model)
+    assert model.implicit.model.last_error == ""
+    top = v[np.abs(v[:, 2]) < 1e-6]
+    assert len(top) > 100 and v[:, 2].max() < 1e-6 and v[:, 2].min() > -1.0 - 1e-6
+    box.implicit.source.shape = "QUADRIC"  # default coefficients: x^2 + y^2 + z^2 - 1 (unit sphere)
+    box.scale = (1, 1, 1)
+    model.implicit.model.bounds_size = (2.0, 2.0, 2.0)
+    update(model)
+    r = np.linalg.norm(verts(model), axis=1)
+    assert np.abs(r - 1.0).max() < 0.1 * VOXEL
+
+
+def test_twist_bend_taper_and_lattice_warps(scene):
+    model = new_model(voxel=VOXEL)
+    warp = add_empty(model, "Warp", role="WARP")
+    warp.implicit.warp.amount = 0.0  # a twist of 0 changes nothing
+    src = _primitive(model, "BOX", scale=(0.3, 0.3, 1.0), rounding=0.05)
+    src.parent = warp
+    update(model)
+
+    def square_angle(v, z):
+        """Orientation (degrees, mod 90) of the square cross-section at height z."""
+        sl = v[np.abs(v[:, 2] - z) < 0.03]
+        w = np.hypot(sl[:, 0], sl[:, 1]) ** 4 * np.exp(4j * np.arctan2(sl[:, 1], sl[:, 0]))
+        return np.degrees(np.angle(w.sum())) / 4
+
+    assert abs((square_angle(verts(model), 0.5) - square_angle(verts(model), 0.0) + 45) % 90 - 45) < 1
+    warp.implicit.warp.warp, warp.implicit.warp.axis = "TWIST", "Z"
+    warp.implicit.warp.amount = math.pi / 4  # 45 degrees per unit length about z
+    update(model)
+    v = verts(model)
+    turn = (square_angle(v, 0.5) - square_angle(v, 0.0) + 45) % 90 - 45
+    assert abs(abs(turn) - 22.5) < 2
+    warp.implicit.warp.warp = "TAPER"
+    warp.implicit.warp.amount = 0.5  # scale 1 + 0.5 z: wider on top
+    update(model)
+    v = verts(model)
+    assert abs(v[v[:, 2] > 0.8][:, 0]).max() > 1.25 * abs(v[v[:, 2] < -0.8][:, 0]).max()
+    warp.implicit.warp.warp = "BEND"
+    warp.implicit.warp.axis, warp.implicit.warp.bend_toward = "Z", "X"
+    warp.implicit.warp.amount = 0.8
+    update(model)
+    assert model.implicit.model.last_error == ""
+    v = verts(model)
+    assert abs(v[:, 0].mean()) > 0.05  # the column now leans toward x
+    # lattice: move the top layer of a 2x2x2 lattice up by 0.5 -> the box grows in z
+    lat_data = bpy.data.lattices.new("Lat")
+    lat_data.points_u = lat_data.points_v = lat_data.points_w = 2
+    lat = bpy.data.objects.new("Lat", lat_data)
+    bpy.context.scene.collection.objects.link(lat)
+    lat.parent = model
+    lat.scale = (1.0, 1.0, 2.4)
+    lat.implicit.role = "WARP"
+    bpy.context.view_layer.update()
+    src.parent = lat
+    src.matrix_parent_inverse = lat.matrix_basis.inverted()  # keep the box where it was
+    warp.implicit.warp.enabled = False
+    update(model)
+    zmax = verts(model)[:, 2].max()
+    for p in lat_data.points:
+        if p.co[2] > 0:
+            p.co_deform = (p.co[0], p.co[1], p.co[2] + 0.5 / 2.4)
+    update(model)
+    assert model.implicit.model.last_error == ""
+    assert verts(model)[:, 2].max() > zmax + 0.15
+
+
+def test_color_and_material_attributes(scene):
+    model = new_model(voxel=VOXEL)
+    for name in ("Red", "Blue"):
+        model.data.materials.append(bpy.data.materials.new(name))
+    a = add_empty(model, "A", location=(-1, 0, 0))
+    b = add_empty(model, "B", location=(1, 0, 0))
+    a.implicit.source.color = (1, 0, 0, 1)
+    b.implicit.source.color = (0, 0, 1, 1)
+    b.implicit.source.material_slot = 1
+    update(model)
+    me = model.data
+    col = me.color_attributes.active_color
+    assert col is not None and col.domain == "POINT"
+    c = np.zeros(len(me.vertices) * 4)
+    col.data.foreach_get("color", c)
+    c = c.reshape(-1, 4)
+    x = verts(model)[:, 0]
+    assert np.allclose(c[x < 0][:, :3], (1, 0, 0), atol=1e-3)
+    assert np.allclose(c[x > 0][:, :3], (0, 0, 1), atol=1e-3)
+    mi = np.zeros(len(me.polygons), dtype=np.int32)
+    me.polygons.foreach_get("material_index", mi)
+    centers = np.zeros(len(me.polygons) * 3)
+    me.polygons.foreach_get("center", centers)
+    cx = centers.reshape(-1, 3)[:, 0]
+    assert (mi[cx < 0] == 0).all() and (mi[cx > 0] == 1).all()
+    # smooth shading: custom normals from the field point radially out of each ball
+    assert me.has_custom_normals
+    n = np.zeros(len(me.loops) * 3)
+    me.corner_normals.foreach_get("vector", n) if hasattr(me, "corner_normals") else None
+    model.implicit.model.smooth_shading = False
+    update(model)
+    assert not model.data.has_custom_normals
+
+
+def test_overlay_lines_follow_the_skeletons(scene):
+    from implicit_modeling.operators import live, overlay
+
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "Ball", location=(0.5, 0, 0), radius=0.7)
+    _source(model, "Ring", _ring_curve("Ring", n=12), radius=0.2)
+    update(model)
+    lines = dict(overlay.node_lines(live.last_scene[model.name]["root"]))
+    ring = lines["Ball"]
+    assert np.allclose(np.linalg.norm(ring - (0.5, 0, 0), axis=1), 0.7)
+    assert len(lines["Ring"]) == 24  # 12 closed segments, two ends each
+    assert overlay._handle is None  # nothing is drawn (or registered) in background mode
+
+
+def test_models_stay_live_after_disable_and_enable(addon, scene):
+    model = new_model(voxel=VOXEL)
+    ball = add_empty(model, "Ball")
+    bpy.context.view_layer.update()
+    addon.unregister()
+    addon.register()
+    ball.location.y = 0.8
+    bpy.context.view_layer.update()
+    assert abs(verts(model).mean(axis=0)[1] - 0.8) < 0.01
+
+
+def test_keyframed_radius_is_read_through_the_depsgraph(scene):
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=VOXEL)
+    ball = add_empty(model, "Ball", radius=1.0)
+    src = ball.implicit.source
+    src.keyframe_insert("radius", frame=1)
+    src.radius = 2.0
+    src.keyframe_insert("radius", frame=3)
+    for frame, radius in ((1, 1.0), (2, 1.5), (3, 2.0)):
+        scene.frame_set(frame)
+        mesh, d, _ = live.mesh_model(model, bpy.context.evaluated_depsgraph_get())
+        assert d["root"]["children"][0]["radius"] == pytest.approx(radius, abs=0.01)
+        r = np.linalg.norm(mesh.vertices, axis=1)
+        expected = analytic_radius("wyvill", d["root"]["children"][0]["radius"], 1, 0.5)
+        assert np.abs(r - expected).max() < 0.1 * VOXEL
