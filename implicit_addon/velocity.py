@@ -25,7 +25,9 @@ Tangential part from the skeleton (``mode="full"``, the default)
 Every skeletal element with a frame (a primitive's 4x4 ``transform``, a
 ball's center and axes) moves the points attached to it with the affine
 velocity ``u_e(p) = F_e'(t) F_e(t)^-1 p`` (``F_e'`` by the same central
-difference). The blended skeleton velocity is
+difference); a polyline skeleton (segment, curve, ring, bone) moves each
+point with the velocity of its closest skeleton point, interpolated
+between the velocities of that segment's ends. The blended skeleton velocity is
 ``u = sum_e w_e u_e / sum_e w_e`` with ``w_e`` each element's own field
 (the weights that blend vertex colors, ``accumulate_attributes``). The
 vertex velocity keeps the tangential part of ``u`` and replaces its normal
@@ -34,8 +36,9 @@ part by the exact level-set speed::
     v = u - (u . n) n + v_n
 
 so a translating or rotating blob gets its full rigid velocity and a
-growing one moves outward at ``dr/dt``. Elements without a frame
-(skeleton points animated directly) contribute no tangential part; warps
+growing one moves outward at ``dr/dt``. Other elements (triangle
+skeletons, algebraic nodes without a transform) contribute no tangential
+part; warps
 are not differentiated (their surfaces still get the exact normal speed).
 
 Units
@@ -143,6 +146,47 @@ def element_frames(leaf):
     return None
 
 
+def _world_points(leaf):
+    """World positions of a polyline skeleton's points (K, 3), or None."""
+    pts = getattr(leaf, "points", None)
+    if not isinstance(leaf, Primitive) or not isinstance(pts, np.ndarray) or pts.ndim != 2 \
+            or pts.shape[1] != 3:
+        return None
+    m = np.asarray(leaf.transform)
+    return pts @ m[:3, :3].T + m[:3, 3]
+
+
+def polyline_velocity(points, leaf, before, after, dt, chunk=1 << 20):
+    """Velocity of the nearest skeleton point of a polyline leaf (segment, curve, ring).
+
+    Each point ``p`` takes the velocity of its closest point on the
+    polyline, interpolated along that segment from the velocities of the
+    segment's ends (their positions at the two times, any transform
+    included). ``None`` when the leaf is not a polyline or its point count
+    changed.
+    """
+    w, w0, w1 = _world_points(leaf), _world_points(before), _world_points(after)
+    if w is None or w0 is None or w1 is None or not (w.shape == w0.shape == w1.shape):
+        return None
+    vel = (w1 - w0) / float(dt)
+    k = len(w)
+    ia = np.arange(k if getattr(leaf, "closed", False) else k - 1)
+    ib = (ia + 1) % k
+    a, ab = w[ia], w[ib] - w[ia]
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros_like(p)
+    step = max(1, chunk // max(len(ia), 1))
+    for s in range(0, len(p), step):
+        q = p[s:s + step]
+        t = np.clip(np.einsum("nij,ij->ni", q[:, None, :] - a[None], ab) / ab2, 0.0, 1.0)
+        d2 = np.sum((a[None] + t[..., None] * ab[None] - q[:, None, :]) ** 2, axis=2)
+        e = np.argmin(d2, axis=1)
+        te = t[np.arange(len(q)), e][:, None]
+        out[s:s + step] = (1.0 - te) * vel[ia[e]] + te * vel[ib[e]]
+    return out
+
+
 def skeleton_velocity(points, model, model_before, model_after, dt):
     """Blended velocity ``sum_e w_e u_e / sum_e w_e`` of the moving elements.
 
@@ -166,6 +210,10 @@ def skeleton_velocity(points, model, model_before, model_after, dt):
         if len(rows) == 0:
             continue
         np.add.at(wsum, rows, w)
+        line = polyline_velocity(p[rows], leaf, b, a, dt) if _world_points(leaf) is not None else None
+        if line is not None:
+            np.add.at(num, rows, w[:, None] * line)
+            continue
         f, f0, f1 = element_frames(leaf), element_frames(b), element_frames(a)
         if f is None or f0 is None or f1 is None or not (f.shape == f0.shape == f1.shape):
             continue

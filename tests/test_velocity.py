@@ -108,3 +108,27 @@ def test_frame_difference_velocity_is_exact_for_large_steps():
     tangential = full - np.sum(full * n, axis=1)[:, None] * n
     expect_t = 10 * (np.array([0.5, 0, 0]) - (n @ [0.5, 0, 0])[:, None] * n)
     np.testing.assert_allclose(tangential, expect_t, atol=1e-6)
+
+
+def test_moving_segment_skeleton_gets_its_full_velocity():
+    # A capsule whose end points move: +y at 0.1 per frame (both), and the end also
+    # stretches along +x at 0.2 per frame.
+    s = {"threshold": 0.5, "root": {"type": "segment", "start": [-1, 0, 0], "end": [1, 0, 0],
+                                    "radius": 0.5},
+         "animation": {"tracks": [
+             {"path": "root.start", "keys": [[0, [-1, 0, 0]], [10, [-1, 1, 0]]]},
+             {"path": "root.end", "keys": [[0, [1, 0, 0]], [10, [3, 1, 0]]]}]}}
+    m = model_at(s)(5)  # segment from (-1, 0.5, 0) to (2, 0.5, 0)
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 1, 300)
+    ang = rng.uniform(0, 2 * np.pi, 300)
+    r = 0.5 * K  # lone-kernel surface radius (away from the caps)
+    axis_pts = np.stack([-1 + 3 * t, np.full(300, 0.5), np.zeros(300)], axis=1)
+    pts = axis_pts + r * np.stack([np.zeros(300), np.cos(ang), np.sin(ang)], axis=1)
+    mid = (t > 0.25) & (t < 0.75)
+    pts, t = pts[mid], t[mid]
+    # Project onto the surface along the radial direction (the distance surface is exact there).
+    assert np.allclose(m.values(pts), 0.5, atol=1e-6)
+    v = animated_velocity(pts, model_at(s), 5)
+    expect = np.stack([0.2 * t, np.full(len(t), 0.1), np.zeros(len(t))], axis=1)
+    np.testing.assert_allclose(v, expect, atol=1e-5)
