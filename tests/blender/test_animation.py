@@ -1,0 +1,251 @@
+"""Animated models in Blender: renders follow the keyframes, bake cache, velocity.
+
+Renders are tiny (64x64, orthographic camera looking down -Z, transparent
+film) and compared through silhouettes (alpha): areas and centroids, never
+file equality.
+"""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+from bl_helpers import add_empty, new_model, verts  # noqa: E402
+
+from implicit_addon.kernels import KERNELS  # noqa: E402
+
+SIZE = 64
+ORTHO = 5.0  # the camera sees x, y in [-2.5, 2.5]
+PX = ORTHO / SIZE
+RADII = (2.0, 2.5, 3.0)  # keyed source radius at frames 1, 2, 3
+XS = (0.0, 0.5, 1.0)  # keyed source x at frames 1, 2, 3
+C = KERNELS["wyvill"]().inverse(0.5)  # surface radius / R for a lone Wyvill blob at T = 0.5
+
+
+def anim(addon):
+    return addon.operators.animation
+
+
+def keyed_model():
+    model = new_model(voxel=0.15, name="Model")
+    model.implicit.model.render_voxel_size = 0.06
+    src = add_empty(model, "Blob", radius=RADII[0], kernel="WYVILL")
+    for f, (r, x) in enumerate(zip(RADII, XS), start=1):
+        src.implicit.source.radius = r
+        src.location = (x, 0.0, 0.0)
+        src.keyframe_insert("implicit.source.radius", frame=f)
+        src.keyframe_insert("location", frame=f)
+    return model, src
+
+
+def setup_render(scene, engine, path):
+    scene.render.engine = engine
+    scene.render.resolution_x = scene.render.resolution_y = SIZE
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = True
+    scene.render.image_settings.file_format = "PNG"
+    scene.render.image_settings.color_mode = "RGBA"
+    scene.render.filepath = str(path)
+    scene.frame_start, scene.frame_end = 1, 3
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    cam.data.type = "ORTHO"
+    cam.data.ortho_scale = ORTHO
+    cam.location = (0.0, 0.0, 10.0)
+    scene.collection.objects.link(cam)
+    scene.camera = cam
+    if engine == "CYCLES":
+        scene.cycles.samples = 4
+        scene.cycles.use_denoising = False
+        scene.cycles.device = "CPU"
+
+
+def alpha(path):
+    im = bpy.data.images.load(str(path))
+    try:
+        a = np.array(im.pixels[:], dtype=np.float32).reshape(im.size[1], im.size[0], 4)[..., 3]
+    finally:
+        bpy.data.images.remove(im)
+    return a
+
+
+def silhouette(path):
+    """(area in px, centroid x in world units) of the alpha mask."""
+    a = alpha(path)
+    mask = a > 0.5
+    cols = np.nonzero(mask)[1]
+    return float(mask.sum()), (cols.mean() + 0.5) * PX - ORTHO / 2
+
+
+def expected_area(radius):
+    return math.pi * (C * radius / PX) ** 2
+
+
+def test_workbench_animation_follows_radius_and_location_keys(scene, addon, tmp_path):
+    keyed_model()
+    setup_render(scene, "BLENDER_WORKBENCH", tmp_path / "wb_")
+    # As on a render farm: a saved file, opened fresh (the handlers are persistent).
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "shot.blend"))
+    scene = bpy.context.scene
+    model = bpy.data.objects["Model"]
+    counts = []
+    record = lambda s, *a: counts.append(len(model.data.vertices))  # noqa: E731
+    bpy.app.handlers.render_post.append(record)
+    try:
+        scene.frame_set(1)
+        viewport_count = len(model.data.vertices)
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.render_post.remove(record)
+    areas, xs = zip(*(silhouette(tmp_path / f"wb_{f:04d}.png") for f in (1, 2, 3)))
+    for f in range(3):
+        assert areas[f] == pytest.approx(expected_area(RADII[f]), rel=0.08), f
+        assert xs[f] == pytest.approx(XS[f], abs=0.6 * PX), f
+    assert areas[0] < areas[1] < areas[2]
+    # Frames were meshed with the render voxel size (0.06), finer than the viewport's (0.15).
+    assert len(counts) == 3 and min(counts) > 3 * viewport_count
+    # After the render the viewport mesh is back.
+    assert len(model.data.vertices) == viewport_count
+    assert scene.render.use_lock_interface
+
+
+def test_cycles_frame_reflects_its_mesh(scene, addon, tmp_path):
+    keyed_model()
+    setup_render(scene, "CYCLES", tmp_path / "cy.png")
+    scene.frame_set(2)
+    bpy.ops.render.render(write_still=True)
+    area, x = silhouette(tmp_path / "cy.png")
+    assert area == pytest.approx(expected_area(RADII[1]), rel=0.1)
+    assert x == pytest.approx(XS[1], abs=PX)
+
+
+def test_live_frames_carry_velocity_along_the_motion(scene, addon):
+    model, _ = keyed_model()
+    scene.render.fps, scene.render.fps_base = 24, 1.0
+    scene.frame_set(1)
+    scene.frame_set(2)
+    attr = model.data.attributes.get("velocity")
+    assert attr is not None and attr.data_type == "FLOAT_VECTOR" and attr.domain == "POINT"
+    v = np.zeros(len(model.data.vertices) * 3, dtype=np.float32)
+    attr.data.foreach_get("vector", v)
+    v = v.reshape(-1, 3)
+    p = verts(model)
+    n = (p - [XS[1], 0, 0]) / np.linalg.norm(p - [XS[1], 0, 0], axis=1, keepdims=True)
+    # Backward difference frame 1 -> 2: the center moved +0.5 and the surface radius grew
+    # 0.5 C; the normal speed is the distance to the frame-1 sphere along the normal, per
+    # second at 24 fps.
+    vn = np.sum(v * n, axis=1)
+    b = np.sum(p * n, axis=1)
+    s = -b + np.sqrt(b * b - (np.sum(p * p, axis=1) - (C * RADII[0]) ** 2))
+    np.testing.assert_allclose(vn, -24 * s, atol=24 * 0.03)
+    # Tangential part: the rigid motion of the source, +x.
+    vt = v - vn[:, None] * n
+    tx = np.array([1.0, 0, 0]) - n[:, 0:1] * n
+    np.testing.assert_allclose(vt, 24 * 0.5 * tx, atol=1.5)
+
+
+def test_bake_playback_equals_remeshing_and_clear(scene, addon, tmp_path):
+    a = anim(addon)
+    model, src = keyed_model()
+    blend = tmp_path / "shot.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    model = bpy.data.objects["Model"]
+    bpy.context.view_layer.objects.active = model
+    assert bpy.ops.implicit.bake(frame_start=1, frame_end=3) == {"FINISHED"}
+    cache_dir = tmp_path / "implicit_cache" / "Model"
+    assert sorted(os.listdir(cache_dir)) == ["frame_000001.npz", "frame_000002.npz", "frame_000003.npz",
+                                             "index.json"]
+    cache = a.open_cache(model)
+    assert cache.frames == [1, 2, 3]
+    for f in (1, 2, 3):
+        a._last.clear()
+        scene.frame_set(f)
+        assert a._last[model.name]["sig"]  # the handler ran
+        played = verts(model)
+        baked = cache.load(f)
+        np.testing.assert_array_equal(played.astype(np.float32), baked.vertices.astype(np.float32))
+        # ... and the baked frame is the render-resolution mesh of that frame.
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        fresh, _, _ = addon.operators.live.mesh_model(model, depsgraph, render=True)
+        np.testing.assert_array_equal(baked.vertices, fresh.vertices.astype(np.float32))
+        np.testing.assert_array_equal(baked.faces, fresh.faces)
+        # Velocity from the bake (central difference): per second, along +x on the leading side.
+        vel = baked.vertex_attributes["velocity"]
+        lead = baked.vertices[:, 0] > XS[f - 1] + 0.9 * C * RADII[f - 1]
+        assert lead.any() and np.all(vel[lead, 0] > 0)
+    # A change the bake did not see makes the cache stale: the handler re-meshes instead.
+    a._last.clear()
+    src.implicit.source.weight = 1.5
+    assert a.update_for_frame(model, scene, bpy.context.evaluated_depsgraph_get()) == "mesh"
+    assert bpy.ops.implicit.clear_cache() == {"FINISHED"}
+    assert not cache_dir.exists() and a.open_cache(model) is None
+
+
+def test_bake_needs_a_saved_file_and_metamorphosis_demo_morphs(scene, addon):
+    a = anim(addon)
+    model = a.build_metamorphosis_demo(bpy.context, 1, 5)
+    bpy.context.view_layer.objects.active = model
+    assert not bpy.ops.implicit.bake.poll()  # unsaved file: nowhere to put the cache
+    model.implicit.model.voxel_size = 0.15
+    scene.frame_set(1)
+    first = verts(model)
+    scene.frame_set(5)
+    last = verts(model)
+    assert len(first) and len(last)
+    # Frame 1 is the seed ball (Wyvill R = 2: surface radius 2 C, as tall as wide);
+    # frame 5 is the flat ring of petals (R = 0.9 at distance 1.3: wider, much lower).
+    assert np.abs(first[:, 2]).max() == pytest.approx(2 * C, abs=0.1)
+    assert np.linalg.norm(first[:, :2], axis=1).max() == pytest.approx(2 * C, abs=0.1)
+    assert np.abs(last[:, 2]).max() == pytest.approx(0.9 * C, abs=0.1)
+    assert np.linalg.norm(last[:, :2], axis=1).max() == pytest.approx(1.3 + 0.9 * C, abs=0.15)
+
+
+def moments(a):
+    """Alpha-weighted variances (x, y) of an image, in pixels^2."""
+    h, w = a.shape
+    y, x = np.mgrid[0:h, 0:w]
+    m = a.sum()
+    cx, cy = (a * x).sum() / m, (a * y).sum() / m
+    return (a * (x - cx) ** 2).sum() / m, (a * (y - cy) ** 2).sum() / m
+
+
+def test_cycles_motion_blur_uses_the_baked_velocity(scene, addon, tmp_path):
+    model, _ = keyed_model()
+    setup_render(scene, "CYCLES", tmp_path / "sharp.png")
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "blur.blend"))
+    scene = bpy.context.scene
+    bpy.context.view_layer.objects.active = bpy.data.objects["Model"]
+    assert bpy.ops.implicit.bake(frame_start=2, frame_end=2) == {"FINISHED"}
+    scene.frame_set(2)
+    bpy.ops.render.render(write_still=True)
+    scene.render.use_motion_blur = True
+    scene.render.motion_blur_shutter = 2.0  # +-1 frame: +-0.5 units along x
+    scene.render.filepath = str(tmp_path / "blur.png")
+    bpy.ops.render.render(write_still=True)
+    sx, sy = moments(alpha(tmp_path / "sharp.png"))
+    bx, by = moments(alpha(tmp_path / "blur.png"))
+    assert sx / sy == pytest.approx(1.0, abs=0.05)
+    # Blurred along the motion (x) by a 1-unit box, about (1 / PX)^2 / 12 px^2 of variance
+    # on top of what the growth (radial velocity) adds to both axes.
+    assert bx / by > 1.1 and by > sy
+    assert bx - sx > (by - sy) + 0.5 * (1.0 / PX) ** 2 / 12
+
+
+def test_baking_a_range_in_chunks_gives_the_same_files(scene, addon, tmp_path):
+    model, _ = keyed_model()
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "chunks.blend"))
+    model = bpy.data.objects["Model"]
+    bpy.context.view_layer.objects.active = model
+    assert bpy.ops.implicit.bake(frame_start=1, frame_end=3) == {"FINISHED"}
+    model.implicit_cache.directory = "//chunked/"
+    # Like two farm workers: frames 2-3 first, then frame 1, into one cache.
+    assert bpy.ops.implicit.bake(frame_start=2, frame_end=3) == {"FINISHED"}
+    assert bpy.ops.implicit.bake(frame_start=1, frame_end=1) == {"FINISHED"}
+    whole, chunked = tmp_path / "implicit_cache" / "Model", tmp_path / "chunked" / "Model"
+    names = sorted(os.listdir(whole))
+    assert names == sorted(os.listdir(chunked)) and len(names) == 4
+    for n in names:
+        assert (whole / n).read_bytes() == (chunked / n).read_bytes(), n
