@@ -203,6 +203,22 @@ def test_bake_needs_a_saved_file_and_metamorphosis_demo_morphs(scene, addon):
     assert np.linalg.norm(last[:, :2], axis=1).max() == pytest.approx(1.3 + 0.9 * C, abs=0.15)
 
 
+def test_metamorphosis_demo_renders_the_morph(scene, addon, tmp_path):
+    a = anim(addon)
+    model = a.build_metamorphosis_demo(bpy.context, 1, 5)
+    model.implicit.model.render_voxel_size = 0.1
+    setup_render(scene, "BLENDER_WORKBENCH", tmp_path / "mm_")
+    scene.frame_start, scene.frame_end, scene.frame_step = 1, 5, 4
+    bpy.ops.render.render(animation=True)
+    first, last = alpha(tmp_path / "mm_0001.png"), alpha(tmp_path / "mm_0005.png")
+    c = SIZE // 2
+    # Seed ball: solid in the middle. Ring of petals: a hole in the middle, petals at 1.3.
+    assert first[c - 1:c + 1, c - 1:c + 1].min() > 0.5
+    assert last[c - 1:c + 1, c - 1:c + 1].max() < 0.5
+    petal = int(round(c + 1.3 / PX))
+    assert last[c, petal - 1] > 0.5 and first[c, petal - 1] < 0.5
+
+
 def moments(a):
     """Alpha-weighted variances (x, y) of an image, in pixels^2."""
     h, w = a.shape
