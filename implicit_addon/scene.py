@@ -64,6 +64,10 @@ NODE_MODULES = (
 #: this; the cap only catches nonsense early with a clear path.
 MAX_RESOLUTION = 1 << 16
 
+#: Largest magnitude of any number in a scene. Geometry this far out
+#: overflows squared distances and grid arithmetic; it is always a mistake.
+MAX_MAGNITUDE = 1e12
+
 #: Top-level keys, with a one-line meaning (used by ``docs`` tests too).
 TOP_LEVEL_KEYS = {
     "format": f'must be "{FORMAT}"',
@@ -210,7 +214,7 @@ def parse_json(text):
 
 
 def check_json_values(v, path=""):
-    """Reject duplicate keys and non-finite numbers anywhere in ``v``.
+    """Reject duplicate keys, non-finite and absurdly large numbers anywhere in ``v``.
 
     Runs before any node is built, so the error names the exact spot even in
     fields no node reads (``root.children[2].comment`` included).
@@ -228,6 +232,9 @@ def check_json_values(v, path=""):
         elif isinstance(v, float) and not math.isfinite(v):
             what = v.literal if isinstance(v, _NonFinite) else "a number too large for a double"
             raise ModelError(path, f"must be a finite number, got {what}")
+        elif isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > MAX_MAGNITUDE:
+            raise ModelError(path, f"{v:.3g} is out of range (a scene's numbers must be within "
+                             f"+-{MAX_MAGNITUDE:.0e})")
 
 
 def _read_source(source):

@@ -88,6 +88,7 @@ def test_load_from_path_and_bytes(tmp_path):
         ('{"root": {"type": "ball", "center": [0, Infinity, 0]}}', "root.center[1]", "Infinity"),
         ('{"root": {"type": "ball", "center": [0, 0, -Infinity]}}', "root.center[2]", "-Infinity"),
         ('{"root": {"type": "ball", "radius": 1e999}}', "root.radius", "too large"),
+        ('{"root": {"type": "ball", "center": [1e300, 0, 0]}}', "root.center[0]", "out of range"),
         ('{"root": {"type": "ball", "radius": 0}}', "root.radius", "must be > 0"),
         ('{"root": {"type": "ball", "radius": -2.5}}', "root.radius", "must be > 0"),
         ('{"root": {"type": "ball", "radius": "big"}}', "root.radius", "must be a number"),
@@ -293,3 +294,56 @@ def test_mesh_format_from_suffix():
     assert meshio.mesh_format("a/b.PLY") == "ply" and meshio.mesh_format("x.obj") == "obj"
     with pytest.raises(ValueError):
         meshio.mesh_format("x.stl")
+
+
+# ----------------------------------------------------------------------
+# fuzzing: any mutation of a valid scene loads or raises ModelError, nothing else
+# ----------------------------------------------------------------------
+ODD_VALUES = [0, -1, -0.5, 1e308, 10**30, "x", "", [], {}, None, True, [1, 2], [[1, 2, 3]], [0, 0, 0],
+              [[0] * 4] * 4, 1e-320, 3, 100000]
+
+
+def _json_paths(v, p=()):
+    yield p
+    items = v.items() if isinstance(v, dict) else enumerate(v) if isinstance(v, list) else ()
+    for k, c in items:
+        yield from _json_paths(c, p + (k,))
+
+
+def _mutate(d, rng):
+    import copy
+
+    d = copy.deepcopy(d)
+    p = rng.choice(list(_json_paths(d))[1:])
+    parent = d
+    for k in p[:-1]:
+        parent = parent[k]
+    if isinstance(parent, dict) and rng.random() < 0.2:
+        del parent[p[-1]]
+    else:
+        parent[p[-1]] = copy.deepcopy(rng.choice(ODD_VALUES))
+    return d
+
+
+def test_mutated_examples_fail_only_with_model_errors():
+    import random
+    from pathlib import Path
+
+    from implicit_addon.scene import scene_from_dict
+
+    rng = random.Random(7)
+    probe = np.random.default_rng(0).normal(size=(40, 3))
+    failures = 0
+    for f in sorted((Path(__file__).parents[1] / "docs" / "examples").glob("*.json")):
+        base = json.loads(f.read_text())
+        for _ in range(60):
+            d = _mutate(base, rng)
+            try:
+                with np.errstate(all="ignore"):
+                    s = scene_from_dict(d)
+                    s.model.evaluate(probe)
+                    s.model.bounds()
+            except ModelError as e:
+                failures += 1
+                assert "\n" not in str(e)
+    assert failures > 50  # the mutations do hit checks
