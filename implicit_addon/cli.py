@@ -150,6 +150,7 @@ def build_parser():
     i = sub.add_parser("info", help="print a scene's tree, bounds and element counts")
     i.add_argument("scene")
     i.add_argument("--json", action="store_true", help="machine-readable output")
+    i.add_argument("-v", "--verbose", action="store_true", help="element count and bounds of every node")
     i.add_argument("--frame", type=_finite_float, help="apply the scene's animation at this frame")
 
     c = sub.add_parser("check", help="validate scene files (one line each)")
@@ -247,12 +248,19 @@ def cmd_mesh(args):
     return 0
 
 
-def tree_lines(node, prefix="", last=True, top=True):
-    """ASCII drawing of the blob tree, one node per line."""
+def tree_lines(node, prefix="", last=True, top=True, verbose=False):
+    """ASCII drawing of the blob tree, one node per line.
+
+    ``verbose`` adds each node's element count and its box ``bounds(T)``.
+    """
     label = node.describe()
     name = getattr(node, "name", "")
     if isinstance(name, str) and name and name not in label:
         label += f"  {name!r}"
+    if verbose:
+        b = node.bounds(node.iso)
+        box = "unbounded" if b is None else "empty" if b.is_empty else f"{_fmt_vec(b.lo)}..{_fmt_vec(b.hi)}"
+        label += f"  [{node.element_count()} el, {box}]"
     if top:
         lines = [label]
         child_prefix = ""
@@ -261,7 +269,7 @@ def tree_lines(node, prefix="", last=True, top=True):
         child_prefix = prefix + ("   " if last else "|  ")
     kids = list(node.children)
     for j, c in enumerate(kids):
-        lines += tree_lines(c, child_prefix, j == len(kids) - 1, top=False)
+        lines += tree_lines(c, child_prefix, j == len(kids) - 1, top=False, verbose=verbose)
     return lines
 
 
@@ -307,7 +315,7 @@ def cmd_info(args):
         return rc
     s = scene_summary(scene)
     if args.json:
-        s["tree"] = tree_lines(scene.model.root)
+        s["tree"] = tree_lines(scene.model.root, verbose=args.verbose)
         print(json.dumps(s, indent=2))
         return 0
     print(f"scene:      {scene.source}")
@@ -316,7 +324,7 @@ def cmd_info(args):
     if s["materials"]:
         print("materials:  " + ", ".join(f"{i}={m}" for i, m in enumerate(s["materials"])))
     print("tree:")
-    for line in tree_lines(scene.model.root):
+    for line in tree_lines(scene.model.root, verbose=args.verbose):
         print("  " + line)
     print(f"nodes:      {s['nodes']} ({s['leaves']} leaves)")
     print(f"elements:   {s['elements']}")

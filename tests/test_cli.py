@@ -317,3 +317,13 @@ def test_engine_bug_is_reported_as_internal_error(tmp_path, monkeypatch, capsys)
     with pytest.raises(KeyError):
         cli.main(["--debug", "info", str(f)])
     assert scene.read_scene is not broken
+
+
+def test_info_verbose_shows_every_node_box():
+    r = run_cli("info", "-v", ROOT / "docs/examples/csg-bracket.json")
+    assert r.returncode == 0, r.stderr
+    lines = [ln for ln in r.stdout.splitlines() if "el, " in ln]
+    assert len(lines) == 7  # every node of the tree
+    assert any("'bolt hole'" in ln and "unbounded" in ln for ln in lines)  # an infinite quadric cylinder
+    plate = next(ln for ln in lines if "'plate'" in ln)
+    assert "(-1.5, -0.8, -0.2)..(1.5, 0.8, 0.2)" in plate  # the superellipsoid's own radii
