@@ -205,7 +205,14 @@ def skeleton_velocity(points, model, model_before, model_after, dt):
         return num
     for leaf, b, a in zip(leaves, before, after):
         rec = _Recorder(len(p))
-        leaf.accumulate_attributes(p, rec)
+        box = leaf.support()
+        if box is None:
+            leaf.accumulate_attributes(p, rec)
+        else:  # only the points the leaf can reach (its field is 0 outside)
+            near = np.nonzero(box.contains(p))[0]
+            if len(near) == 0:
+                continue
+            leaf.accumulate_attributes(p[near], rec, index=near)
         rows, w, elem = rec.pairs()
         if len(rows) == 0:
             continue
