@@ -1,0 +1,378 @@
+"""``python -m implicit_addon bench``: speed and agreement with Blender's metaballs.
+
+Scenes (seeded): 10, 100 and 1000 Blender-compatible balls (kernel
+``blender``, ``stiffness * (1 - r^2/R^2)^3`` with the stiffness as weight,
+threshold 0.6, Blender's defaults) and a skeleton scene of segments and
+triangles, each at 64, 128 and 256 voxels along the longest side of the
+model's bounds. For each case, in one run, interleaved, ``--reps`` times:
+
+ours
+    :func:`.polygonize.polygonize` (field, sparse sampling, mesh, analytic
+    normals; no color/material attributes).
+e2e
+    ours plus writing the result into a Blender mesh datablock with the
+    add-on's writer (``operators/mesh_writer.py``: positions, triangles,
+    custom normals from the field), when ``bpy`` is importable.
+native
+    Blender's own Metaball object with the same elements (co, radius,
+    stiffness), ``resolution`` = our voxel size and the same threshold:
+    nudge an element, ``view_layer.update()``, read the evaluated mesh with
+    ``evaluated_get(depsgraph).to_mesh()``. Blender samples its field at
+    ``(i - 1/2) * resolution`` (``mball_tessellate.cc``), the very lattice
+    the polygonizer uses, so the two meshes can be compared vertex for
+    vertex.
+naive
+    The whole dense lattice in NumPy (each ball added into its support
+    sub-box) and one ``skimage.measure.marching_cubes`` call.
+
+Each row prints median and min seconds, the ratios e2e/native and
+ours/naive, and the correctness gate: symmetric mean distance between our
+surface and Blender's below a quarter voxel and vertex counts within 3 %.
+
+This is the one engine module that talks to Blender: it imports ``bpy``
+lazily, only when run, to measure Blender itself; nothing else in
+``implicit_addon`` does.
+"""
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+from .balls import Balls
+from .field import Model
+from .polygonize import polygonize
+from .spatial import candidate_pairs
+
+THRESHOLD = 0.6
+STIFFNESS = 2.0
+
+
+# -- scenes ---------------------------------------------------------------------
+
+def ball_scene(n, seed=0):
+    """``n`` balls: radii 1..2, centers uniform in a cube sized so they blend."""
+    rng = np.random.default_rng(seed + n)
+    s = 1.2 * n ** (1.0 / 3.0)
+    centers = rng.uniform(-s, s, (n, 3))
+    radii = rng.uniform(1.0, 2.0, n)
+    model = Model(Balls(centers, radii, STIFFNESS, kernel="blender"), THRESHOLD, name=f"{n} balls")
+    return model, (centers, radii)
+
+
+def skeleton_scene(seed=0):
+    """A figure of segment chains (limbs) and a triangle sheet, summed."""
+    from .blends import Sum
+    from .skeletons import Polyline, TriangleMesh
+
+    rng = np.random.default_rng(seed)
+    parts = []
+    for _ in range(8):
+        steps = rng.normal(0, 1.0, (6, 3))
+        pts = np.cumsum(np.vstack([rng.uniform(-2, 2, (1, 3)), steps]), axis=0)
+        parts.append(Polyline(pts, radius=rng.uniform(0.6, 1.0, len(pts)), weight=STIFFNESS))
+    v = rng.uniform(-3, 3, (6, 3))
+    parts.append(TriangleMesh(v, [[0, 1, 2], [1, 2, 3], [3, 4, 5]], radius=0.7, weight=STIFFNESS))
+    return Model(Sum(parts), THRESHOLD, name="skeleton"), None
+
+
+# -- Blender --------------------------------------------------------------------
+
+class Blender:
+    """Blender's metaball object and a target mesh for the end-to-end timing."""
+
+    def __init__(self):
+        import bpy  # only the benchmark imports Blender (see the module docstring)
+
+        self.bpy = bpy
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        self.scene = bpy.context.scene
+        self.view_layer = bpy.context.view_layer
+        self.target = bpy.data.meshes.new("bench_ours")
+        obj = bpy.data.objects.new("bench_ours", self.target)
+        self.scene.collection.objects.link(obj)
+        self.writer = _mesh_writer()
+        self.version = bpy.app.version_string
+        self.mball = None
+
+    def set_balls(self, centers, radii, h):
+        bpy = self.bpy
+        if self.mball is not None:
+            bpy.data.objects.remove(self.mball_obj)
+            bpy.data.metaballs.remove(self.mball)
+        mb = bpy.data.metaballs.new("bench_native")
+        mb.resolution = h
+        mb.render_resolution = h
+        mb.threshold = THRESHOLD
+        mb.update_method = "UPDATE_ALWAYS"
+        for c, r in zip(centers, radii):
+            el = mb.elements.new()
+            el.co = tuple(float(x) for x in c)
+            el.radius = float(r)
+            el.stiffness = STIFFNESS
+        obj = bpy.data.objects.new("bench_native", mb)
+        self.scene.collection.objects.link(obj)
+        self.mball, self.mball_obj = mb, obj
+        self._flip = 1.0
+
+    def native(self, keep=False):
+        """Re-tessellate (nudge one element) and read the evaluated mesh."""
+        el = self.mball.elements[0]
+        self._flip = -self._flip
+        el.co.x += self._flip * 1e-7
+        self.view_layer.update()
+        dg = self.bpy.context.evaluated_depsgraph_get()
+        ob = self.mball_obj.evaluated_get(dg)
+        me = ob.to_mesh()
+        nv = len(me.vertices)
+        verts = faces = None
+        if keep:
+            verts = np.empty(nv * 3, np.float32)
+            me.vertices.foreach_get("co", verts)
+            verts = verts.reshape(-1, 3).astype(np.float64)
+            loops = np.empty(len(me.loops), np.int32)
+            me.loops.foreach_get("vertex_index", loops)
+            tot = np.empty(len(me.polygons), np.int32)
+            me.polygons.foreach_get("loop_total", tot)
+            faces = _fan(loops, np.cumsum(tot) - tot, tot)
+        ob.to_mesh_clear()
+        return nv, verts, faces
+
+    def write(self, mesh):
+        self.writer(self.target, mesh)
+
+
+def _fan(loops, start, tot):
+    """Triangulate Blender polygons (tris and quads) into (F, 3) vertex indices."""
+    out = []
+    for k in (3, 4):
+        s = start[tot == k]
+        if len(s) == 0:
+            continue
+        corners = loops[s[:, None] + np.arange(k)]
+        out.append(corners[:, [0, 1, 2]])
+        if k == 4:
+            out.append(corners[:, [0, 2, 3]])
+    return np.concatenate(out) if out else np.zeros((0, 3), np.int64)
+
+
+def _mesh_writer():
+    """The add-on's mesh writer (operators/mesh_writer.py), or a minimal one."""
+    try:
+        from operators.mesh_writer import write_mesh
+
+        return lambda target, mesh: write_mesh(target, mesh, smooth=True)
+    except ImportError:
+        pass
+
+    def write(target, mesh):  # same fast path, without custom normals
+        v = np.asarray(mesh.vertices, np.float32)
+        f = np.asarray(mesh.faces, np.int32)
+        target.clear_geometry()
+        target.vertices.add(len(v))
+        target.loops.add(f.size)
+        target.polygons.add(len(f))
+        target.attributes["position"].data.foreach_set("vector", v.ravel())
+        target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
+        target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
+        target.update(calc_edges=True)
+
+    return write
+
+
+def _blender():
+    try:
+        return Blender()
+    except ImportError:
+        return None
+
+
+# -- naive baseline ---------------------------------------------------------------
+
+def naive_balls(centers, radii, h, box):
+    """Dense lattice + one marching_cubes call (the straightforward approach)."""
+    from skimage.measure import marching_cubes
+
+    g0 = np.floor(box.lo / h - 0.5) - 1
+    g1 = np.ceil(box.hi / h - 0.5) + 1
+    shape = (g1 - g0 + 1).astype(int)
+    grid = np.zeros(shape, np.float32)
+    axes = [((np.arange(shape[a]) + g0[a]) + 0.5) * h for a in range(3)]
+    for c, r in zip(centers, radii):
+        sl, d2 = [], []
+        for a in range(3):
+            i0 = max(int(np.floor((c[a] - r) / h - 0.5 - g0[a])), 0)
+            i1 = min(int(np.ceil((c[a] + r) / h - 0.5 - g0[a])) + 1, shape[a])
+            sl.append(slice(i0, i1))
+            d2.append(((axes[a][i0:i1] - c[a]) / r).astype(np.float32) ** 2)
+        s2 = d2[0][:, None, None] + d2[1][None, :, None] + d2[2][None, None, :]
+        t = np.maximum(1.0 - s2, 0.0)
+        grid[tuple(sl)] += STIFFNESS * t * t * t
+    v, f, _, _ = marching_cubes(grid, THRESHOLD)
+    return v.shape[0]
+
+
+def naive_generic(model, h, box):
+    from skimage.measure import marching_cubes
+
+    g0 = np.floor(box.lo / h - 0.5) - 1
+    g1 = np.ceil(box.hi / h - 0.5) + 1
+    shape = (g1 - g0 + 1).astype(int)
+    axes = [((np.arange(shape[a]) + g0[a]) + 0.5) * h for a in range(3)]
+    grid = np.empty(shape, np.float32)
+    for i in range(shape[0]):  # one slab at a time keeps memory bounded
+        p = np.stack(np.meshgrid([axes[0][i]], axes[1], axes[2], indexing="ij"), -1).reshape(-1, 3)
+        grid[i] = model.values(p).reshape(shape[1], shape[2])
+    v, f, _, _ = marching_cubes(grid, THRESHOLD)
+    return v.shape[0]
+
+
+# -- agreement ------------------------------------------------------------------------
+
+def surface_distance(a_verts, b_verts, b_faces, h, rng, sample=20000):
+    """Mean distance from vertices of ``a`` to surface ``b`` (in voxels)."""
+    if len(a_verts) == 0 or len(b_faces) == 0:
+        return float("inf")
+    a = a_verts[rng.choice(len(a_verts), min(sample, len(a_verts)), replace=False)]
+    k = 3
+    u, w = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+    keep = u + w <= k
+    bary = np.stack([u[keep], w[keep], k - u[keep] - w[keep]], 1) / k
+    pts = np.einsum("bj,fjc->fbc", bary, b_verts[b_faces]).reshape(-1, 3)
+    r = 2.0 * h
+    pi, ai = candidate_pairs(pts, a - r, a + r)
+    d = np.full(len(a), r)
+    np.minimum.at(d, ai, np.linalg.norm(a[ai] - pts[pi], axis=1))
+    return float(d.mean() / h)
+
+
+# -- running ----------------------------------------------------------------------------
+
+def _stats(ts):
+    if not ts:
+        return None
+    return float(np.median(ts)), float(np.min(ts))
+
+
+def run_case(name, model, balls, res, reps, blender, mesher, out, seed=0, naive_max=256):
+    box = model.bounds()
+    h = float(box.size.max()) / res
+    timers = {"ours": [], "e2e": [], "native": [], "naive": []}
+    if blender is not None and balls is not None:
+        blender.set_balls(*balls, h)
+    row = {"scene": name, "res": res, "voxel": h}
+    mesh = None
+    for rep in range(reps):
+        t = time.perf_counter()
+        mesh = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
+        timers["ours"].append(time.perf_counter() - t)
+        if blender is not None:
+            t = time.perf_counter()
+            m2 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
+            blender.write(m2)
+            timers["e2e"].append(time.perf_counter() - t)
+            if balls is not None:
+                t = time.perf_counter()
+                nv, nverts, nfaces = blender.native(keep=rep == 0)
+                timers["native"].append(time.perf_counter() - t)
+                if rep == 0:
+                    row["native_vertices"] = nv
+                    native_mesh = (nverts, nfaces)
+        if res <= naive_max:
+            t = time.perf_counter()
+            if balls is not None:
+                naive_balls(*balls, h, box)
+            else:
+                naive_generic(model, h, box)
+            timers["naive"].append(time.perf_counter() - t)
+    for k, ts in timers.items():
+        row[k] = _stats(ts)
+    row["vertices"] = len(mesh.vertices)
+    row["mesher"] = mesh.stats["mesher"]
+    if "native_vertices" in row:
+        rng = np.random.default_rng(seed)
+        nverts, nfaces = native_mesh
+        d1 = surface_distance(mesh.vertices, nverts, nfaces, h, rng)
+        d2 = surface_distance(nverts, mesh.vertices, mesh.faces, h, rng)
+        row["distance_voxels"] = 0.5 * (d1 + d2)
+        row["vertex_ratio"] = len(mesh.vertices) / max(row["native_vertices"], 1)
+        row["gate"] = bool(row["distance_voxels"] < 0.25 and abs(row["vertex_ratio"] - 1) < 0.03)
+    _print_row(row, out)
+    return row
+
+
+def _fmt(s):
+    return "—" if s is None else f"{1000 * s[0]:.0f} / {1000 * s[1]:.0f}"
+
+
+def _ratio(a, b):
+    if a is None or b is None:
+        return "—"
+    return f"{a[0] / b[0]:.2f}"
+
+
+HEADER = ("| scene | res | verts | ours ms (med / min) | e2e ms | native ms | naive ms "
+          "| e2e/native | ours/naive | dist (vox) | verts vs native | gate |")
+
+
+def _print_row(row, out):
+    gate = row.get("gate")
+    dist = row.get("distance_voxels")
+    vr = row.get("vertex_ratio")
+    print(
+        f"| {row['scene']} | {row['res']}³ | {row['vertices']} | {_fmt(row['ours'])} | {_fmt(row['e2e'])} "
+        f"| {_fmt(row['native'])} | {_fmt(row['naive'])} | {_ratio(row['e2e'], row['native'])} "
+        f"| {_ratio(row['ours'], row['naive'])} | {'—' if dist is None else f'{dist:.3f}'} "
+        f"| {'—' if vr is None else f'{100 * (vr - 1):+.2f} %'} "
+        f"| {'—' if gate is None else ('PASS' if gate else 'FAIL')} |",
+        file=out, flush=True,
+    )
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m implicit_addon bench", description=__doc__.split("\n")[0])
+    p.add_argument("--balls", default="10,100,1000", help="ball counts (comma separated)")
+    p.add_argument("--res", default="64,128,256", help="resolutions (comma separated)")
+    p.add_argument("--reps", type=int, default=5, help="repetitions per case (interleaved)")
+    p.add_argument("--no-skeleton", action="store_true", help="skip the skeleton scene")
+    p.add_argument("--no-blender", action="store_true", help="do not use bpy even if importable")
+    p.add_argument("--mesher", default="auto", help="polygonizer backend (default auto)")
+    p.add_argument("--naive-max", type=int, default=256, help="skip the naive baseline above this resolution")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    try:
+        counts = [int(x) for x in args.balls.split(",") if x]
+        resolutions = [int(x) for x in args.res.split(",") if x]
+    except ValueError:
+        print("bench: --balls and --res take comma-separated integers", file=sys.stderr)
+        return 2
+    if args.reps < 1 or any(r < 8 or r > 1024 for r in resolutions):
+        print("bench: --reps must be >= 1 and resolutions within 8..1024", file=sys.stderr)
+        return 2
+    blender = None if args.no_blender else _blender()
+    out = sys.stdout
+    print(f"# implicit_addon bench: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+          f"Python {platform.python_version()}, NumPy {np.__version__}, "
+          f"Blender {blender.version if blender else 'not available'}", file=out)
+    print(f"# reps={args.reps} (interleaved), times in ms as median / min; "
+          f"threshold {THRESHOLD}, stiffness {STIFFNESS}, kernel blender", file=out)
+    print(HEADER, file=out)
+    print("|" + "---|" * (HEADER.count("|") - 1), file=out)
+    rows = []
+    for n in counts:
+        model, balls = ball_scene(n, args.seed)
+        for res in resolutions:
+            rows.append(run_case(f"{n} balls", model, balls, res, args.reps, blender, args.mesher, out,
+                                 args.seed, args.naive_max))
+    if not args.no_skeleton:
+        model, _ = skeleton_scene(args.seed)
+        for res in resolutions:
+            rows.append(run_case("skeleton", model, None, res, args.reps, blender, args.mesher, out,
+                                 args.seed, min(args.naive_max, 128)))
+    failed = [r for r in rows if r.get("gate") is False]
+    if failed:
+        print(f"# correctness gate FAILED for {len(failed)} case(s)", file=out)
+    return 0
