@@ -1,7 +1,8 @@
 """Tiny exact leaves for testing inner nodes (owned by the operators engineer).
 
-Others may import these. They are registered under ``test_*`` scene types
-so round-trip tests can serialize trees built from them.
+Others may import these. Round-trip tests register them under ``test_*`` scene types for
+the duration of a test module only (:func:`registered_test_leaves`), so the
+product's registry (and its documentation checks) never sees them.
 
 - :class:`SphereSDF`: ``F = T - (|p - c| - R)`` (exact signed distance).
 - :class:`BoxSDF`: ``F = T - sdBox(p - c, half)`` (exact signed distance).
@@ -9,12 +10,34 @@ so round-trip tests can serialize trees built from them.
 - :class:`KernelBall`: ``w * k(|p - c| / R)`` on :class:`field.Primitive`.
 """
 
+import contextlib
+
 import numpy as np
 
 from implicit_addon.bounds import Box
 from implicit_addon.field import Node, Primitive, as_points, central_difference_gradient
 from implicit_addon.kernels import make_kernel
-from implicit_addon.validate import check_keys, get_number, get_string, get_vec3, register
+from implicit_addon.validate import NODE_TYPES, check_keys, get_number, get_string, get_vec3
+
+TEST_LEAVES = []
+
+
+def _leaf(cls):
+    TEST_LEAVES.append(cls)
+    return cls
+
+
+@contextlib.contextmanager
+def registered_test_leaves():
+    """Make the test leaves loadable by ``build_node`` inside the block."""
+    added = [c for c in TEST_LEAVES if c.type_name not in NODE_TYPES]
+    for c in added:
+        NODE_TYPES[c.type_name] = c
+    try:
+        yield
+    finally:
+        for c in added:
+            NODE_TYPES.pop(c.type_name, None)
 
 
 def _box_dist_range(c, lo, hi):
@@ -24,7 +47,7 @@ def _box_dist_range(c, lo, hi):
     return np.linalg.norm(near, axis=1), np.linalg.norm(far, axis=1)
 
 
-@register
+@_leaf
 class SphereSDF(Node):
     type_name = "test_sphere_sdf"
 
@@ -64,7 +87,7 @@ class SphereSDF(Node):
         return cls(get_vec3(d, "center", path, np.zeros(3)), get_number(d, "radius", path, positive=True))
 
 
-@register
+@_leaf
 class BoxSDF(Node):
     type_name = "test_box_sdf"
 
@@ -113,7 +136,7 @@ class BoxSDF(Node):
         return cls(get_vec3(d, "center", path, np.zeros(3)), get_vec3(d, "half", path))
 
 
-@register
+@_leaf
 class CylinderSDF(Node):
     type_name = "test_cylinder_sdf"
 
@@ -150,7 +173,7 @@ class CylinderSDF(Node):
                    get_string(d, "axis", path, "z", choices=("x", "y", "z")))
 
 
-@register
+@_leaf
 class KernelBall(Primitive):
     """``w * k(|p - c| / R)`` with a kernel from kernels.py (density leaf)."""
 

@@ -10,6 +10,7 @@ from helpers_fields import (
     assert_interval_conservative,
     assert_roundtrip,
     model_error,
+    registered_test_leaves,
     smooth_points,
 )
 
@@ -23,6 +24,12 @@ def bind(node, t=T):
     Model(node, t)
     return node
 
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _test_leaves():
+    with registered_test_leaves():
+        yield
 
 @pytest.fixture
 def rng():

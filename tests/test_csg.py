@@ -11,6 +11,7 @@ from helpers_fields import (
     assert_interval_conservative,
     assert_roundtrip,
     model_error,
+    registered_test_leaves,
 )
 
 from implicit_addon.csg import (
@@ -48,6 +49,12 @@ ALL = [Union, Intersection, Difference, SmoothUnion, SmoothIntersection, SmoothD
 def make(cls, children):
     return cls(children, 0.3) if cls.smooth else cls(children)
 
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _test_leaves():
+    with registered_test_leaves():
+        yield
 
 @pytest.fixture
 def rng():
