@@ -160,3 +160,23 @@ def test_a_frame_that_breaks_the_model_names_the_frame(tmp_path):
         bake(s, tmp_path / "c", frames="1-3", settings=SETTINGS)
     assert "frame 3" in str(e.value) and "radius" in str(e.value)
     assert Cache(tmp_path / "c").frames == [1, 2]  # finished frames stay valid
+
+
+def test_budget_refusal_names_the_frame_and_corrupt_caches_are_reported(tmp_path):
+    with pytest.raises(ModelError) as e:
+        bake(moving_scene(), tmp_path / "c", frames="2",
+             settings=BakeSettings(voxel_size=0.12, budget_bytes=1000))
+    assert "at frame 2" in str(e.value)
+    assert Cache(tmp_path / "c").frames == []  # a valid, empty cache; no partial frame file
+    assert not list((tmp_path / "c").glob("frame_*"))
+    (tmp_path / "c" / "index.json").write_text("{not json")
+    with pytest.raises(ModelError, match="unreadable cache index"):
+        Cache(tmp_path / "c")
+    assert Cache.open(tmp_path / "nowhere") is None
+    # A frame file changed after baking fails verification.
+    cache = bake(moving_scene(), tmp_path / "d", frames="1", settings=SETTINGS)
+    p = cache.path(1)
+    data = bytearray(p.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    p.write_bytes(bytes(data))
+    assert not cache.verify(1)
