@@ -675,15 +675,34 @@ class Bend(FramedWarp):
         lo0, hi0 = _lipschitz_boxes(c0, lo, hi, np.where(ok, L, 0.0), axis=self._uvw[2])
         return lo0, hi0, ok
 
+    #: Sub-boxes per side used to bound the image of a box (bounds only).
+    FORWARD_SPLITS = 24
+
     def local_forward_box(self, lo, hi):
         if self._k == 0:
             return lo.copy(), hi.copy()
+        # The bend acts on (u, v) only, is continuous, and stretches by
+        # ||J|| = max(1, |R - v| / R). Bound the image of each of n x n
+        # sub-rectangles by its centre's image +- ||J|| * half diagonal and
+        # take the union: conservative, and tight to O(size / n).
         R = 1.0 / self._k
-        _, _, vlo, vhi = self._rect(lo, hi)
-        # Forward ||J|| = max(1, |R - v| / R) (tangential stretch), continuous map.
-        L = max(1.0, abs(R - vlo) / R, abs(R - vhi) / R)
-        c = self.local_forward((0.5 * (lo + hi))[None])[0]
-        lo0, hi0 = _lipschitz_boxes(c, lo, hi, L, axis=self._uvw[2])
+        u, v, w = self._uvw
+        n = self.FORWARD_SPLITS
+        tu = (np.arange(n) + 0.5) / n
+        cu = lo[u] + tu * (hi[u] - lo[u])
+        cv = lo[v] + tu * (hi[v] - lo[v])
+        CU, CV = np.meshgrid(cu, cv, indexing="ij")
+        centers = np.zeros((n * n, 3))
+        centers[:, u], centers[:, v] = CU.ravel(), CV.ravel()
+        hu, hv = 0.5 * (hi[u] - lo[u]) / n, 0.5 * (hi[v] - lo[v]) / n
+        vm = self._sg * CV.ravel()  # mirrored v of the centres
+        L = np.maximum(1.0, (np.abs(R - vm) + hv) / R)
+        img = self.local_forward(centers)
+        e = L * np.hypot(hu, hv)
+        lo0, hi0 = lo.copy(), hi.copy()
+        for i in (u, v):
+            lo0[i] = (img[:, i] - e).min()
+            hi0[i] = (img[:, i] + e).max()
         return lo0, hi0
 
     @classmethod
