@@ -226,3 +226,32 @@ def test_every_kernel_and_example_is_documented():
         assert f"| `{name}` |" in text, f"kernel {name!r} missing from the kernel table"
     for f in EXAMPLES:
         assert f"(examples/{f.name})" in text, f"{f.name} is not listed under Examples"
+
+
+def test_every_node_type_appears_in_an_example():
+    used = set()
+    for f in EXAMPLES:
+        used |= {d["type"] for _, d in node_dicts(json.loads(f.read_text())["root"])}
+    missing = sorted(set(register_node_types()) - used)
+    assert not missing, f"no example uses {missing} (add them to docs/examples/gallery.json)"
+
+
+def gallery_parts():
+    d = json.loads((ROOT / "docs/examples/gallery.json").read_text())
+    return [(c.get("name", c["type"]), c) for c in d["root"]["children"]]
+
+
+@pytest.mark.parametrize("name, part", gallery_parts(), ids=[n for n, _ in gallery_parts()])
+def test_each_gallery_part_meshes_on_its_own(name, part):
+    from implicit_addon.bounds import Box
+    from implicit_addon.meshio import is_closed
+    from implicit_addon.polygonize import polygonize
+
+    s = read_scene(json.dumps({"threshold": 0.5, "root": part}))
+    b = s.model.bounds()
+    if b is None:  # an unbounded part (a quadric): its grid cell
+        c = np.array(part.get("transform", np.eye(4)))[:3, 3]
+        b = Box(c - 1.3, c + 1.3)
+    mesh = polygonize(s.model, resolution=24, bounds=b)
+    assert mesh.face_count > 50, f"{name}: (almost) no surface"
+    assert is_closed(mesh.faces), f"{name}: open mesh"
