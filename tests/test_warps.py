@@ -292,3 +292,14 @@ def test_polygonized_warps_are_closed_and_on_the_surface():
         assert mesh.vertex_count - len(counts) + mesh.face_count == 2  # genus 0
         size = float(model.bounds().size.max())
         assert np.abs(model.values(mesh.vertices) - T).max() < 2 * size / 40
+
+
+def test_bend_bounds_are_tight():
+    """The bent bar's box is within a few percent of its analytic extent:
+    outer radius 2.1 at +-1 rad, inner face at y = 2 - 1.9 cos(1)."""
+    node = bind(Bend(BoxSDF((0, 0, 0), (2.0, 0.1, 0.1)), 0.5, "x", "y"))
+    b = node.bounds()
+    x_max = 2.1 * np.sin(1.0)
+    y_max = 2.0 - 1.9 * np.cos(1.0)
+    assert x_max <= b.hi[0] <= 1.05 * x_max and -1.05 * x_max <= b.lo[0] <= -x_max
+    assert y_max <= b.hi[1] <= y_max + 0.05 and -0.2 <= b.lo[1] <= -0.1  # slack: 2% of the length
