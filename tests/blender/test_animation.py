@@ -265,3 +265,40 @@ def test_baking_a_range_in_chunks_gives_the_same_files(scene, addon, tmp_path):
     assert names == sorted(os.listdir(chunked)) and len(names) == 4
     for n in names:
         assert (whole / n).read_bytes() == (chunked / n).read_bytes(), n
+
+
+FARM_WORKER = """
+import os, sys, importlib, tempfile
+import bpy
+tmp = tempfile.mkdtemp()
+os.symlink({root!r}, os.path.join(tmp, "implicit_modeling"))
+sys.path.insert(0, tmp)
+importlib.import_module("implicit_modeling").register()   # the installed extension
+bpy.ops.wm.open_mainfile(filepath={blend!r})
+bpy.context.view_layer.objects.active = bpy.data.objects["Model"]
+assert bpy.ops.implicit.bake(frame_start={a}, frame_end={b}) == {{"FINISHED"}}
+"""
+
+
+def test_farm_workers_baking_halves_match_one_bake(scene, addon, tmp_path):
+    import subprocess
+    import sys
+
+    keyed_model()
+    blend = tmp_path / "farm.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.context.view_layer.objects.active = bpy.data.objects["Model"]
+    assert bpy.ops.implicit.bake(frame_start=1, frame_end=3) == {"FINISHED"}
+    whole = tmp_path / "implicit_cache" / "Model"
+    reference = {n: (whole / n).read_bytes() for n in os.listdir(whole)}
+    assert bpy.ops.implicit.clear_cache() == {"FINISHED"} and not whole.exists()
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    scripts = [FARM_WORKER.format(root=root, blend=str(blend), a=a, b=b) for a, b in ((2, 3), (1, 1))]
+    procs = [subprocess.Popen([sys.executable, "-c", s], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True) for s in scripts]
+    for p in procs:
+        _, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err[-2000:]
+    assert sorted(os.listdir(whole)) == sorted(reference)
+    for n, data in reference.items():
+        assert (whole / n).read_bytes() == data, n
