@@ -32,6 +32,22 @@ def write_scene(tmp_path, root=None, filename="scene.json", raw=None, **top):
     return f
 
 
+class Result:
+    """What a CLI run gave: like subprocess.CompletedProcess."""
+
+    def __init__(self, returncode, stdout, stderr):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def run_main(capsys, *args):
+    """The CLI in this process (fast; the subprocess tests cover the real entry point)."""
+    from implicit_addon import cli
+
+    rc = cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return Result(rc, out, err)
+
+
 def assert_one_line_error(r, *fragments):
     assert r.returncode == 2, (r.returncode, r.stderr)
     lines = r.stderr.strip().splitlines()
@@ -81,11 +97,11 @@ def test_bad_scene_gives_one_line_and_keeps_output(tmp_path, case):
 
 
 @pytest.mark.parametrize("case", ["malformed", "zero_radius", "nan"])
-def test_info_and_check_report_the_same_errors(tmp_path, case):
+def test_info_and_check_report_the_same_errors(tmp_path, capsys, case):
     text, expected = BAD[case]
     scene = write_scene(tmp_path, raw=text)
-    assert_one_line_error(run_cli("info", scene), expected)
-    assert_one_line_error(run_cli("check", scene), expected)
+    assert_one_line_error(run_main(capsys, "info", scene), expected)
+    assert_one_line_error(run_main(capsys, "check", scene), expected)
 
 
 @pytest.mark.parametrize(
@@ -102,11 +118,11 @@ def test_info_and_check_report_the_same_errors(tmp_path, case):
         (["--bounds", "0", "0", "0", "1", "-1", "1"], "--bounds: each max"),
     ],
 )
-def test_bad_options_give_one_line(tmp_path, args, expected):
+def test_bad_options_give_one_line(tmp_path, capsys, args, expected):
     scene = write_scene(tmp_path)
     out = tmp_path / "out.ply"
     out.write_bytes(PRECIOUS)
-    assert_one_line_error(run_cli("mesh", scene, "-o", out, *args), expected)
+    assert_one_line_error(run_main(capsys, "mesh", scene, "-o", out, *args), expected)
     assert out.read_bytes() == PRECIOUS
 
 
