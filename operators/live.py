@@ -7,8 +7,10 @@ are stored in the model's ``last_error`` and leave the last good mesh.
 
 Live updating: a persistent ``depsgraph_update_post`` handler maps every
 updated ID to the model(s) it belongs to (parent chain; data-blocks through
-their users) and queues them; a ``bpy.app.timers`` callback (debounce)
-re-meshes the queued models. A model is only re-meshed when its scene
+their users) and queues them; a ``bpy.app.timers`` callback re-meshes the
+queued models: "Live" ones at most once per tick (a burst of edits is
+coalesced), "On Release" ones once edits have stopped for
+:data:`RELEASE_DELAY`, "Manual" ones never (Update Now). A model is only re-meshed when its scene
 dict actually changed (its *signature*), so the add-on's own writes (mesh,
 stats) never loop and moving the model object itself costs nothing.
 In background mode there is no event loop to run timers, so the queue is
@@ -29,9 +31,11 @@ from ..implicit_addon.errors import ModelError
 from . import mesh_writer
 from . import scene_from_blender as sfb
 
-#: Quiet time before a live re-mesh (coalesces a burst of edits).
+#: Timer period: live models re-mesh at most once per tick, so a drag that
+#: fires many depsgraph updates per tick costs one re-mesh (throttle).
 LIVE_DELAY = 0.02
-#: Quiet time before an "on release" re-mesh (editing has paused).
+#: Quiet time before an "on release" re-mesh: the model waits until edits
+#: stop arriving (the mouse was released or paused), then re-meshes once.
 RELEASE_DELAY = 0.4
 
 _pending = {}  # model name -> time of the last change
@@ -96,10 +100,25 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
     scene = sfb.model_from_scene_dict(d)
     kwargs = sfb.polygonize_settings(model, render, depsgraph)
     if kwargs["bounds"] is None and scene.model.bounds() is None:
-        # planes and quadrics are infinite: mesh them inside the model's box
-        kwargs["bounds"] = sfb.bounds_box(model.evaluated_get(depsgraph).implicit.model)
+        kwargs["bounds"] = fallback_bounds(scene.model, model.evaluated_get(depsgraph).implicit.model)
     mesh = _polygonize()(scene.model, attributes=True, **kwargs)
     return mesh, d, scene.model.root.element_count()
+
+
+def fallback_bounds(engine_model, ms):
+    """Meshing region for a model whose field is unbounded (planes, quadrics).
+
+    The model's box (``bounds_size``) grown to hold every bounded leaf's
+    support, so compact sources are never cut by it.
+    """
+    import numpy as np
+
+    lo, hi = (np.asarray(v, dtype=np.float64) for v in sfb.bounds_box(ms))
+    for leaf in engine_model.root.leaves():
+        b = leaf.support() or leaf.bounds(leaf.iso)
+        if b is not None and not b.is_empty:
+            lo, hi = np.minimum(lo, b.lo), np.maximum(hi, b.hi)
+    return lo.tolist(), hi.tolist()
 
 
 def update_model(model, depsgraph=None, render=False, force=True):
@@ -251,7 +270,7 @@ def _timer():
         if model is None or not sfb.is_model(model):
             _pending.pop(name, None)
             continue
-        delay = RELEASE_DELAY if model.implicit.model.update_mode == "RELEASE" else LIVE_DELAY
+        delay = RELEASE_DELAY if model.implicit.model.update_mode == "RELEASE" else 0.0
         if now - t >= delay:
             ready.append(name)
     global _busy

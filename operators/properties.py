@@ -70,11 +70,12 @@ SURFACE_ITEMS = [
 
 SHAPE_ITEMS = [
     ("POINT", "Point", "Point blob; non-uniform scale and rotation make an ellipsoid", 0),
-    ("BOX", "Box", "Box of the empty's scale (signed distance, rounded by Rounding)", 1),
-    ("PLANE", "Plane", "Half space below the empty's local XY plane", 2),
-    ("TORUS", "Torus", "Torus about the empty's local Z axis", 3),
-    ("QUADRIC", "Quadric", "General quadric x^T A x + b.x + c from the coefficients", 4),
-    ("SUPERQUADRIC", "Superquadric", "Barr superellipsoid with exponents e1, e2", 5),
+    ("BOX", "Box", "Box of half size scale x radius, edges rounded by Rounding (blends like a blob)", 1),
+    ("PLANE", "Plane", "Half space below the empty's local XY plane (signed distance: joins "
+     "sum groups by union; meshed inside the model's Bounds)", 2),
+    ("TORUS", "Torus", "Torus about the empty's local Z axis (signed distance: joins sums by union)", 3),
+    ("QUADRIC", "Quadric", "General quadric from the coefficients (signed distance estimate)", 4),
+    ("SUPERQUADRIC", "Superquadric", "Barr superellipsoid with exponents e1, e2 (signed distance)", 5),
 ]
 
 MESH_ELEMENT_ITEMS = [

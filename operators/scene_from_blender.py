@@ -571,9 +571,43 @@ BLENDS = {
 }
 
 
+#: Engine node types whose field is signed-distance style (F = T - d).
+SDF_TYPES = {"sphere", "torus", "superellipsoid", "halfspace", "quadric"}
+#: Blends that add or compare raw densities: a signed-distance child would
+#: swamp them (T - d is hugely negative far away), so such children join by
+#: hard union instead (see :func:`group_node`).
+DENSITY_BLENDS = {"sum", "max", "ricci", "super_elliptic"}
+
+
+def is_sdf(d):
+    """True if node dict ``d`` is signed-distance style throughout."""
+    if d.get("type") in SDF_TYPES:
+        return True
+    kids = d.get("children")
+    return bool(kids) and d.get("type") in {"twist", "bend", "taper", "ffd", "union"} and all(
+        is_sdf(c) for c in kids)
+
+
 def group_node(group_settings, children, name):
-    """A blend/CSG/morph node dict over ``children`` (dicts)."""
+    """A blend/CSG/morph node dict over ``children`` (dicts).
+
+    Algebraic primitives (torus, superellipsoid, half space, quadric) are
+    signed distances; in a density blend (sum, max, Ricci, super-elliptic)
+    they would not mean anything, so there they are combined with the
+    blended densities by hard union: ``union(blend(densities), sdf...)``.
+    Use a Smooth Union group for a fillet between them.
+    """
     type_name, extra = BLENDS[group_settings.blend]
+    if type_name in DENSITY_BLENDS:
+        sdf = [c for c in children if is_sdf(c)]
+        dens = [c for c in children if not is_sdf(c)]
+        if sdf:
+            parts = list(sdf)
+            if dens:
+                inner = {"type": type_name, "name": name, "children": dens}
+                inner.update(extra(group_settings))
+                parts.insert(0, inner)
+            return parts[0] if len(parts) == 1 else {"type": "union", "name": name, "children": parts}
     d = {"type": type_name, "name": name, "children": children}
     d.update(extra(group_settings))
     return d

@@ -686,3 +686,15 @@ def test_keyframed_radius_is_read_through_the_depsgraph(scene):
         r = np.linalg.norm(mesh.vertices, axis=1)
         expected = analytic_radius("wyvill", d["root"]["children"][0]["radius"], 1, 0.5)
         assert np.abs(r - expected).max() < 0.1 * VOXEL
+
+
+def test_signed_distance_primitives_join_a_sum_by_union(scene):
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "A Ball", location=(-1.5, 0, 0), radius=1.0)
+    _primitive(model, "TORUS", radius=0.6, minor_radius=0.2)
+    update(model)
+    assert model.implicit.model.last_error == ""
+    assert components(model) == 2 and euler(model) == 2  # a sphere (chi 2) and a torus (chi 0)
+    v = verts(model)
+    ball = v[v[:, 0] < -0.9]
+    assert np.abs(np.linalg.norm(ball - (-1.5, 0, 0), axis=1) - 0.5).max() < 0.1 * VOXEL

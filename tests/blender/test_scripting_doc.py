@@ -1,0 +1,35 @@
+"""The complete example of docs/blender-scripting.md runs and builds what it says."""
+
+import os
+import re
+
+import bpy
+
+DOC = os.path.join(os.path.dirname(__file__), "..", "..", "docs", "blender-scripting.md")
+
+
+def example_script():
+    text = open(DOC, encoding="utf-8").read()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks, "docs/blender-scripting.md has no python block"
+    return blocks[0]
+
+
+def test_the_documented_script_runs(addon):
+    namespace = {"__name__": "__main__"}
+    exec(compile(example_script(), "docs/blender-scripting.md", "exec"), namespace)
+    model = namespace["model"]
+    s = model.implicit.model
+    assert s.last_error == "" and s.last_vertices == len(model.data.vertices) > 1000
+    kinds = {(o.type, o.implicit.source.shape if o.type == "EMPTY" else "") for o in model.children_recursive
+             if o.implicit.role == "SOURCE"}
+    assert {("EMPTY", "POINT"), ("CURVE", ""), ("MESH", ""), ("ARMATURE", ""), ("EMPTY", "BOX"),
+            ("EMPTY", "TORUS"), ("EMPTY", "SUPERQUADRIC"), ("EMPTY", "QUADRIC")} <= kinds
+    assert s.update_mode == "LIVE"
+    # the keyframed radius is animated and live editing works after the script
+    body = namespace["body"]
+    assert body.animation_data is not None and body.animation_data.action is not None  # keys on the object
+    n = len(model.data.vertices)
+    namespace["ear_l"].location.x = -1.5
+    bpy.context.view_layer.update()
+    assert len(model.data.vertices) != n
