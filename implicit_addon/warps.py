@@ -47,7 +47,6 @@ import math
 import numpy as np
 
 from .bounds import Box
-from .bounds import union as box_union
 from .errors import ModelError
 from .inner import InnerNode, boxes_affine
 from .validate import (
@@ -742,7 +741,7 @@ def _bernstein(s, n):
 
 
 @register
-class FreeFormDeformation(Warp):
+class FreeFormDeformation(FramedWarp):
     """Sederberg-Parry free-form deformation by a Bernstein lattice.
 
     The lattice spans the world box ``[lo, hi]``; a point with lattice
@@ -770,19 +769,22 @@ class FreeFormDeformation(Warp):
     ----------
     child : Node
     lo, hi : array_like (3,)
-        Corners of the undeformed lattice box, ``lo < hi``.
+        Corners of the undeformed lattice box, ``lo < hi`` (lattice frame).
     points : array_like (L, M, N, 3), optional
-        Control points (world positions), ``L, M, N >= 2``.
+        Control points (lattice-frame positions), ``L, M, N >= 2``.
     shape : (int, int, int), optional
         With no ``points``: an undisplaced lattice of that many points.
+    transform : array_like (4, 4), optional
+        Lattice frame to world (a rotated or scaled lattice, e.g. a Blender
+        Lattice object's matrix); default: the world frame.
     """
 
     type_name = "ffd"
     MAX_POINTS_PER_AXIS = 16
     NEWTON_ITERATIONS = 40
 
-    def __init__(self, child, lo, hi, points=None, shape=None, name=""):
-        super().__init__((child,), name)
+    def __init__(self, child, lo, hi, points=None, shape=None, transform=None, name=""):
+        super().__init__(child, None, transform, False, name)
         lo = np.asarray(lo, dtype=np.float64).reshape(3)
         hi = np.asarray(hi, dtype=np.float64).reshape(3)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
@@ -810,7 +812,9 @@ class FreeFormDeformation(Warp):
         self.lattice_box = Box(lo, hi)
 
     def params(self):
-        return {"lo": self.lo.tolist(), "hi": self.hi.tolist(), "points": self.points.tolist()}
+        d = {"lo": self.lo.tolist(), "hi": self.hi.tolist(), "points": self.points.tolist()}
+        d.update(self.frame_params())
+        return d
 
     def describe(self):
         shape = "x".join(str(n) for n in self.points.shape[:3])
@@ -833,6 +837,11 @@ class FreeFormDeformation(Warp):
     def forward(self, points):
         """The deformation itself, for world points (outside the lattice: identity)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        q = p @ self.frame_inv[:3, :3].T + self.frame_inv[:3, 3]
+        return self.local_forward(q) @ self.frame[:3, :3].T + self.frame[:3, 3]
+
+    def local_forward(self, p):
+        """The deformation in the lattice frame."""
         out = p.copy()
         inside = self.lattice_box.contains(p)
         if inside.any():
@@ -870,7 +879,7 @@ class FreeFormDeformation(Warp):
             s[idx[bad]] = np.clip(s[idx[bad]], -1.0, 2.0)
         return s, conv
 
-    def inverse_map(self, points, jacobian=False):
+    def local_inverse(self, points, jacobian=False):
         p = points
         out = p.copy()
         J = np.broadcast_to(np.eye(3), (len(p), 3, 3)).copy() if jacobian else None
@@ -886,23 +895,24 @@ class FreeFormDeformation(Warp):
                 J[idx] = self.size[None, :, None] * np.linalg.inv(Jx)
         return out, J
 
-    def preimage_boxes(self, lo, hi):
+    def local_preimage(self, lo, hi):
         hit = np.all((hi >= self.hull.lo) & (lo <= self.hull.hi), axis=1)
         lo0, hi0 = lo.copy(), hi.copy()
         lo0[hit] = np.minimum(lo[hit], self.lo)
         hi0[hit] = np.maximum(hi[hit], self.hi)
         return lo0, hi0, np.ones(len(lo), dtype=bool)
 
-    def forward_box(self, box):
-        if box is None or box.is_empty:
-            return box
-        if np.all(box.hi >= self.lo) and np.all(box.lo <= self.hi):
-            return box_union([box, self.hull])
-        return box
+    def local_forward_box(self, lo, hi):
+        if np.all(hi >= self.lo) and np.all(lo <= self.hi):
+            return np.minimum(lo, self.hull.lo), np.maximum(hi, self.hull.hi)
+        return lo.copy(), hi.copy()
+
+    def local_lipschitz(self, lo, hi):
+        return np.inf  # never normalized
 
     @classmethod
     def from_dict(cls, d, path):
-        check_keys(d, path, {"children", "lo", "hi", "points", "shape"})
+        check_keys(d, path, {"children", "lo", "hi", "points", "shape", "transform"})
         (child,) = cls.read_children(d, path)
         lo = get_vec3(d, "lo", path)
         hi = get_vec3(d, "hi", path)
@@ -926,7 +936,8 @@ class FreeFormDeformation(Warp):
                 if int(n) != n or not 2 <= n <= mx:
                     raise ModelError(f"{join(path, 'shape')}[{i}]", f"must be an integer in 2..{mx}")
             shape = [int(n) for n in np.asarray(sv).tolist()]
-        return cls(child, lo, hi, points, shape, name=d.get("name", ""))
+        transform = get_matrix4(d, "transform", path, None)
+        return cls(child, lo, hi, points, shape, transform, name=d.get("name", ""))
 
 
 # -- composable API ------------------------------------------------------------
@@ -945,6 +956,6 @@ def bend(node, amount, axis="x", toward="z", **kw):
     return Bend(node, amount, axis, toward, **kw)
 
 
-def ffd(node, lo, hi, points=None, shape=None):
+def ffd(node, lo, hi, points=None, shape=None, transform=None):
     """Free-form deform ``node`` by a Bernstein lattice over ``[lo, hi]``."""
-    return FreeFormDeformation(node, lo, hi, points, shape)
+    return FreeFormDeformation(node, lo, hi, points, shape, transform)

@@ -303,3 +303,21 @@ def test_bend_bounds_are_tight():
     y_max = 2.0 - 1.9 * np.cos(1.0)
     assert x_max <= b.hi[0] <= 1.05 * x_max and -1.05 * x_max <= b.lo[0] <= -x_max
     assert y_max <= b.hi[1] <= y_max + 0.05 and -0.2 <= b.lo[1] <= -0.1  # slack: 2% of the length
+
+
+def test_ffd_lattice_frame_transform():
+    """A lattice rotated 90 degrees about z whose control points stretch its own
+    x by 1.5: the sphere (r = 0.5) becomes an ellipsoid long along world y."""
+    rz = np.array([[0.0, -1, 0, 0], [1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    lat = FreeFormDeformation(SphereSDF(), (-1, -1, -1), (1, 1, 1), shape=(3, 2, 2))
+    pts = lat.points * [1.5, 1.0, 1.0]
+    node = bind(FreeFormDeformation(SphereSDF((0, 0, 0), 0.5), (-1, -1, -1), (1, 1, 1), points=pts,
+                                    transform=rz))
+    p = np.array([[0, 0.75, 0], [0, -0.75, 0], [0.5, 0, 0], [0, 0, 0.5], [0.3, 0.6, 0]])
+    expect = np.array([T, T, T, T, T + 0.5 - np.hypot(0.3, 0.6 / 1.5)])
+    np.testing.assert_allclose(node.values(p), expect, atol=1e-9)
+    assert_roundtrip(node, np.random.default_rng(0).uniform(-1, 1, (200, 3)))
+    rng = np.random.default_rng(9)
+    assert_interval_conservative(node, rng, n_boxes=30, samples=100, max_size=1.0)
+    assert assert_bounds_conservative(node, T, rng, extent=2.0) is not None
+    assert_gradient_matches(node, smooth_points(node, rng.uniform(-1.2, 1.2, (500, 3))), rtol=2e-5, atol=2e-6)
