@@ -472,6 +472,130 @@ def canonical_json(d):
 
 
 # ----------------------------------------------------------------------
+# Sampled animation -> tracks
+# ----------------------------------------------------------------------
+def _is_value(v):
+    """A leaf of the scene dict for tracks: a scalar or a (nested) numeric array."""
+    if isinstance(v, list):
+        return _numeric(v) is not None or not v
+    return not isinstance(v, dict)
+
+
+def _walk(v, steps, out):
+    if _is_value(v):
+        out.append(steps)
+    elif isinstance(v, dict):
+        for k, c in v.items():
+            _walk(c, steps + (k,), out)
+    else:
+        for i, c in enumerate(v):
+            _walk(c, steps + (i,), out)
+
+
+def _get(d, steps):
+    for s in steps:
+        d = d[s]
+    return d
+
+
+def _same_shape(a, b, steps, frame):
+    """Raise unless ``a`` and ``b`` have the same tree shape (keys, lengths, kinds)."""
+    where = format_path(steps) or "the scene"
+    if isinstance(a, dict) != isinstance(b, dict) or _is_value(a) != _is_value(b):
+        raise ModelError(where, f"changes kind at frame {frame:g}: the tree's shape must stay fixed")
+    if isinstance(a, dict):
+        if set(a) != set(b):
+            extra = sorted(set(a) ^ set(b))[0]
+            raise ModelError(validate.join(where, extra) if steps else extra,
+                             f"appears or disappears at frame {frame:g}: the tree's shape must stay fixed")
+        for k in a:
+            _same_shape(a[k], b[k], steps + (k,), frame)
+    elif isinstance(a, list) and not _is_value(a):
+        if len(a) != len(b):
+            raise ModelError(where, f"has {len(a)} items, {len(b)} at frame {frame:g}: "
+                                    "the tree's shape must stay fixed")
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same_shape(x, y, steps + (i,), frame)
+    elif _is_value(a) and isinstance(a, list):
+        na, nb = _numeric(a), _numeric(b)
+        if na is None or nb is None or na.shape != nb.shape:
+            raise ModelError(where, f"changes shape at frame {frame:g}: the tree's shape must stay fixed")
+
+
+def tracks_from_samples(frames, scenes, fps=DEFAULT_FPS, rtol=1e-12):
+    """An animated scene dict reproducing static scenes sampled at ``frames``.
+
+    Turns per-frame scene dicts (e.g. a Blender model read at every frame of
+    its range) into one scene with an ``animation`` section, so the engine
+    alone (``python -m implicit_addon bake``, any machine, no Blender) can
+    remesh it. Every value that changes gets a ``linear`` track keyed only
+    where it bends (frames where its samples are not collinear), so a
+    straight move takes two keys; non-numeric values (kernel names,
+    booleans) get ``constant`` tracks keyed where they change. At every
+    sampled frame :func:`scene_at` gives back the sample (to rounding).
+
+    Raises
+    ------
+    ModelError
+        When the tree's shape changes between samples (a node appears, a
+        mesh source's vertex count changes): such animation cannot be a
+        set of tracks; bake it in Blender instead.
+    """
+    frames = [float(f) for f in frames]
+    if not frames or len(frames) != len(scenes):
+        raise ValueError("need one scene per frame, at least one")
+    if any(b <= a for a, b in zip(frames, frames[1:])):
+        raise ValueError("frames must increase")
+    base = scenes[0]
+    for f, sc in zip(frames[1:], scenes[1:]):
+        _same_shape(base, sc, (), f)
+    paths = []
+    for k, v in base.items():
+        if k not in ("animation", "format", "version"):
+            _walk(v, (k,), paths)
+    tracks = []
+    for steps in paths:
+        if str(steps[-1]) in FORBIDDEN_KEYS:
+            continue
+        values = [_get(sc, steps) for sc in scenes]
+        if all(v == values[0] for v in values[1:]):
+            continue
+        path = format_path(steps)
+        num = [_numeric(v) for v in values]
+        if any(a is None for a in num) or isinstance(values[0], bool):
+            keys = [[_num(frames[0]), values[0]]]
+            for f, v, prev in zip(frames[1:], values[1:], values):
+                if v != prev:
+                    keys.append([_num(f), v])
+            tracks.append({"path": path, "keys": keys, "interpolation": "constant"})
+            continue
+        a = np.stack(num).reshape(len(frames), -1)
+        t = np.asarray(frames)
+        keep = [0]
+        for i in range(1, len(t) - 1):
+            # Keep a key wherever the samples bend, so every sample is reproduced.
+            if not _collinear(t, a, keep[-1], i, rtol):
+                keep.append(i)
+        keep.append(len(t) - 1)
+        tracks.append({"path": path, "keys": [[_num(t[i]), values[i]] for i in keep]})
+    out = {k: copy.deepcopy(v) for k, v in base.items() if k != "animation"}
+    out["animation"] = {"frame_start": int(math.floor(frames[0])), "frame_end": int(math.ceil(frames[-1])),
+                        "fps": _num(fps), "tracks": tracks}
+    return out
+
+
+def _collinear(t, a, k, i, rtol=1e-12):
+    """Whether every sample from ``k`` to ``i`` lies on the line from ``k`` to ``i + 1``."""
+    span = t[i + 1] - t[k]
+    for j in range(k + 1, i + 1):
+        u = (t[j] - t[k]) / span
+        lerp = a[k] + u * (a[i + 1] - a[k])
+        if np.abs(lerp - a[j]).max() > rtol * (1.0 + np.abs(a[j]).max()):
+            return False
+    return True
+
+
+# ----------------------------------------------------------------------
 # Demo
 # ----------------------------------------------------------------------
 def metamorphosis_scene(frame_start=1, frame_end=48, mode="cosine", petals=6, fps=DEFAULT_FPS):

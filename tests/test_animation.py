@@ -170,3 +170,45 @@ def test_metamorphosis_demo_flows_from_the_ball_to_the_petals():
     assert last.classify(petal)[0] == 1 and last.classify(origin)[0] == -1
     assert scene_from_dict(s, 13).model.root.factor == pytest.approx(0.5)
     assert 0.0 < mid.values(origin)[0] < first.values(origin)[0]
+
+
+def test_tracks_from_samples_reproduce_every_sample_with_few_keys():
+    from implicit_addon.animation import tracks_from_samples
+
+    frames = list(range(1, 11))
+    samples = []
+    for f in frames:
+        s = scene()
+        s["root"]["children"][0]["center"] = [0.5 * (f - 1), 0.0, 0.0]  # straight move: 2 keys
+        s["root"]["children"][0]["radius"] = 1.0 + 0.1 * min(f, 5)  # grows, then holds: 3 keys
+        s["root"]["children"][1]["kernel"] = "wyvill" if f < 7 else "cubic"  # switches at 7
+        samples.append(s)
+    out = tracks_from_samples(frames, samples, fps=30)
+    tracks = {t["path"]: t for t in out["animation"]["tracks"]}
+    assert set(tracks) == {"root.children[0].center", "root.children[0].radius", "root.children[1].kernel"}
+    assert [k[0] for k in tracks["root.children[0].center"]["keys"]] == [1, 10]
+    assert [k[0] for k in tracks["root.children[0].radius"]["keys"]] == [1, 5, 10]
+    assert tracks["root.children[1].kernel"]["keys"] == [[1, "wyvill"], [7, "cubic"]]
+    assert out["animation"]["fps"] == 30 and out["animation"]["frame_end"] == 10
+    Animation.of_scene(out)  # a valid section
+    for f, s in zip(frames, samples):
+        at = scene_at(out, f)
+        assert at["root"]["children"][1]["kernel"] == s["root"]["children"][1]["kernel"]
+        np.testing.assert_allclose(at["root"]["children"][0]["center"], s["root"]["children"][0]["center"],
+                                   atol=1e-12)
+        assert at["root"]["children"][0]["radius"] == pytest.approx(s["root"]["children"][0]["radius"])
+
+
+def test_tracks_from_samples_refuses_a_changing_tree():
+    from implicit_addon.animation import tracks_from_samples
+
+    a, b = scene(), scene()
+    b["root"]["children"].append({"type": "ball", "radius": 1.0})
+    with pytest.raises(ModelError) as e:
+        tracks_from_samples([1, 2], [a, b])
+    assert e.value.path == "root.children" and "frame 2" in e.value.message
+    b = scene()
+    b["root"]["children"][0]["center"] = [0, 0]
+    with pytest.raises(ModelError) as e:
+        tracks_from_samples([1, 2], [a, b])
+    assert e.value.path == "root.children[0].center"
