@@ -198,6 +198,21 @@ class Balls(Node):
         p = as_points(points)
         pi, ei = self._pairs(p)
         q = self._local(p, pi, ei)
+        if self.kernel.name == "blender":
+            # (1 - s^2)^3 needs no square root: value w t^3 and gradient
+            # -6 w t^2 A^T q / R^2 with t = 1 - |q|^2 / R^2.
+            inv_r2 = 1.0 / self.radii[ei] ** 2
+            t = np.maximum(1.0 - np.einsum("ki,ki->k", q, q) * inv_r2, 0.0)
+            w = self.weights[ei]
+            t2 = t * t
+            v = np.bincount(pi, w * t2 * t, minlength=len(p))
+            gl = q * (-6.0 * w * t2 * inv_r2)[:, None]
+            if self.inv is not None:
+                gl = np.einsum("kji,kj->ki", self.inv[ei], gl)
+            g = np.empty((len(p), 3))
+            for axis in range(3):
+                g[:, axis] = np.bincount(pi, gl[:, axis], minlength=len(p))
+            return v, g
         r = np.sqrt(np.einsum("ki,ki->k", q, q))
         rad = self.radii[ei]
         s = r / rad

@@ -132,6 +132,8 @@ def _build_table():
 
 #: Triangles per case and their edge triples (padded).
 CASE_NTRI, CASE_TRIS = _build_table()
+#: Which padded slots of a case hold a triangle.
+CASE_VALID = np.arange(CASE_TRIS.shape[1])[None, :] < CASE_NTRI[:, None]
 
 
 def extract_blocks(values, block_coords, cells):
@@ -156,17 +158,19 @@ def extract_blocks(values, block_coords, cells):
         Triangles, counter-clockwise seen from outside (``F < T``).
     """
     c = int(cells)
+    n = c + 1
     nb = len(values)
     empty = (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
     if nb == 0:
         return empty
     inside = values > 0
     ins8 = inside.view(np.uint8)
-    case = np.zeros((nb, c, c, c), dtype=np.uint8)
-    for n, (x, y, z) in enumerate(CORNER_OFFSETS):
-        case |= ins8[:, x:x + c, y:y + c, z:z + c] << np.uint8(n)
-    ntri_cell = CASE_NTRI[case]
-    active = np.flatnonzero(ntri_cell)
+    # Case bits: corner (x, y, z) is bit x + 2y + 4z; combine one axis at a time.
+    cz = ins8[:, :, :, :-1] | (ins8[:, :, :, 1:] << np.uint8(4))
+    cy = cz[:, :, :-1] | (cz[:, :, 1:] << np.uint8(2))
+    case = cy[:, :-1] | (cy[:, 1:] << np.uint8(1))
+    del cz, cy
+    active = np.flatnonzero(CASE_NTRI[case])
     if len(active) == 0:
         return empty
     acase = case.ravel()[active]
@@ -174,78 +178,102 @@ def extract_blocks(values, block_coords, cells):
     ci, rem = np.divmod(rem, c * c)
     cj, ck = np.divmod(rem, c)
 
-    # Owned crossing edges -> vertex ids (table indexed [block, axis, i, j, k]).
-    own = np.empty((nb, 3, c, c, c), dtype=bool)
+    # Vertex table per block, indexed [block, axis, i, j, k] with i, j, k in
+    # [0, c]: entries with all coordinates < c are the block's own edges,
+    # the others (on its upper faces) are copied from the neighbour owning them.
+    own = np.zeros((nb, 3, n, n, n), dtype=bool)
     base = inside[:, :c, :c, :c]
-    own[:, 0] = base != inside[:, 1:, :c, :c]
-    own[:, 1] = base != inside[:, :c, 1:, :c]
-    own[:, 2] = base != inside[:, :c, :c, 1:]
+    own[:, 0, :c, :c, :c] = base != inside[:, 1:, :c, :c]
+    own[:, 1, :c, :c, :c] = base != inside[:, :c, 1:, :c]
+    own[:, 2, :c, :c, :c] = base != inside[:, :c, :c, 1:]
     pos = np.flatnonzero(own)
-    vid = np.full(own.size, -1, dtype=np.int64)
-    vid[pos] = np.arange(len(pos))
-    vb, rem = np.divmod(pos, 3 * c ** 3)
-    va, rem = np.divmod(rem, c ** 3)
-    vi, rem = np.divmod(rem, c * c)
-    vj, vk = np.divmod(rem, c)
-
-    # Neighbour blocks (for edges on a block's upper faces).
+    del own
+    vid = np.full((nb, 3, n, n, n), -1, dtype=np.int32)
+    vid.reshape(-1)[pos] = np.arange(len(pos), dtype=np.int32)
     bc = np.asarray(block_coords, dtype=np.int64)
+    nbr = _neighbours(bc)
+    for axis in range(3):
+        u, v = [d for d in range(3) if d != axis]
+        for du, dv in ((1, 0), (0, 1), (1, 1)):
+            code = (du << u) | (dv << v)
+            rows = np.flatnonzero(nbr[:, code] >= 0)
+            if len(rows) == 0:
+                continue
+            dst = [rows, axis, slice(0, c), slice(0, c), slice(0, c)]
+            src = [nbr[rows, code], axis, slice(0, c), slice(0, c), slice(0, c)]
+            for d, on in ((u, du), (v, dv)):
+                if on:
+                    dst[2 + d] = c
+                    src[2 + d] = 0
+            vid[tuple(dst)] = vid[tuple(src)]
+
+    # Triangles: all (padded) slots of each active cell, then the real ones.
+    cell_base = cb * (3 * n ** 3) + (ci * n + cj) * n + ck
+    flat = cell_base[:, None, None] + _tri_offsets(n)[acase]  # (K, MAXT, 3)
+    faces = vid.reshape(-1)[flat[CASE_VALID[acase]]].astype(np.int64)
+
+    # Positions of the owned vertices (linear interpolation along the edge).
+    vb, rem = np.divmod(pos, 3 * n ** 3)
+    va, local = np.divmod(rem, n ** 3)
+    vi, rem = np.divmod(local, n * n)
+    vj, vk = np.divmod(rem, n)
+    idx0 = vb * n ** 3 + local  # flat index of the edge's lower sample
+    strides = np.array([n * n, n, 1])
+    vals = values.reshape(-1)
+    v0 = vals[idx0].astype(np.float64)
+    v1 = vals[idx0 + strides[va]].astype(np.float64)
+    verts = (bc[vb] * c + np.stack([vi, vj, vk], axis=1)).astype(np.float64)
+    verts[np.arange(len(pos)), va] += _crossing(v0, v1)
+
+    missing = faces < 0
+    if missing.any():
+        # Edge owned by a block that was not sampled (domain boundary, or a
+        # neighbour culled within rounding): make the vertex from this block.
+        f = flat[CASE_VALID[acase]][missing]
+        mb, rem = np.divmod(f, 3 * n ** 3)
+        ma, rem = np.divmod(rem, n ** 3)
+        loc = np.stack(np.unravel_index(rem, (n, n, n)), axis=1)
+        glat = bc[mb] * c + loc
+        gmin = glat.min(axis=0)
+        span = glat.max(axis=0) - gmin + 1
+        rel = glat - gmin
+        gk = ((rel[:, 0] * span[1] + rel[:, 1]) * span[2] + rel[:, 2]) * 3 + ma
+        _, first, inv = np.unique(gk, return_index=True, return_inverse=True)
+        faces[missing] = len(verts) + inv
+        i0 = mb[first] * n ** 3 + rem[first]
+        w0 = vals[i0].astype(np.float64)
+        w1 = vals[i0 + strides[ma[first]]].astype(np.float64)
+        extra = glat[first].astype(np.float64)
+        extra[np.arange(len(first)), ma[first]] += _crossing(w0, w1)
+        verts = np.concatenate([verts, extra])
+    return verts, faces
+
+
+def _neighbours(bc):
+    """``nbr[b, code]``: index of block ``bc[b] + CORNER_OFFSETS[code]`` or -1."""
+    nb = len(bc)
     lo = bc.min(axis=0)
     dims = bc.max(axis=0) - lo + 2
     keys = ((bc[:, 0] - lo[0]) * dims[1] + (bc[:, 1] - lo[1])) * dims[2] + (bc[:, 2] - lo[2])
     order = np.argsort(keys)
     skeys = keys[order]
     nbr = np.empty((nb, 8), dtype=np.int64)
-    for n, off in enumerate(CORNER_OFFSETS):
+    for code, off in enumerate(CORNER_OFFSETS):
         q = keys + (off[0] * dims[1] + off[1]) * dims[2] + off[2]
         at = np.minimum(np.searchsorted(skeys, q), nb - 1)
-        nbr[:, n] = np.where(skeys[at] == q, order[at], -1)
+        nbr[:, code] = np.where(skeys[at] == q, order[at], -1)
+    return nbr
 
-    # Triangles: one row per (cell, triangle), three edge ids each.
-    nt = CASE_NTRI[acase]
-    tcell = np.repeat(np.arange(len(active)), nt)
-    tslot = np.arange(len(tcell)) - np.repeat(np.cumsum(nt) - nt, nt)
-    tedge = CASE_TRIS[acase[tcell], tslot]  # (T, 3)
-    cell = tcell[:, None]
-    p = np.stack([ci[cell] + EDGE_ORIGIN[tedge, 0], cj[cell] + EDGE_ORIGIN[tedge, 1],
-                  ck[cell] + EDGE_ORIGIN[tedge, 2]], axis=-1)  # (T, 3, 3) local edge origin
-    over = p >= c
-    code = over[..., 0] + 2 * over[..., 1] + 4 * over[..., 2]
-    owner = nbr[cb[cell], code]
-    p = p - c * over
-    axis = EDGE_AXIS[tedge]
-    flat = (((owner * 3 + axis) * c + p[..., 0]) * c + p[..., 1]) * c + p[..., 2]
-    faces = np.where(owner >= 0, vid[np.where(owner >= 0, flat, 0)], -1)
 
-    # Lattice positions of owned vertices.
-    lat = bc[vb] * c + np.stack([vi, vj, vk], axis=1)
-    e = np.zeros((len(pos), 3), dtype=np.int64)
-    e[np.arange(len(pos)), va] = 1
-    v0 = values[vb, vi, vj, vk].astype(np.float64)
-    v1 = values[vb, vi + e[:, 0], vj + e[:, 1], vk + e[:, 2]].astype(np.float64)
-    verts = lat + _crossing(v0, v1)[:, None] * e
+_TRI_OFFSETS = {}
 
-    missing = faces < 0
-    if missing.any():
-        # Edge owned by a block that was not sampled (domain boundary, or a
-        # neighbour culled within rounding): make the vertex from this block.
-        mb = np.broadcast_to(cb[cell], faces.shape)[missing]
-        glat = bc[mb] * c + (p + c * over)[missing]
-        ax = axis[missing]
-        span = glat.max(axis=0) + 2
-        gmin = glat.min(axis=0)
-        rel = glat - gmin
-        gk = ((rel[:, 0] * span[1] + rel[:, 1]) * span[2] + rel[:, 2]) * 3 + ax
-        _, first, inv = np.unique(gk, return_index=True, return_inverse=True)
-        faces[missing] = len(verts) + inv
-        loc = (p + c * over)[missing][first]  # local to the referencing block
-        ub = mb[first]
-        ue = np.zeros((len(first), 3), dtype=np.int64)
-        ue[np.arange(len(first)), ax[first]] = 1
-        w0 = values[ub, loc[:, 0], loc[:, 1], loc[:, 2]].astype(np.float64)
-        w1 = values[ub, loc[:, 0] + ue[:, 0], loc[:, 1] + ue[:, 1], loc[:, 2] + ue[:, 2]].astype(np.float64)
-        verts = np.concatenate([verts, glat[first] + _crossing(w0, w1)[:, None] * ue])
-    return verts, faces
+
+def _tri_offsets(n):
+    """Per case, slot and corner: offset of the vertex in a block's vertex table."""
+    if n not in _TRI_OFFSETS:
+        ext = EDGE_AXIS * n ** 3 + (EDGE_ORIGIN[:, 0] * n + EDGE_ORIGIN[:, 1]) * n + EDGE_ORIGIN[:, 2]
+        _TRI_OFFSETS[n] = ext[CASE_TRIS]
+    return _TRI_OFFSETS[n]
 
 
 def _crossing(v0, v1):

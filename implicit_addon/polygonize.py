@@ -145,7 +145,8 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
         return _finish(Mesh.empty(), stats, backend, h, t_start)
 
     t0 = time.perf_counter()
-    values = grid.sample(model, blocks)
+    # Outside model.bounds() F <= T already; only a user box needs clamping.
+    values = grid.sample(model, blocks, clamp=bounds is not None)
     stats["seconds_sample"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -325,7 +326,7 @@ class Lattice:
             raise self._refuse(need, budget, f" for {len(coords)} surface blocks")
         return coords.astype(np.int64), inside
 
-    def sample(self, model, blocks):
+    def sample(self, model, blocks, clamp=True):
         """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points."""
         n = BLOCK + 1
         root, T = model.root, model.threshold
@@ -344,7 +345,8 @@ class Lattice:
                 pts = (g + self.g0 + 0.5) * self.h
                 vals[s:s + chunk] = root.values(pts).reshape(-1, n, n, n)
         vals -= np.float32(T)
-        self._clamp_outside(vals, blocks)
+        if clamp:
+            self._clamp_outside(vals, blocks)
         return vals
 
     def _clamp_outside(self, vals, blocks):
