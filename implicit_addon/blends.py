@@ -249,9 +249,20 @@ class Ricci(BlockValuesMixin, InnerNode):
     def interval(self, lo, hi):
         # The blend is non-decreasing in every child value.
         iv = [c.interval(lo, hi) for c in self.children]
-        fmin = self._combine(np.stack([a for a, _ in iv]))[0]
-        fmax = self._combine(np.stack([b for _, b in iv]))[0]
-        return fmin, fmax
+        fmin = self._combine_ends(np.stack([a for a, _ in iv]))
+        return fmin, self._combine_ends(np.stack([b for _, b in iv]))
+
+    def _combine_ends(self, v):
+        """:meth:`_combine` for interval ends, which may be infinite."""
+        big = np.isposinf(v)
+        if not big.any():
+            return self._combine(v)[0]
+        if self.mode == "union":
+            return np.where(big.any(axis=0), np.inf, self._combine(np.where(big, 0.0, v))[0])
+        # Infinite children drop out of sum F_i^-p; only all-infinite columns stay infinite.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = self._combine(v)[0]
+        return np.where(big.all(axis=0), np.inf, f)
 
     @classmethod
     def from_dict(cls, d, path):

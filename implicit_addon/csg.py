@@ -52,9 +52,16 @@ def op_min(a, b, k=None):
     return np.where(first, a, b), first.astype(np.float64), (~first).astype(np.float64)
 
 
+def _gap(a, b):
+    """``|a - b|``, infinite (not NaN) when both are the same infinity (box intervals)."""
+    with np.errstate(invalid="ignore"):
+        d = np.abs(a - b)
+    return np.where(np.isnan(d), np.inf, d)
+
+
 def op_smooth_max(a, b, k):
     """Polynomial smooth max: ``max(a, b) + k h^2 / 4`` (see module doc)."""
-    h = np.maximum(k - np.abs(a - b), 0.0) / k
+    h = np.maximum(k - _gap(a, b), 0.0) / k
     first = a >= b
     wa = np.where(first, 1.0 - 0.5 * h, 0.5 * h)
     return np.maximum(a, b) + 0.25 * k * h * h, wa, 1.0 - wa
@@ -62,7 +69,7 @@ def op_smooth_max(a, b, k):
 
 def op_smooth_min(a, b, k):
     """Polynomial smooth min: ``min(a, b) - k h^2 / 4``."""
-    h = np.maximum(k - np.abs(a - b), 0.0) / k
+    h = np.maximum(k - _gap(a, b), 0.0) / k
     first = a <= b
     wa = np.where(first, 1.0 - 0.5 * h, 0.5 * h)
     return np.minimum(a, b) - 0.25 * k * h * h, wa, 1.0 - wa
@@ -73,16 +80,28 @@ def _rho(a, b):
     return rho, np.where(rho > 0, rho, 1.0)
 
 
+def _r_op(a, b, sign, hard):
+    finite = np.isfinite(a) & np.isfinite(b)
+    if not finite.all():
+        # Interval ends may be infinite; the R-functions tend to max (union)
+        # and min (intersection) there, e.g. a + b + |(a, b)| -> b as a -> -inf.
+        a0, b0 = np.where(finite, a, 0.0), np.where(finite, b, 0.0)
+        v, da, db = _r_op(a0, b0, sign, hard)
+        return np.where(finite, v, hard(a, b)), da, db
+    rho, safe = _rho(a, b)
+    da = np.where(rho > 0, 1.0 + sign * a / safe, 1.0)
+    db = np.where(rho > 0, 1.0 + sign * b / safe, 1.0)
+    return a + b + sign * rho, da, db
+
+
 def op_r_union(a, b, k=None):
     """Rvachev R-disjunction ``a + b + sqrt(a^2 + b^2)`` (R0 system)."""
-    rho, safe = _rho(a, b)
-    return a + b + rho, np.where(rho > 0, 1.0 + a / safe, 1.0), np.where(rho > 0, 1.0 + b / safe, 1.0)
+    return _r_op(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64), 1.0, np.maximum)
 
 
 def op_r_intersection(a, b, k=None):
     """Rvachev R-conjunction ``a + b - sqrt(a^2 + b^2)`` (R0 system)."""
-    rho, safe = _rho(a, b)
-    return a + b - rho, np.where(rho > 0, 1.0 - a / safe, 1.0), np.where(rho > 0, 1.0 - b / safe, 1.0)
+    return _r_op(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64), -1.0, np.minimum)
 
 
 class CSGNode(BlockValuesMixin, InnerNode):

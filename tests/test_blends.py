@@ -342,3 +342,19 @@ def test_ricci_refuses_a_non_positive_threshold():
     with pytest.raises(ModelError, match=r"^root\.children\[0\]: the ricci blend works on densities"):
         Model(node, 0.0)
     Model(node, 0.5)
+
+
+def test_ricci_interval_with_infinite_child_ends():
+    class Unknown(KernelBall):
+        def interval(self, lo, hi):
+            return np.full(len(lo), -np.inf), np.full(len(lo), np.inf)
+
+    a = KernelBall((0, 0, 0), 1.0)
+    lo = np.array([[-0.2, -0.2, -0.2], [3.0, 3.0, 3.0]])
+    for mode in ("union", "intersection"):
+        for children in ([a, Unknown()], [Unknown(), Unknown()]):
+            with np.errstate(all="raise"):
+                fmin, fmax = bind(Ricci(children, 3.0, mode)).interval(lo, lo + 0.4)
+            assert np.all(fmin >= 0) and np.all(fmax >= fmin) and not np.isnan(fmax).any()
+    fmin, fmax = bind(Ricci([a, Unknown()], 3.0, "intersection")).interval(lo, lo + 0.4)
+    assert fmax[1] == 0.0  # a is 0 on the far box, so the intersection is too

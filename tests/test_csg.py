@@ -318,3 +318,22 @@ def test_polygonized_csg_has_the_expected_topology():
     assert _euler(polygonize(fused, resolution=40)) == 2
     apart = Model(Union([SphereSDF((-0.6, 0, 0), 0.5), SphereSDF((0.6, 0, 0), 0.5)]), T)
     assert _euler(polygonize(apart, resolution=40)) == 4  # two separate spheres
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_unbounded_child_intervals_give_no_nan(cls):
+    """Interval ends may be infinite (an unknown child); every op stays ordered and NaN-free."""
+    class Unknown(SphereSDF):
+        def interval(self, lo, hi):
+            return np.full(len(lo), -np.inf), np.full(len(lo), np.inf)
+
+    a = SphereSDF((0, 0, 0), 1.0)
+    lo = np.array([[-0.2, -0.2, -0.2], [3.0, 3.0, 3.0]])
+    for children in ([a, Unknown()], [Unknown(), a], [Unknown(), Unknown()]):
+        fmin, fmax = bind(make(cls, children)).interval(lo, lo + 0.4)
+        assert not np.isnan(fmin).any() and not np.isnan(fmax).any()
+        assert np.all(fmin <= fmax)
+    # Hard-op limits of the R-functions: R(-inf, b) = b for the union.
+    from implicit_addon.csg import op_r_intersection, op_r_union
+    assert op_r_union(np.array([-np.inf]), np.array([0.3]))[0][0] == 0.3
+    assert op_r_intersection(np.array([np.inf]), np.array([0.3]))[0][0] == 0.3
