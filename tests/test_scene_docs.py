@@ -43,9 +43,10 @@ def node_dicts(d, path="root"):
 
 def test_every_registered_node_type_is_documented():
     sections, _ = doc_sections()
-    missing = sorted(set(register_node_types()) - set(sections))
+    types = {t for t in register_node_types() if not t.startswith("test_")}  # test-only leaves
+    missing = sorted(types - set(sections))
     assert not missing, f"node types missing from docs/scene-format.md: {missing}"
-    unknown = sorted(set(sections) - set(register_node_types()))
+    unknown = sorted(set(sections) - types)
     assert not unknown, f"documented node types that do not exist: {unknown}"
 
 
@@ -92,8 +93,10 @@ def test_example_loads_evaluates_and_round_trips(path):
     assert np.all(np.isfinite(v)) and np.all(np.isfinite(g))
     assert (v > s.model.threshold).any() and (v < s.model.threshold).any()  # the surface crosses the box
     again = read_scene(dump_scene(s))
-    np.testing.assert_array_equal(again.model.values(p), v)
-    np.testing.assert_array_equal(again.model.gradients(p), g)
+    v2, g2 = again.model.evaluate(p)
+    np.testing.assert_array_equal(v2, v)
+    np.testing.assert_array_equal(g2, g)
+    np.testing.assert_array_equal(again.model.values(p), s.model.values(p))
 
 
 def test_metaball_family_is_blender_exact():
@@ -232,7 +235,7 @@ def test_every_node_type_appears_in_an_example():
     used = set()
     for f in EXAMPLES:
         used |= {d["type"] for _, d in node_dicts(json.loads(f.read_text())["root"])}
-    missing = sorted(set(register_node_types()) - used)
+    missing = sorted({t for t in register_node_types() if not t.startswith("test_")} - used)
     assert not missing, f"no example uses {missing} (add them to docs/examples/gallery.json)"
 
 
