@@ -34,8 +34,10 @@ keep their values and still blend with their siblings as before. Set
 ``normalize=True`` (twist, taper, bend) to divide ``F - T`` by a constant
 Lipschitz factor ``L`` taken over the warped child's bounding box: the
 surface is unchanged and ``|grad (F - T)| <= |grad F_child|`` again there,
-which keeps smooth-CSG blend radii and sphere-tracing steps honest. FFD
-is never normalized (its Jacobian has no useful global bound).
+which keeps smooth-CSG blend radii and sphere-tracing steps honest. When
+the factor is unbounded (a bent child reaching the centre of curvature, or
+an unbounded child) no correction is applied (``L = 1``). FFD is never
+normalized (its Jacobian has no useful global bound).
 
 Culling: ``bounds`` maps the child's box forward (``W`` of a box, bounded
 with the warp's Lipschitz constant on that box); ``interval`` maps each
