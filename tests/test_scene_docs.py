@@ -258,3 +258,11 @@ def test_each_gallery_part_meshes_on_its_own(name, part):
     mesh = polygonize(s.model, resolution=24, bounds=b)
     assert mesh.face_count > 50, f"{name}: (almost) no surface"
     assert is_closed(mesh.faces), f"{name}: open mesh"
+
+
+def test_json_blocks_in_the_doc_load():
+    blocks = re.findall(r"```json\n(.*?)```", DOC.read_text(), flags=re.S)
+    assert blocks
+    for text in blocks:
+        s = read_scene(text)
+        assert s.model.root.element_count() >= 1
