@@ -129,7 +129,7 @@ def build_parser():
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     m = sub.add_parser("mesh", help="polygonize a scene into a PLY or OBJ mesh")
-    m.add_argument("scene", help="scene file (.json)")
+    m.add_argument("scene", help="scene file (.json), or - for standard input")
     m.add_argument("-o", "--output", required=True, help="output mesh: .ply or .obj")
     dens = m.add_mutually_exclusive_group()
     dens.add_argument("--voxel-size", type=_positive_float, help="grid cell size in scene units")
@@ -148,7 +148,7 @@ def build_parser():
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
 
     i = sub.add_parser("info", help="print a scene's tree, bounds and element counts")
-    i.add_argument("scene")
+    i.add_argument("scene", help="scene file (.json), or - for standard input")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     i.add_argument("-v", "--verbose", action="store_true", help="element count and bounds of every node")
     i.add_argument("--frame", type=_finite_float, help="apply the scene's animation at this frame")
@@ -165,11 +165,17 @@ def build_parser():
 # commands
 # ----------------------------------------------------------------------
 def _load(path, frame=None):
+    """``(scene, None)`` or ``(None, exit status)``; ``"-"`` reads the scene from stdin."""
     try:
+        if path == "-":
+            scene = read_scene(sys.stdin.buffer.read(), frame)
+            scene.source = "<stdin>"
+            return scene, None
         return read_scene(Path(path), frame), None
     except ModelError as e:
         # Errors reading the file already name it; errors inside it carry .source.
-        return None, _fail(path if hasattr(e, "source") else "", e)
+        where = "<stdin>" if path == "-" else path
+        return None, _fail(where if hasattr(e, "source") else "", e)
 
 
 def cmd_mesh(args):

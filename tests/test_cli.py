@@ -16,11 +16,11 @@ BALLS = {"type": "balls", "centers": [[0, 0, 0], [1.2, 0, 0], [0, 1.2, 0]], "rad
 PRECIOUS = b"an artist's earlier mesh\n"
 
 
-def run_cli(*args, cwd=None):
+def run_cli(*args, cwd=None, stdin=None):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("IMPLICIT_DEBUG", None)
     return subprocess.run([sys.executable, "-m", "implicit_addon", *map(str, args)], capture_output=True,
-                          text=True, cwd=cwd or ROOT, env=env, timeout=120)
+                          text=True, cwd=cwd or ROOT, env=env, timeout=120, input=stdin)
 
 
 def write_scene(tmp_path, root=None, filename="scene.json", raw=None, **top):
@@ -210,6 +210,7 @@ def test_mesh_writes_a_readable_closed_mesh(tmp_path, suffix, extra):
     np.testing.assert_allclose(m.vertices, ref.vertices, atol=1e-5 * np.abs(ref.vertices).max())
     np.testing.assert_allclose(np.linalg.norm(m.normals, axis=1), 1.0, atol=1e-5)
     assert meshio.is_closed(m.faces)
+    assert len(np.unique(m.vertices, axis=0)) == m.vertex_count  # welded: each position once
     # Normals point outward: along the offset from the blob's center at the extreme vertex.
     i = np.argmax(m.vertices[:, 0])
     assert m.normals[i, 0] > 0.9
@@ -343,3 +344,12 @@ def test_info_verbose_shows_every_node_box():
     assert any("'bolt hole'" in ln and "unbounded" in ln for ln in lines)  # an infinite quadric cylinder
     plate = next(ln for ln in lines if "'plate'" in ln)
     assert "(-1.5, -0.8, -0.2)..(1.5, 0.8, 0.2)" in plate  # the superellipsoid's own radii
+
+
+def test_scene_from_standard_input(tmp_path):
+    out = tmp_path / "out.obj"
+    r = run_cli("mesh", "-", "-o", out, "--resolution", 16, stdin=json.dumps({"root": BALLS}))
+    assert r.returncode == 0, r.stderr
+    assert out.stat().st_size > 0
+    r = run_cli("info", "-", stdin='{"root": {"type": "ball", "radius": -1}}')
+    assert_one_line_error(r, "error: <stdin>: root.radius: must be > 0")
