@@ -44,6 +44,7 @@ import traceback
 import bpy
 from bpy.app.handlers import persistent
 from bpy.props import BoolProperty, EnumProperty, IntProperty, PointerProperty, StringProperty
+from bpy_extras.io_utils import ExportHelper
 
 from ..implicit_addon import bake as engine_bake
 from ..implicit_addon.errors import ModelError
@@ -441,6 +442,86 @@ class IMPLICIT_OT_clear_cache(bpy.types.Operator):
 
 
 # ---------------------------------------------------------------------------
+# export an animated scene for engine-only farms
+
+
+def animated_scene_dict(context, model, frame_start, frame_end, render=True):
+    """The model as one engine scene with an ``animation`` section.
+
+    Reads the model's scene dict at every frame of the range (render
+    settings by default) and turns the samples into tracks
+    (:func:`implicit_addon.animation.tracks_from_samples`), so
+    ``python -m implicit_addon bake`` can mesh the shot on machines without
+    Blender. The scene's frame is restored. Raises ModelError when the
+    model's tree changes shape within the range.
+    """
+    from ..implicit_addon.animation import tracks_from_samples
+
+    scene = context.scene
+    frame0, sub0 = scene.frame_current, scene.frame_subframe
+    frames, dicts = [], []
+    _state["baking"] = True
+    try:
+        for f in range(int(frame_start), int(frame_end) + 1):
+            scene.frame_set(f)
+            d = sfb.scene_dict_for(model, context.evaluated_depsgraph_get(), render=render)
+            if d["root"] is None:
+                raise ModelError("root", f"the model has no sources at frame {f}")
+            frames.append(f)
+            dicts.append(d)
+    finally:
+        _state["baking"] = False
+        scene.frame_set(frame0, subframe=sub0)
+    out = tracks_from_samples(frames, dicts, fps=scene_fps(scene))
+    sfb.model_from_scene_dict(out)  # the engine must read what we write
+    return out
+
+
+class IMPLICIT_OT_export_animation(bpy.types.Operator, ExportHelper):
+    """Export the active model with its animation over the scene's frame range as an engine
+    scene file (JSON with keyframe tracks), to bake on machines without Blender"""
+
+    bl_idname = "implicit.export_animation"
+    bl_label = "Export Animated Scene"
+    bl_options = {"REGISTER"}
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+    frame_start: IntProperty(name="Start", default=-1, description="First frame (-1: the scene's)")
+    frame_end: IntProperty(name="End", default=-1, description="Last frame (-1: the scene's)")
+
+    @classmethod
+    def poll(cls, context):
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Only in Object Mode")
+            return False
+        if not _target_models(context, "ACTIVE"):
+            cls.poll_message_set("The active object is not an Implicit Model or one of its sources")
+            return False
+        return True
+
+    def execute(self, context):
+        from ..implicit_addon.scene import atomic_write, format_json
+
+        scene = context.scene
+        start = scene.frame_start if self.frame_start < 0 else self.frame_start
+        end = scene.frame_end if self.frame_end < 0 else self.frame_end
+        if end < start:
+            self.report({"ERROR"}, f"End frame {end} is before start frame {start}")
+            return {"CANCELLED"}
+        model = _target_models(context, "ACTIVE")[0]
+        try:
+            d = animated_scene_dict(context, model, start, end)
+            atomic_write(self.filepath, (format_json(d) + "\n").encode("utf-8"))
+        except (ModelError, ValueError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        n = len(d["animation"]["tracks"])
+        self.report({"INFO"}, f"Exported {model.name}, frames {start}-{end} ({n} tracks) to {self.filepath}")
+        return {"FINISHED"}
+
+
+# ---------------------------------------------------------------------------
 # panel
 
 
@@ -469,6 +550,7 @@ class IMPLICIT_PT_animation(bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("implicit.bake", icon="RENDER_ANIMATION")
         row.operator("implicit.clear_cache", icon="TRASH")
+        layout.operator("implicit.export_animation", icon="EXPORT")
         d = cache_dir(model)
         cache = open_cache(model) if d else None
         if d is None:
@@ -539,7 +621,8 @@ def build_metamorphosis_demo(context, frame_start=1, frame_end=48, mode="COSINE"
 # ---------------------------------------------------------------------------
 # registration
 
-CLASSES = (ImplicitCacheSettings, IMPLICIT_OT_bake, IMPLICIT_OT_clear_cache, IMPLICIT_PT_animation)
+CLASSES = (ImplicitCacheSettings, IMPLICIT_OT_bake, IMPLICIT_OT_clear_cache, IMPLICIT_OT_export_animation,
+           IMPLICIT_PT_animation)
 
 HANDLERS = (
     ("frame_change_post", on_frame_change),

@@ -302,3 +302,27 @@ def test_farm_workers_baking_halves_match_one_bake(scene, addon, tmp_path):
     assert sorted(os.listdir(whole)) == sorted(reference)
     for n, data in reference.items():
         assert (whole / n).read_bytes() == data, n
+
+
+def test_exported_animated_scene_bakes_without_blender(scene, addon, tmp_path):
+    from implicit_addon.bake import BakeSettings, mesh_frame
+    from implicit_addon.scene import read_scene
+
+    model, _ = keyed_model()
+    bpy.context.view_layer.objects.active = model
+    path = tmp_path / "shot.json"
+    assert bpy.ops.implicit.export_animation(filepath=str(path), frame_start=1, frame_end=3) == {"FINISHED"}
+    s = read_scene(path)
+    tracks = {t["path"] for t in s.animation["tracks"]}
+    assert any(p.endswith(".radius") for p in tracks) and any("transform" in p for p in tracks)
+    import json
+
+    d = json.loads(path.read_text())
+    for f in (1, 2, 3):
+        scene.frame_set(f)
+        mine = mesh_frame(d, f, BakeSettings(voxel_size=0.06, velocity="none"))
+        depsgraph = bpy.context.evaluated_depsgraph_get()
+        theirs, _, _ = addon.operators.live.mesh_model(model, depsgraph, render=True)
+        # The same mesh (tracks reproduce each frame's values to rounding).
+        assert len(mine.vertices) == len(theirs.vertices)
+        np.testing.assert_allclose(mine.vertices, theirs.vertices, atol=1e-5)
