@@ -28,6 +28,7 @@ import math
 
 import numpy as np
 
+from .bounds import Box
 from .bounds import intersection as box_intersection
 from .bounds import union as box_union
 from .inner import (
@@ -339,6 +340,129 @@ class RDifference(CSGNode):
         return None
 
 
+class _SignedUnary(InnerNode):
+    """A single child seen through its signed value ``phi = F - T``."""
+
+    min_children = max_children = 1
+
+    @property
+    def child(self):
+        return self.children[0]
+
+    def lipschitz(self):
+        return child_lipschitz(self.child)
+
+
+@register
+class Offset(_SignedUnary):
+    """Offset surface: ``F = F_child + distance`` (seed 000, "offset").
+
+    For a signed-distance child (``F = T - d``) this moves the surface by
+    ``distance`` model units along its normal, exactly: positive grows
+    (``d -> d - distance``), negative shrinks. For a density child it is
+    the same as lowering the threshold by ``distance`` for this subtree.
+
+    Parameters
+    ----------
+    child : Node
+    distance : float
+        Finite; positive grows the shape.
+    """
+
+    type_name = "offset"
+
+    def __init__(self, child, distance, name=""):
+        super().__init__((child,), name)
+        if not math.isfinite(distance):
+            raise ValueError("distance must be finite")
+        self.distance = float(distance)
+
+    def params(self):
+        return {"distance": self.distance}
+
+    def values(self, points):
+        return self.child.values(points) + self.distance
+
+    def evaluate(self, points):
+        v, g = self.child.evaluate(points)
+        return v + self.distance, g
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        return self.child.bounds(level - self.distance)
+
+    def interval(self, lo, hi):
+        a, b = self.child.interval(lo, hi)
+        return a + self.distance, b + self.distance
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"children", "distance"})
+        (child,) = cls.read_children(d, path)
+        return cls(child, get_number(d, "distance", path), name=d.get("name", ""))
+
+
+@register
+class Shell(_SignedUnary):
+    """Hollow shell of a given thickness around the child's surface.
+
+    ``phi = thickness / 2 - |phi_child|`` (fogleman/sdf's ``shell``): the
+    solid within ``thickness / 2`` of the child's surface on either side,
+    exact in distance for a signed-distance child. The gradient is
+    ``-sign(phi_child) grad F_child`` (a crease on the child's surface,
+    inside the shell wall, where the field is not differentiable).
+
+    Parameters
+    ----------
+    child : Node
+    thickness : float
+        Wall thickness ``> 0`` (model units for distance children).
+    """
+
+    type_name = "shell"
+
+    def __init__(self, child, thickness, name=""):
+        super().__init__((child,), name)
+        if not (math.isfinite(thickness) and thickness > 0):
+            raise ValueError("thickness must be a finite number > 0")
+        self.thickness = float(thickness)
+
+    def params(self):
+        return {"thickness": self.thickness}
+
+    def values(self, points):
+        T = self.iso
+        return T + 0.5 * self.thickness - np.abs(self.child.values(points) - T)
+
+    def evaluate(self, points):
+        T = self.iso
+        v, g = self.child.evaluate(points)
+        phi = v - T
+        return T + 0.5 * self.thickness - np.abs(phi), -np.sign(phi)[:, None] * g
+
+    def bounds(self, level=None):
+        level = self.iso if level is None else level
+        reach = 0.5 * self.thickness - (level - self.iso)  # |phi_child| < reach
+        if reach <= 0:
+            return Box.empty()
+        return self.child.bounds(self.iso - reach)
+
+    def interval(self, lo, hi):
+        T = self.iso
+        a, b = self.child.interval(lo, hi)
+        a, b = a - T, b - T
+        amax = np.maximum(np.abs(a), np.abs(b))
+        amin = np.where((a <= 0) & (b >= 0), 0.0, np.minimum(np.abs(a), np.abs(b)))
+        half = 0.5 * self.thickness
+        return T + half - amax, T + half - amin
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"children", "thickness"})
+        (child,) = cls.read_children(d, path)
+        return cls(child, get_number(d, "thickness", path, positive=True), name=d.get("name", ""))
+
+
 # -- composable API (fogleman/sdf style) ---------------------------------------
 def _nodes(nodes):
     if len(nodes) == 1 and isinstance(nodes[0], (list, tuple)):
@@ -372,6 +496,16 @@ def r_union(*nodes):
 def r_intersection(*nodes):
     """Rvachev R-function intersection of nodes."""
     return RIntersection(_nodes(nodes))
+
+
+def offset(node, distance):
+    """``node`` grown by ``distance`` (shrunk if negative)."""
+    return Offset(node, distance)
+
+
+def shell(node, thickness):
+    """Hollow shell of ``thickness`` around ``node``'s surface."""
+    return Shell(node, thickness)
 
 
 def r_difference(a, *others):

@@ -12,6 +12,7 @@ from helpers_fields import (
     assert_roundtrip,
     model_error,
     registered_test_leaves,
+    smooth_points,
 )
 
 from implicit_addon.csg import (
@@ -337,3 +338,42 @@ def test_unbounded_child_intervals_give_no_nan(cls):
     from implicit_addon.csg import op_r_intersection, op_r_union
     assert op_r_union(np.array([-np.inf]), np.array([0.3]))[0][0] == 0.3
     assert op_r_intersection(np.array([np.inf]), np.array([0.3]))[0][0] == 0.3
+
+
+def test_offset_and_shell_of_a_sphere_are_exact(rng):
+    from implicit_addon.csg import Offset, Shell, offset, shell
+
+    s = SphereSDF((0.2, 0, 0), 1.0)
+    d = rng.normal(size=(100, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    for delta in (0.3, -0.4):
+        node = bind(offset(s, delta))
+        np.testing.assert_allclose(node.values(s.center + (1 + delta) * d), T, atol=1e-12)
+    sh = bind(shell(s, 0.2))
+    for r in (0.9, 1.1):
+        np.testing.assert_allclose(sh.values(s.center + r * d), T, atol=1e-12)
+    np.testing.assert_allclose(sh.values(s.center + d), T + 0.1, atol=1e-12)
+    assert np.all(sh.classify(s.center + 0.5 * d) == -1) and np.all(sh.classify(s.center + 1.3 * d) == -1)
+    # A hollow ball: one shape with two boundary surfaces (Euler 4 = two spheres).
+    from implicit_addon.polygonize import polygonize
+
+    assert _euler(polygonize(Model(Shell(SphereSDF((0, 0, 0), 1.0), 0.3), T), resolution=32)) == 4
+    grown = Offset(Union([s, KernelBall((1, 0, 0), 0.8)]), 0.1)
+    for node in (grown, Shell(s, 0.3), Shell(KernelBall(), 0.2)):
+        bind(node)
+        p = rng.uniform(-2, 2, (2000, 3))
+        assert_gradient_matches(node, smooth_points(node, p))
+        assert_interval_conservative(node, rng)
+        for level in (T, T + 0.05, T - 0.3):
+            assert_bounds_conservative(node, level, rng)
+        assert_roundtrip(node, p[:200])
+
+
+def test_offset_and_shell_validation():
+    assert model_error({"type": "shell", "thickness": 0, "children": [_sphere()]}) \
+        == "root.thickness: must be > 0"
+    assert model_error({"type": "shell", "children": [_sphere()]}) == "root.thickness: missing"
+    assert model_error({"type": "offset", "distance": float("nan"), "children": [_sphere()]}) \
+        == "root.distance: must be finite (got NaN or infinity)"
+    assert model_error({"type": "offset", "distance": 1, "children": [_sphere(), _sphere()]}).startswith(
+        "root.children: takes at most 1")
