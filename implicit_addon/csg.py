@@ -17,6 +17,13 @@ returns ``F = T + phi`` so the result nests like any other density node
 
 Binary operators are folded left to right over more than two children.
 
+Blend radii (``smooth_*``) and offsets are lengths when the children are
+signed-distance style (``F = T - d``: algebraic primitives, distance
+surfaces, other CSG nodes of them). Over kernel densities ``phi`` is a
+field difference, not a length, so the radius is in field units; to fillet
+metaballs by a length, wrap them in a ``super_elliptic`` node with
+``output="distance"`` first (it converts densities to distance estimates).
+
 Sources: survey seed 004 ("Blending and Constructive Operations": min/max
 Booleans, the R-function ``f1 + f2 - sqrt(f1^2 + f2^2)``, polynomial
 blends); the quadratic polynomial smooth minimum is Inigo Quilez's
