@@ -42,6 +42,10 @@ _pending = {}  # model name -> time of the last change
 _signatures = {}  # model name -> signature of the scene dict last meshed
 #: model name -> the scene dict last meshed (the viewport overlay draws it).
 last_scene = {}
+#: object name -> model name it belonged to when that model was last checked:
+#: an object re-parented away from (or deleted under) a model still
+#: re-meshes the model it left.
+_members = {}
 _busy = False
 _timer_registered = False
 #: Optional hook set by the animation layer: () -> bool, True while rendering.
@@ -141,6 +145,8 @@ def update_model(model, depsgraph=None, render=False, force=True):
             return False
         _signatures[model.name] = sig
         last_scene[model.name] = d
+        for o in sfb.source_tree(model):
+            _members[o.name] = model.name
         mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
     except (ModelError, ValueError, MemoryError) as e:
         _record(ms, error=str(e))
@@ -171,8 +177,14 @@ def update_all(depsgraph=None, force=True):
 def _users_models(id_data):
     """Models affected by an updated datablock (object, its data, a scene...)."""
     if isinstance(id_data, bpy.types.Object):
+        models = []
         m = sfb.find_model(id_data)
-        return [m] if m is not None else []
+        if m is not None:
+            models.append(m)
+        old = bpy.data.objects.get(_members.get(id_data.name, ""))
+        if old is not None and old is not m and sfb.is_model(old):
+            models.append(old)
+        return models
     if isinstance(id_data, (bpy.types.Scene, bpy.types.Collection)):
         return sfb.model_objects()  # link / unlink / re-parent: check every model
     models = []
@@ -244,6 +256,8 @@ def on_load_post(*_args):
     """After opening a file: forget old signatures and re-mesh every model."""
     _signatures.clear()
     _pending.clear()
+    _members.clear()
+    last_scene.clear()
     for m in sfb.model_objects():
         queue(m)
     if bpy.app.background:
@@ -328,3 +342,5 @@ def unregister():
     _timer_registered = False
     _signatures.clear()
     _pending.clear()
+    _members.clear()
+    last_scene.clear()

@@ -99,6 +99,7 @@ def test_every_operator_runs(scene, tmp_path):
     assert ops.add_model() == {"FINISHED"}
     model = bpy.context.active_object
     assert model.implicit.role == "MODEL" and len(model.data.vertices) > 0
+    model.implicit.model.voxel_size = 0.1  # keep the many re-meshes below cheap
     for kind in ("POINT", "ELLIPSOID", "CURVE", "RING", "MESH_VERTICES", "MESH_EDGES", "MESH_FACES",
                  "ARMATURE"):
         bpy.context.view_layer.objects.active = model
@@ -698,3 +699,134 @@ def test_signed_distance_primitives_join_a_sum_by_union(scene):
     v = verts(model)
     ball = v[v[:, 0] < -0.9]
     assert np.abs(np.linalg.norm(ball - (-1.5, 0, 0), axis=1) - 0.5).max() < 0.1 * VOXEL
+
+
+def test_deleting_and_reparenting_sources_remesh_the_right_models(scene):
+    a = new_model(voxel=VOXEL, name="A")
+    b = new_model(voxel=VOXEL, name="B")
+    add_empty(a, "A1", location=(-0.5, 0, 0))
+    moving = add_empty(a, "A2", location=(0.5, 0, 0))
+    add_empty(b, "B1")
+    bpy.context.view_layer.update()
+    two = volume(a)
+    assert two > 1.5 * volume(b)
+    moving.parent = b  # leaves model A for model B
+    bpy.context.view_layer.update()
+    assert volume(a) < 0.7 * two and volume(b) > 0.9 * two
+    bpy.data.objects.remove(moving, do_unlink=True)
+    bpy.context.view_layer.update()
+    assert volume(b) < 0.7 * two
+
+
+def test_panels_and_menus_draw_with_real_properties(scene, addon):
+    """Draw every panel and menu into a recording layout that checks each
+    property and operator it names really exists (no window needed)."""
+    from implicit_modeling.operators import ui
+
+    class Layout:
+        def __init__(self):
+            self.calls = []
+
+        def __getattr__(self, name):
+            if name in {"row", "column", "box", "split"}:
+                return lambda *a, **k: self
+            if name in {"use_property_split", "use_property_decorate", "active", "alert",
+                        "operator_context", "enabled"}:
+                return None
+            return getattr(self, "_" + name)
+
+        def __setattr__(self, name, value):
+            object.__setattr__(self, name, value)
+
+        def _prop(self, data, prop, **kw):
+            assert prop in data.bl_rna.properties, f"{type(data).__name__}.{prop}"
+            self.calls.append(("prop", prop))
+
+        def _prop_search(self, data, prop, search_data, search_prop, **kw):
+            assert prop in data.bl_rna.properties and hasattr(search_data, search_prop)
+
+        def _operator(self, idname, **kw):
+            mod, name = idname.split(".")
+            assert hasattr(getattr(bpy.ops, mod), name), idname
+            self.calls.append(("operator", idname))
+
+            class Props:
+                def __setattr__(self, k, v):
+                    rna = getattr(getattr(bpy.ops, mod), name).get_rna_type()
+                    assert k in rna.properties, (idname, k)
+
+            return Props()
+
+        def _operator_menu_enum(self, idname, prop, **kw):
+            mod, name = idname.split(".")
+            assert prop in getattr(getattr(bpy.ops, mod), name).get_rna_type().properties
+            self.calls.append(("operator", idname))
+
+        def _label(self, **kw):
+            self.calls.append(("label", kw.get("text", "")))
+
+        def _separator(self, **kw):
+            pass
+
+        def _menu(self, idname, **kw):
+            assert hasattr(bpy.types, idname)
+
+        def _template_list(self, list_type, list_id, data, prop, active_data, active_prop, **kw):
+            assert hasattr(bpy.types, list_type) and hasattr(data, prop) and hasattr(active_data, active_prop)
+
+    bpy.ops.implicit.add_model()
+    model = bpy.context.active_object
+    ms = model.implicit.model
+    ms.voxel_size = 0.2  # only the UI matters here
+    ms.update_mode = "MANUAL"
+    for kind in ("ARMATURE", "MESH_FACES", "TORUS", "QUADRIC", "SUPERQUADRIC", "BOX", "CURVE"):
+        bpy.context.view_layer.objects.active = model
+        bpy.ops.implicit.add_source(kind=kind)
+    bpy.context.view_layer.objects.active = model
+    bpy.ops.implicit.add_group(blend="SUPER_ELLIPTIC")
+    bpy.context.view_layer.objects.active = model
+    bpy.ops.implicit.add_warp(warp="BEND")
+    bpy.context.view_layer.objects.active = model
+    bpy.ops.implicit.add_warp(warp="FFD")
+    tree = [model] + [o for o in bpy.data.objects if o.parent is not None]
+    for obj in tree:
+        bpy.context.view_layer.objects.active = obj
+        for panel in (ui.IMPLICIT_PT_model, ui.IMPLICIT_PT_sources, ui.IMPLICIT_PT_object):
+            assert panel.poll(bpy.context)
+            layout = Layout()
+            panel.draw(type("P", (), {"layout": layout})(), bpy.context)
+            assert layout.calls
+    layout = Layout()
+    ui.IMPLICIT_PT_model.draw(type("P", (), {"layout": layout})(), bpy.context)
+    assert ("operator", "implicit.update") in layout.calls
+    layout = Layout()
+    ui.VIEW3D_MT_implicit_add.draw(type("M", (), {"layout": layout})(), bpy.context)
+    ops = {c[1] for c in layout.calls if c[0] == "operator"}
+    assert {"implicit.add_model", "implicit.add_source", "implicit.add_group", "implicit.add_warp",
+            "implicit.import_metaballs"} <= ops
+    # the error shows in the model panel
+    ms.last_error = "root.children[0].radius: must be > 0"
+    layout = Layout()
+    bpy.context.view_layer.objects.active = model
+    ui.IMPLICIT_PT_model.draw(type("P", (), {"layout": layout})(), bpy.context)
+    assert any("must be > 0" in c[1] for c in layout.calls if c[0] == "label")
+    # the UI list shows exactly the model's tree, in tree order
+    from implicit_modeling.operators import scene_from_blender as sfb
+
+    ul = type("U", (), {"bitflag_filter_item": 1 << 30})()  # UILST_FLT_ITEM
+    flags, order = ui.IMPLICIT_UL_sources.filter_items(ul, bpy.context, bpy.data, "objects")
+    shown = [o.name for o, f in zip(bpy.data.objects, flags) if f]
+    assert sorted(shown) == sorted(o.name for o in sfb.source_tree(model))
+
+
+def test_shift_a_menu_entry_is_added_and_removed(addon):
+    from implicit_modeling.operators import ui
+
+    def funcs():
+        return getattr(bpy.types.VIEW3D_MT_add.draw, "_draw_funcs", [])
+
+    assert ui.menu_func in funcs()
+    addon.unregister()
+    assert ui.menu_func not in funcs()
+    addon.register()
+    assert ui.menu_func in funcs()
