@@ -358,3 +358,14 @@ def test_ricci_interval_with_infinite_child_ends():
             assert np.all(fmin >= 0) and np.all(fmax >= fmin) and not np.isnan(fmax).any()
     fmin, fmax = bind(Ricci([a, Unknown()], 3.0, "intersection")).interval(lo, lo + 0.4)
     assert fmax[1] == 0.0  # a is 0 on the far box, so the intersection is too
+
+
+def test_distance_form_turns_a_metaball_into_a_distance_estimate():
+    """super_elliptic([ball], r, output="distance") reads T - P, P = (T - F)/|grad F|:
+    the distance to the ball's surface to first order."""
+    ball = KernelBall((0, 0, 0), 1.0, 1.0, "wyvill")
+    node = bind(SuperElliptic([ball], 0.5, 2.0, output="distance"))
+    r_surf = ball.radius * ball.kernel.inverse(T)
+    for d in (-0.05, -0.01, 0.0, 0.01, 0.05):
+        p = np.array([[r_surf + d, 0.0, 0.0]])
+        assert node.values(p)[0] - T == pytest.approx(-d, abs=5 * d * d + 1e-12)
