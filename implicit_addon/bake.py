@@ -195,12 +195,14 @@ def mesh_frame(scene, frame, settings=BakeSettings()):
 
 
 def _frame_velocity(scene, frame, model, points, settings, fps, scene_from_dict):
-    """Central difference in time; one-sided where a neighbouring time is invalid.
+    """Velocity by differences in time (:func:`.velocity.robust_velocity`).
+
+    One-sided where a neighbouring time is invalid.
 
     (A radius keyed down to zero makes the scene invalid just past that
     frame; the frame itself still gets a velocity.)
     """
-    from .velocity import surface_velocity
+    from .velocity import robust_velocity, surface_velocity
 
     h = settings.velocity_dt / 2
 
@@ -213,10 +215,11 @@ def _frame_velocity(scene, frame, model, points, settings, fps, scene_from_dict)
     before, after = at(frame - h), at(frame + h)
     if before is None and after is None:
         return np.zeros((len(points), 3))
-    dt = settings.velocity_dt if before is not None and after is not None else h
+    if before is not None and after is not None:
+        return robust_velocity(points, model, before, after, dt=settings.velocity_dt,
+                               mode=settings.velocity, fps=fps)
     return surface_velocity(points, model, model if before is None else before,
-                            model if after is None else after, dt=dt,
-                            mode=settings.velocity, fps=fps)
+                            model if after is None else after, dt=h, mode=settings.velocity, fps=fps)
 
 
 def _float_or_int(a, name):

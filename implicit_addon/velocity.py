@@ -360,11 +360,32 @@ def frame_difference_velocity(points, model, model_before, dt=1.0, mode="full", 
     return v if fps is None else v * float(fps)
 
 
-def animated_velocity(points, model_at, frame, dt=DEFAULT_DT, mode="full", fps=None, max_speed=None):
+def robust_velocity(points, model, model_before, model_after, dt=DEFAULT_DT, mode="full", fps=None,
+                    max_speed=None):
+    """:func:`surface_velocity` that ignores a jump on one side of the frame.
+
+    A ``constant`` key (a kernel switched, a radius stepped) exactly at the
+    frame makes the central difference straddle a discontinuity and report
+    an enormous speed. This takes both one-sided differences (over
+    ``dt / 2`` each) and keeps, per point, the slower one: for smooth
+    motion they agree to ``O(dt)``; at a jump the side without it wins.
+    """
+    v_back = surface_velocity(points, model, model_before, model, dt / 2, mode=mode, fps=fps,
+                              max_speed=max_speed)
+    v_fwd = surface_velocity(points, model, model, model_after, dt / 2, mode=mode, fps=fps,
+                             max_speed=max_speed)
+    back = np.linalg.norm(v_back, axis=1) <= np.linalg.norm(v_fwd, axis=1)
+    return np.where(back[:, None], v_back, v_fwd)
+
+
+def animated_velocity(points, model_at, frame, dt=DEFAULT_DT, mode="full", fps=None, max_speed=None,
+                      robust=False):
     """:func:`surface_velocity` of a model given as a function of the frame.
 
     ``model_at(f)`` returns the :class:`Model` at (fractional) frame ``f``;
-    it is called at ``frame`` and ``frame +- dt / 2``.
+    it is called at ``frame`` and ``frame +- dt / 2``. ``robust`` uses
+    :func:`robust_velocity` (what bakes use).
     """
-    return surface_velocity(points, model_at(frame), model_at(frame - dt / 2), model_at(frame + dt / 2),
-                            dt, mode=mode, fps=fps, max_speed=max_speed)
+    fn = robust_velocity if robust else surface_velocity
+    return fn(points, model_at(frame), model_at(frame - dt / 2), model_at(frame + dt / 2),
+              dt, mode=mode, fps=fps, max_speed=max_speed)

@@ -141,12 +141,12 @@ def _engine_model(d):
 
 def velocity_between(points, d_now, d_before, d_after, dt, mode, fps):
     """Velocity (units per second) at ``points`` from scene dicts at three times."""
-    from ..implicit_addon.velocity import surface_velocity
+    from ..implicit_addon.velocity import robust_velocity
 
     m = _engine_model(d_now)
     m0 = m if d_before is d_now else _engine_model(d_before)
     m1 = m if d_after is d_now else _engine_model(d_after)
-    return surface_velocity(points, m, m0, m1, dt=dt, mode=mode.lower(), fps=fps)
+    return robust_velocity(points, m, m0, m1, dt=dt, mode=mode.lower(), fps=fps)
 
 
 def _write(model, mesh, velocity=None):

@@ -132,3 +132,17 @@ def test_moving_segment_skeleton_gets_its_full_velocity():
     v = animated_velocity(pts, model_at(s), 5)
     expect = np.stack([0.2 * t, np.full(len(t), 0.1), np.zeros(len(t))], axis=1)
     np.testing.assert_allclose(v, expect, atol=1e-5)
+
+
+def test_a_constant_key_at_the_frame_does_not_spike_the_baked_velocity():
+    from implicit_addon.bake import BakeSettings, mesh_frame
+
+    # Radius steps 1 -> 1.5 exactly at frame 5 (constant), while the ball slides +x at 0.1/frame.
+    s = animated_ball({"path": "root.radius", "keys": [[1, 1.0], [5, 1.5]], "interpolation": "constant"})
+    s["animation"]["tracks"].append({"path": "root.center", "keys": [[1, [0, 0, 0]], [11, [1, 0, 0]]]})
+    m = mesh_frame(s, 5, BakeSettings(voxel_size=0.1))
+    v = m.vertex_attributes["velocity"] / 24  # per frame
+    np.testing.assert_allclose(v, np.tile([0.1, 0, 0], (len(v), 1)), atol=1e-3)
+    # The plain central difference straddles the step: 0.5 K per 0.01 frame.
+    central = animated_velocity(m.vertices, model_at(s), 5)
+    assert np.abs(central).max() > 10
