@@ -825,16 +825,19 @@ class FreeFormDeformation(FramedWarp):
     def forward_lattice(self, s, jacobian=False):
         """``X(s)`` (N, 3) for lattice coordinates ``s`` (N, 3), and ``dX/ds`` (N, 3, 3)."""
         (bs, ds), (bt, dt), (bu, du) = (_bernstein(s[:, i], n) for i, n in enumerate(self.degrees))
-        P = self.points
-        X = np.einsum("ni,nj,nk,ijkd->nd", bs, bt, bu, P, optimize=True)
+        L, M, N = self.points.shape[:3]
+        # Contract one axis at a time: u by a matrix product, then t, then s.
+        pk = self.points.transpose(2, 0, 1, 3).reshape(N, L * M * 3)
+        c = (bu @ pk).reshape(-1, L, M, 3)
+        d = np.einsum("nj,nijd->nid", bt, c)
+        X = np.einsum("ni,nid->nd", bs, d)
         if not jacobian:
             return X, None
-        J = np.stack([
-            np.einsum("ni,nj,nk,ijkd->nd", ds, bt, bu, P, optimize=True),
-            np.einsum("ni,nj,nk,ijkd->nd", bs, dt, bu, P, optimize=True),
-            np.einsum("ni,nj,nk,ijkd->nd", bs, bt, du, P, optimize=True),
-        ], axis=2)
-        return X, J
+        xs = np.einsum("ni,nid->nd", ds, d)
+        xt = np.einsum("ni,nid->nd", bs, np.einsum("nj,nijd->nid", dt, c))
+        cu = (du @ pk).reshape(-1, L, M, 3)
+        xu = np.einsum("ni,nid->nd", bs, np.einsum("nj,nijd->nid", bt, cu))
+        return X, np.stack([xs, xt, xu], axis=2)
 
     def forward(self, points):
         """The deformation itself, for world points (outside the lattice: identity)."""
