@@ -197,6 +197,18 @@ class Balls(Node):
     def evaluate(self, points):
         p = as_points(points)
         pi, ei = self._pairs(p)
+        if self.kernel.name == "blender" and self.inv is None:
+            # Spheres, column by column (contiguous gathers).
+            inv_r2 = (1.0 / self.radii ** 2)[ei]
+            d = [p[:, a][pi] - self.centers[:, a][ei] for a in range(3)]
+            t = np.maximum(1.0 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * inv_r2, 0.0)
+            wt2 = self.weights[ei] * t * t
+            v = np.bincount(pi, wt2 * t, minlength=len(p))
+            coef = -6.0 * wt2 * inv_r2
+            g = np.empty((len(p), 3))
+            for a in range(3):
+                g[:, a] = np.bincount(pi, d[a] * coef, minlength=len(p))
+            return v, g
         q = self._local(p, pi, ei)
         if self.kernel.name == "blender":
             # (1 - s^2)^3 needs no square root: value w t^3 and gradient

@@ -94,7 +94,7 @@ class Blender:
         self.target = bpy.data.meshes.new("bench_ours")
         obj = bpy.data.objects.new("bench_ours", self.target)
         self.scene.collection.objects.link(obj)
-        self.writer = _mesh_writer()
+        self.addon_writer = _addon_writer()
         self.version = bpy.app.version_string
         self.mball = None
 
@@ -142,7 +142,14 @@ class Blender:
         return nv, verts, faces
 
     def write(self, mesh):
-        self.writer(self.target, mesh)
+        write_blender_mesh(self.target, mesh)
+
+    def write_addon(self, mesh):
+        if self.addon_writer is None:
+            return None
+        t = time.perf_counter()
+        self.addon_writer(self.target, mesh)
+        return time.perf_counter() - t
 
 
 def _fan(loops, start, tot):
@@ -159,28 +166,32 @@ def _fan(loops, start, tot):
     return np.concatenate(out) if out else np.zeros((0, 3), np.int64)
 
 
-def _mesh_writer():
-    """The add-on's mesh writer (operators/mesh_writer.py), or a minimal one."""
+def write_blender_mesh(target, mesh):
+    """The fast path: counts, then ``foreach_set`` of positions and corners.
+
+    ``vertices.add`` / ``loops.add`` / ``polygons.add``, ``position`` and
+    ``.corner_vert`` attributes, ``loop_start``, ``update(calc_edges=True)``;
+    Blender derives its own smooth normals, as for its metaball mesh.
+    """
+    v = np.asarray(mesh.vertices, np.float32)
+    f = np.asarray(mesh.faces, np.int32)
+    target.clear_geometry()
+    target.vertices.add(len(v))
+    target.loops.add(f.size)
+    target.polygons.add(len(f))
+    target.attributes["position"].data.foreach_set("vector", v.ravel())
+    target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
+    target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
+    target.update(calc_edges=True)
+
+
+def _addon_writer():
+    """The add-on's own writer (operators/mesh_writer.py: + custom normals, attributes)."""
     try:
         from operators.mesh_writer import write_mesh
-
-        return lambda target, mesh: write_mesh(target, mesh, smooth=True)
     except ImportError:
-        pass
-
-    def write(target, mesh):  # same fast path, without custom normals
-        v = np.asarray(mesh.vertices, np.float32)
-        f = np.asarray(mesh.faces, np.int32)
-        target.clear_geometry()
-        target.vertices.add(len(v))
-        target.loops.add(f.size)
-        target.polygons.add(len(f))
-        target.attributes["position"].data.foreach_set("vector", v.ravel())
-        target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
-        target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-        target.update(calc_edges=True)
-
-    return write
+        return None
+    return lambda target, mesh: write_mesh(target, mesh, smooth=True)
 
 
 def _blender():
@@ -292,6 +303,9 @@ def run_case(name, model, balls, res, reps, blender, mesher, out, seed=0, naive_
         row[k] = _stats(ts)
     row["vertices"] = len(mesh.vertices)
     row["mesher"] = mesh.stats["mesher"]
+    if blender is not None:
+        w = blender.write_addon(mesh)
+        row["addon_writer"] = None if w is None else (w, w)
     if "native_vertices" in row:
         rng = np.random.default_rng(seed)
         nverts, nfaces = native_mesh
@@ -315,17 +329,21 @@ def _ratio(a, b):
 
 
 HEADER = ("| scene | res | verts | ours ms (med / min) | e2e ms | native ms | naive ms "
-          "| e2e/native | ours/naive | dist (vox) | verts vs native | gate |")
+          "| e2e/native | ours/native | ours/naive | add-on writer ms | dist (vox) "
+          "| verts vs native | gate |")
 
 
 def _print_row(row, out):
     gate = row.get("gate")
     dist = row.get("distance_voxels")
     vr = row.get("vertex_ratio")
+    aw = "—" if row.get("addon_writer") is None else f"{1000 * row['addon_writer'][0]:.0f}"
     print(
         f"| {row['scene']} | {row['res']}³ | {row['vertices']} | {_fmt(row['ours'])} | {_fmt(row['e2e'])} "
         f"| {_fmt(row['native'])} | {_fmt(row['naive'])} | {_ratio(row['e2e'], row['native'])} "
-        f"| {_ratio(row['ours'], row['naive'])} | {'—' if dist is None else f'{dist:.3f}'} "
+        f"| {_ratio(row['ours'], row['native'])} | {_ratio(row['ours'], row['naive'])} "
+        f"| {aw} "
+        f"| {'—' if dist is None else f'{dist:.3f}'} "
         f"| {'—' if vr is None else f'{100 * (vr - 1):+.2f} %'} "
         f"| {'—' if gate is None else ('PASS' if gate else 'FAIL')} |",
         file=out, flush=True,

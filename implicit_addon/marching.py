@@ -132,6 +132,8 @@ def _build_table():
 
 #: Triangles per case and their edge triples (padded).
 CASE_NTRI, CASE_TRIS = _build_table()
+#: Per case: do the 3 edges at corner 0 (along x, y, z) cross?
+ORIGIN_CROSS = np.array([[(c & 1) != ((c >> b) & 1) for b in (1, 2, 4)] for c in range(256)])
 #: Which padded slots of a case hold a triangle.
 CASE_VALID = np.arange(CASE_TRIS.shape[1])[None, :] < CASE_NTRI[:, None]
 
@@ -170,7 +172,7 @@ def extract_blocks(values, block_coords, cells):
     cy = cz[:, :, :-1] | (cz[:, :, 1:] << np.uint8(2))
     case = cy[:, :-1] | (cy[:, 1:] << np.uint8(1))
     del cz, cy
-    active = np.flatnonzero(CASE_NTRI[case])
+    active = np.flatnonzero((case + np.uint8(1)) > 1)  # case not 0 or 255
     if len(active) == 0:
         return empty
     acase = case.ravel()[active]
@@ -179,15 +181,16 @@ def extract_blocks(values, block_coords, cells):
     cj, ck = np.divmod(rem, c)
 
     # Vertex table per block, indexed [block, axis, i, j, k] with i, j, k in
-    # [0, c]: entries with all coordinates < c are the block's own edges,
-    # the others (on its upper faces) are copied from the neighbour owning them.
-    own = np.zeros((nb, 3, n, n, n), dtype=bool)
-    base = inside[:, :c, :c, :c]
-    own[:, 0, :c, :c, :c] = base != inside[:, 1:, :c, :c]
-    own[:, 1, :c, :c, :c] = base != inside[:, :c, 1:, :c]
-    own[:, 2, :c, :c, :c] = base != inside[:, :c, :c, 1:]
-    pos = np.flatnonzero(own)
-    del own
+    # [0, c]: entries with all coordinates < c are the block's own edges (an
+    # edge belongs to the cell at its lower end, which is active when the
+    # edge crosses), the others (on its upper faces) are copied from the
+    # neighbour owning them.
+    oc = ORIGIN_CROSS[acase]  # (K, 3): which of the cell's 3 origin edges cross
+    sel = np.flatnonzero(oc)
+    vcell, va = np.divmod(sel, 3)
+    vb, vi, vj, vk = cb[vcell], ci[vcell], cj[vcell], ck[vcell]
+    local = (vi * n + vj) * n + vk
+    pos = vb * (3 * n ** 3) + va * n ** 3 + local
     vid = np.full((nb, 3, n, n, n), -1, dtype=np.int32)
     vid.reshape(-1)[pos] = np.arange(len(pos), dtype=np.int32)
     bc = np.asarray(block_coords, dtype=np.int64)
@@ -209,14 +212,14 @@ def extract_blocks(values, block_coords, cells):
 
     # Triangles: all (padded) slots of each active cell, then the real ones.
     cell_base = cb * (3 * n ** 3) + (ci * n + cj) * n + ck
-    flat = cell_base[:, None, None] + _tri_offsets(n)[acase]  # (K, MAXT, 3)
-    faces = vid.reshape(-1)[flat[CASE_VALID[acase]]].astype(np.int64)
+    nt = CASE_NTRI[acase]
+    tcell = np.repeat(np.arange(len(acase)), nt)
+    tslot = np.arange(len(tcell)) - np.repeat(np.cumsum(nt) - nt, nt)
+    flat = _tri_offsets(n)[acase[tcell], tslot]  # (F, 3) offsets in the vertex table
+    flat += cell_base[tcell, None]
+    faces = vid.reshape(-1)[flat].astype(np.int64)
 
     # Positions of the owned vertices (linear interpolation along the edge).
-    vb, rem = np.divmod(pos, 3 * n ** 3)
-    va, local = np.divmod(rem, n ** 3)
-    vi, rem = np.divmod(local, n * n)
-    vj, vk = np.divmod(rem, n)
     idx0 = vb * n ** 3 + local  # flat index of the edge's lower sample
     strides = np.array([n * n, n, 1])
     vals = values.reshape(-1)
@@ -229,7 +232,7 @@ def extract_blocks(values, block_coords, cells):
     if missing.any():
         # Edge owned by a block that was not sampled (domain boundary, or a
         # neighbour culled within rounding): make the vertex from this block.
-        f = flat[CASE_VALID[acase]][missing]
+        f = flat[missing]
         mb, rem = np.divmod(f, 3 * n ** 3)
         ma, rem = np.divmod(rem, n ** 3)
         loc = np.stack(np.unravel_index(rem, (n, n, n)), axis=1)

@@ -93,12 +93,15 @@ def candidate_pairs(points, lo, hi, cell_size=None):
     # Expand and test in chunks of points so the candidate list stays
     # bounded in memory however much the boxes overlap.
     total = np.cumsum(n)
+    pcols = [np.ascontiguousarray(p[:, a]) for a in range(3)]
+    ecols = ([np.ascontiguousarray(elo[:, a]) for a in range(3)],
+             [np.ascontiguousarray(ehi[:, a]) for a in range(3)])
     out_p, out_e = [], []
     start = 0
     while start < len(pts):
         base = total[start - 1] if start else 0
         stop = max(int(np.searchsorted(total, base + _CHUNK, side="right")), start + 1)
-        pi, ei = _expand(p, pts[start:stop], left[start:stop], n[start:stop], owner, elo, ehi)
+        pi, ei = _expand(pcols, pts[start:stop], left[start:stop], n[start:stop], owner, ecols)
         out_p.append(pi)
         out_e.append(ei)
         start = stop
@@ -111,15 +114,17 @@ def candidate_pairs(points, lo, hi, cell_size=None):
 _CHUNK = 4_000_000
 
 
-def _expand(p, pts, left, n, owner, elo, ehi):
+def _expand(pcols, pts, left, n, owner, ecols):
     point_idx = np.repeat(pts, n)
     pos = np.arange(len(point_idx)) - np.repeat(np.cumsum(n) - n, n) + np.repeat(left, n)
     e = owner[pos]
-    # Exact test (a cell is coarser than a box), one axis at a time.
-    keep = np.ones(len(e), dtype=bool)
+    # Exact test (a cell is coarser than a box), one contiguous axis at a time.
+    keep = None
     for axis in range(3):
-        q = p[:, axis][point_idx]
-        keep &= (q >= elo[:, axis][e]) & (q <= ehi[:, axis][e])
+        q = pcols[axis][point_idx]
+        k = q >= ecols[0][axis][e]
+        k &= q <= ecols[1][axis][e]
+        keep = k if keep is None else keep & k
     # Sorted by point (np.repeat of sorted points) and, within a point, by
     # element (a stable sort kept the element order per cell).
     return point_idx[keep], e[keep]
