@@ -36,6 +36,10 @@ SOURCE_KINDS = [
 ]
 
 
+#: Object types that can be sources.
+SOURCE_TYPES = {"EMPTY", "CURVE", "MESH", "ARMATURE", "POINTCLOUD"}
+
+
 def _active_model(context):
     obj = context.active_object
     return sfb.find_model(obj) if obj is not None else None
@@ -238,7 +242,7 @@ class IMPLICIT_OT_make_source(bpy.types.Operator):
     def poll(cls, context):
         if not _poll_model(cls, context):
             return False
-        if not [o for o in context.selected_objects if o.type in {"EMPTY", "CURVE", "MESH", "ARMATURE"}
+        if not [o for o in context.selected_objects if o.type in SOURCE_TYPES
                 and sfb.role(o) != "MODEL"]:
             cls.poll_message_set("Select empties, curves, meshes or armatures, then the model last")
             return False
@@ -248,7 +252,7 @@ class IMPLICIT_OT_make_source(bpy.types.Operator):
         parent = _insertion_parent(context)
         n = 0
         for o in context.selected_objects:
-            if o is parent or sfb.role(o) == "MODEL" or o.type not in {"EMPTY", "CURVE", "MESH", "ARMATURE"}:
+            if o is parent or sfb.role(o) == "MODEL" or o.type not in SOURCE_TYPES:
                 continue
             world = o.matrix_world.copy()
             o.parent = parent

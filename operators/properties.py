@@ -237,6 +237,11 @@ class ImplicitSourceSettings(bpy.types.PropertyGroup):
     mesh_elements: EnumProperty(
         name="Elements", items=MESH_ELEMENT_ITEMS, default="VERTICES", update=_tag_update
     )
+    use_particles: BoolProperty(
+        name="Use Particles", default=False, update=_tag_update,
+        description="Mesh sources: one point blob per alive particle of the object's particle systems "
+        "(radius = Radius x particle size) instead of the mesh elements",
+    )
     thickness: EnumProperty(name="Thickness", items=THICKNESS_ITEMS, default="CONSTANT", update=_tag_update)
     vertex_group: StringProperty(name="Vertex Group", default="", update=_tag_update)
     attribute: StringProperty(name="Attribute", default="radius", update=_tag_update)

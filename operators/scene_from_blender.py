@@ -476,11 +476,7 @@ def mesh_source(obj, obj_eval, to_model, src):
         radii = _point_thickness(obj, mesh, src) * src.radius * _mean_scale(m)
         d = _common(src, obj)
         if src.mesh_elements == "VERTICES":
-            keep = radii > 0
-            d.update(type="balls", centers=pts[keep].tolist(), radii=radii[keep].tolist(),
-                     weights=d.pop("weight"), colors=[d.pop("color")] * int(keep.sum()),
-                     materials=[d.pop("material")] * int(keep.sum()))
-            return [d] if keep.any() else []
+            return _balls(src, obj, pts, radii)
         if src.mesh_elements == "EDGES":
             e = np.zeros(len(mesh.edges) * 2, dtype=np.int64)
             mesh.edges.foreach_get("vertices", e)
@@ -528,6 +524,69 @@ def armature_source(obj, obj_eval, to_model, src):
     return _union(nodes, src, obj.name)
 
 
+def _balls(src, obj, centers, radii):
+    """Many point blobs as one vectorized ``balls`` node (or nothing)."""
+    keep = radii > 0
+    n = int(keep.sum())
+    if not n:
+        return []
+    d = _common(src, obj)
+    d.update(type="balls", centers=np.asarray(centers)[keep].tolist(), radii=radii[keep].tolist(),
+             weights=d.pop("weight"), colors=[d.pop("color")] * n, materials=[d.pop("material")] * n)
+    return [d]
+
+
+class _Alive:
+    """RNA value of the ALIVE particle state (read once, from RNA itself)."""
+
+    @property
+    def value(self):
+        import bpy
+
+        return bpy.types.Particle.bl_rna.properties["alive_state"].enum_items["ALIVE"].value
+
+
+_ALIVE = _Alive()
+
+
+def particle_source(obj, obj_eval, to_model, src):
+    """Alive particles of every particle system -> point blobs (size scales the radius)."""
+    m = _np_matrix(to_model.of(obj_eval))
+    world_to_obj = np.linalg.inv(_np_matrix(obj_eval.matrix_world))
+    centers, radii = [], []
+    for ps in obj_eval.particle_systems:
+        parts = ps.particles
+        n = len(parts)
+        if not n:
+            continue
+        loc = np.zeros(n * 3)
+        parts.foreach_get("location", loc)
+        size = np.zeros(n)
+        parts.foreach_get("size", size)
+        alive = np.zeros(n, dtype=np.int64)
+        parts.foreach_get("alive_state", alive)
+        ok = alive == _ALIVE.value
+        # particle locations are in world space
+        centers.append(_apply(m @ world_to_obj, loc.reshape(-1, 3)[ok]))
+        radii.append(size[ok] * src.radius * _mean_scale(m @ world_to_obj))
+    if not centers:
+        return []
+    return _balls(src, obj, np.concatenate(centers), np.concatenate(radii))
+
+
+def pointcloud_source(obj, obj_eval, to_model, src):
+    """Point cloud object -> point blobs with its ``radius`` attribute."""
+    m = _np_matrix(to_model.of(obj_eval))
+    pc = obj_eval.data
+    n = len(pc.points)
+    co = np.zeros(n * 3)
+    pc.attributes["position"].data.foreach_get("vector", co)
+    r = np.full(n, 1.0)
+    if "radius" in pc.attributes:
+        pc.attributes["radius"].data.foreach_get("value", r)
+    return _balls(src, obj, _apply(m, co.reshape(-1, 3)), r * src.radius * _mean_scale(m))
+
+
 def source_nodes(obj, obj_eval, to_model):
     """Node dicts for one source object (a list: one object may give several).
 
@@ -542,7 +601,11 @@ def source_nodes(obj, obj_eval, to_model):
     if obj.type == "CURVE":
         return curve_source(obj, obj_eval, to_model, src)
     if obj.type == "MESH":
+        if src.use_particles:
+            return particle_source(obj, obj_eval, to_model, src)
         return mesh_source(obj, obj_eval, to_model, src)
+    if obj.type == "POINTCLOUD":
+        return pointcloud_source(obj, obj_eval, to_model, src)
     if obj.type == "ARMATURE":
         return armature_source(obj, obj_eval, to_model, src)
     return []

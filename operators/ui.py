@@ -120,6 +120,7 @@ def draw_object_settings(layout, obj):
         if obj.type == "EMPTY":
             col.prop(src, "shape")
         if obj.type == "MESH":
+            col.prop(src, "use_particles")
             col.prop(src, "mesh_elements")
             col.prop(src, "thickness")
             if src.thickness == "VERTEX_GROUP":

@@ -830,3 +830,42 @@ def test_shift_a_menu_entry_is_added_and_removed(addon):
     assert ui.menu_func not in funcs()
     addon.register()
     assert ui.menu_func in funcs()
+
+
+def test_particles_and_point_clouds_become_point_blobs(scene):
+    model = new_model(voxel=VOXEL)
+    me = _mesh("Emitter", [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)], faces=[(0, 1, 2, 3)])
+    emitter = _source(model, "Emitter", me, radius=1.0, use_particles=True)
+    emitter.modifiers.new("Particles", "PARTICLE_SYSTEM")
+    ps = emitter.particle_systems[0].settings
+    ps.count, ps.frame_start, ps.frame_end, ps.lifetime = 12, 1, 1, 100
+    ps.emit_from, ps.use_emit_random = "VERT", False
+    ps.physics_type, ps.particle_size, ps.size_random = "NO", 0.2, 0.0
+    scene.frame_set(2)
+    update(model)
+    # 12 particles on the 4 vertices, each a ball of radius 0.2 -> surface radius 0.1
+    v = verts(model)
+    assert components(model) == 4
+    # three coincident balls per vertex: 3 k(d / R) = T  ->  d = R k^-1(T / 3)
+    r = analytic_radius("wyvill", 0.2, 3.0, 0.5)
+    d = np.min([np.linalg.norm(v - np.array(p.co[:]), axis=1) for p in me.vertices], axis=0)
+    assert np.abs(d - r).max() < 0.1 * VOXEL
+    # a point cloud (made by geometry nodes) with its radius attribute
+    pc_obj = bpy.data.objects.new("Cloud", bpy.data.pointclouds.new("Cloud"))
+    bpy.context.scene.collection.objects.link(pc_obj)
+    tree = bpy.data.node_groups.new("MakePoints", "GeometryNodeTree")
+    tree.interface.new_socket("Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
+    pts = tree.nodes.new("GeometryNodePoints")
+    pts.inputs["Count"].default_value = 1
+    pts.inputs["Radius"].default_value = 0.5
+    pts.inputs["Position"].default_value = (0, 0, 3)
+    out = tree.nodes.new("NodeGroupOutput")
+    tree.links.new(pts.outputs["Points"], out.inputs[0])
+    pc_obj.modifiers.new("GN", "NODES").node_group = tree
+    pc_obj.parent = model
+    pc_obj.implicit.role = "SOURCE"
+    emitter.implicit.source.enabled = False
+    update(model)
+    v = verts(model)
+    expected = analytic_radius("wyvill", 0.5, 1, 0.5)
+    assert np.abs(np.linalg.norm(v - (0, 0, 3), axis=1) - expected).max() < 0.1 * VOXEL
