@@ -261,7 +261,7 @@ def segment_integral(prof, p, a, b, la, lb, R, gradient=True):
     tb = np.minimum(L - h, m)
     ok = (m2 > 0) & (tb > ta)
     val = np.zeros(len(p))
-    grad = np.zeros((len(p), 3))
+    grad = np.zeros((len(p), 3)) if gradient else None
     if not ok.any():
         return val, grad
     k = np.flatnonzero(ok)
@@ -293,42 +293,54 @@ def segment_integral(prof, p, a, b, la, lb, R, gradient=True):
 def triangle_integral(prof, p, v0, v1, v2, R, gradient=True):
     """``iint_T f(|p - y|^2) dA(y)`` for K (point, triangle) pairs, exact.
 
-    Fan decomposition around the foot point ``p'`` of ``p`` in the
-    triangle's plane (McCormack & Sherstyuk 1998): the triangle is the
-    signed sum of the three triangles ``(p', A, B)`` over its edges, each
-    integrated in polar coordinates around ``p'``. Along an edge at
-    distance ``d`` from ``p'``, the part inside the support disc of radius
-    ``r_c = sqrt(S^2 R^2 - z^2)`` contributes ``d int Psi(d^2 + s^2) ds`` and
-    the part outside it ``Phi(r_c)`` times the angle it subtends.
+    Convenience form of :func:`triangle_pairs` taking the vertices per pair.
     """
-    nrm = np.cross(v1 - v0, v2 - v0)
-    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    z = np.einsum("ki,ki->k", p - v0, nrm)
-    pf = p - z[:, None] * nrm
+    from .skeletons import TriangleGeometry
+
+    one = np.ones(len(p))
+    return triangle_pairs(prof, p, TriangleGeometry(v0, v1, v2, one, one, one), np.arange(len(p)), R,
+                          gradient)
+
+
+def triangle_pairs(prof, p, g, e, R, gradient=True):
+    """``iint_T f(|p - y|^2) dA(y)`` for points ``p`` (K, 3) and triangles ``e`` (K,).
+
+    ``g`` is a :class:`~.skeletons.TriangleGeometry`. Fan decomposition
+    around the foot point ``p'`` of ``p`` in the triangle's plane (McCormack
+    & Sherstyuk 1998): the triangle is the signed sum of the three
+    triangles ``(p', A, B)`` over its edges, each integrated in polar
+    coordinates around ``p'``. Along an edge at distance ``d`` from ``p'``,
+    the part inside the support disc of radius ``r_c = sqrt(S^2 R^2 - z^2)``
+    contributes ``d int Psi(d^2 + s^2) ds`` and the part outside it
+    ``Phi(r_c)`` times the angle it subtends. Returns ``(value, gradient or
+    None)``.
+    """
+    k_all = len(p)
+    val = np.zeros(k_all)
+    grad = np.zeros((k_all, 3)) if gradient else None
+    nrm = g.n[e]
+    z = np.einsum("ki,ki->k", p - g.v0[e], nrm)
     rc2 = (prof.support * R) ** 2 - z * z
-    ok = rc2 > 0
-    val = np.zeros(len(p))
-    grad = np.zeros((len(p), 3))
+    # Signed in-plane distances to the three edge lines (positive inside).
+    delta = np.einsum("kij,kij->ki", p[:, None, :] - g.A[e], g.m[e])
+    rc_all = np.sqrt(np.maximum(rc2, 0.0))
+    ok = (rc2 > 0) & np.all(delta > -rc_all[:, None], axis=1)  # else the disc misses T
     if not ok.any():
         return val, grad
     k = np.flatnonzero(ok)
-    zk, pfk, nk = z[k], pf[k], nrm[k]
-    rc = np.sqrt(rc2[k])
+    ek, zk, pk = e[k], z[k], p[k]
+    rc = rc_all[k]
     phi_f, phi_fp = prof.radial(rc, zk, R)
     tot_f = np.zeros(len(k))
     tot_fp = np.zeros(len(k))
     theta_in = np.zeros(len(k))
-    verts = (v0[k], v1[k], v2[k])
-    g_plane = np.zeros((len(k), 3))
+    g_plane = np.zeros((len(k), 3)) if gradient else None
     for i in range(3):
-        A, B = verts[i], verts[(i + 1) % 3]
-        eAB = B - A
-        le = np.linalg.norm(eAB, axis=1)
-        ue = eAB / le[:, None]
-        delta = np.einsum("ki,ki->k", np.cross(ue, pfk - A), nk)
-        sign = np.sign(delta)
-        d = np.abs(delta)
-        sA = np.einsum("ki,ki->k", A - pfk, ue)
+        di = delta[k, i]
+        sign = np.sign(di)
+        d = np.abs(di)
+        A, u, le = g.A[ek, i], g.u[ek, i], g.le[ek, i]
+        sA = np.einsum("ki,ki->k", A - pk, u)  # (A - p').u = (A - p).u
         sB = sA + le
         span = np.arctan2(sB, d) - np.arctan2(sA, d)
         sc = np.sqrt(np.maximum(rc * rc - d * d, 0.0))
@@ -341,16 +353,17 @@ def triangle_integral(prof, p, v0, v1, v2, R, gradient=True):
         span_in = np.where(inside, np.arctan2(s2, d) - np.arctan2(s1, d), 0.0)
         out = span - span_in
         tot_f += sign * (in_f + phi_f * out)
-        tot_fp += sign * (in_fp + phi_fp * out)
-        theta_in += sign * out
         if gradient:
-            # Divergence theorem: grad_p' iint_T f = -oint f n_out dl.
-            ev, _ = segment_integral(prof, p[k], A, B, np.ones(len(k)), np.ones(len(k)), R, gradient=False)
-            g_plane -= ev[:, None] * np.cross(ue, nk)
+            tot_fp += sign * (in_fp + phi_fp * out)
+            theta_in += sign * out
+            # Divergence theorem: grad_p' iint_T f = -oint f n_out dl, n_out = -m.
+            one = np.ones(len(k))
+            ev, _ = segment_integral(prof, pk, A, A + g.E[ek, i], one, one, R, gradient=False)
+            g_plane += ev[:, None] * g.m[ek, i]
     val[k] = tot_f
     if gradient:
         dz = 2.0 * zk * tot_fp - prof.edge_value * zk * theta_in
-        grad[k] = g_plane + dz[:, None] * nk
+        grad[k] = g_plane + dz[:, None] * nrm[k]
     return val, grad
 
 

@@ -57,7 +57,7 @@ from .convolution import (
     segment_integral,
     table_inverse,
     table_upper,
-    triangle_integral,
+    triangle_pairs,
 )
 from .errors import ModelError
 from .field import Primitive, as_points
@@ -65,6 +65,10 @@ from .kernels import KERNELS, Kernel, make_kernel
 from .spatial import box_pairs, candidate_pairs
 
 SURFACES = ("distance", "convolution")
+#: Evaluation works on this many points, and this many (point, element)
+#: pairs, at a time: memory stays bounded whatever the query size.
+_POINT_CHUNK = 65536
+_PAIR_CHUNK = 131072
 _GREY = (0.8, 0.8, 0.8, 1.0)
 
 
@@ -80,61 +84,117 @@ def closest_on_segments(p, a, b, ra, rb):
     ``dt/dp = (b - a) / |b - a|^2``).
     """
     e = b - a
-    L2 = np.einsum("ki,ki->k", e, e)
-    t_raw = np.einsum("ki,ki->k", p - a, e) / L2
+    return _segments(p, a, e, 1.0 / np.einsum("ki,ki->k", e, e), ra, rb - ra, True)
+
+
+def _segments(p, a, e, inv_l2, ra, dr, gradient):
+    """:func:`closest_on_segments` from per-pair ``a``, ``e = b - a``, ``1/|e|^2``, ``ra``, ``rb - ra``."""
+    x = p - a
+    t_raw = np.einsum("ki,ki->k", x, e) * inv_l2
     t = np.clip(t_raw, 0.0, 1.0)
-    diff = p - (a + t[:, None] * e)
-    d = np.sqrt(np.einsum("ki,ki->k", diff, diff))
-    gd = diff / np.where(d > 0, d, 1.0)[:, None]
-    R = ra + t * (rb - ra)
+    x -= t[:, None] * e
+    d = np.sqrt(np.einsum("ki,ki->k", x, x))
+    R = ra + t * dr
+    if not gradient:
+        return d, None, R, None
+    gd = x / np.where(d > 0, d, 1.0)[:, None]
     inner = (t_raw > 0.0) & (t_raw < 1.0)
-    gR = np.where(inner, (rb - ra) / L2, 0.0)[:, None] * e
+    gR = np.where(inner, dr * inv_l2, 0.0)[:, None] * e
+    return d, gd, R, gR
+
+
+class TriangleGeometry:
+    """Per-triangle constants shared by distance and convolution evaluation.
+
+    ``n`` unit normal; ``e1, e2`` edges from ``v0``; Gram terms and the
+    in-plane gradient ``G`` of the linearly interpolated radius; per edge
+    ``i`` (``v_i -> v_{i+1}``): start ``A``, vector ``E``, ``1/|E|^2``, unit
+    direction ``u``, length, inward in-plane normal ``m = n x u``, and the
+    radius at its start and its increment.
+    """
+
+    def __init__(self, v0, v1, v2, r0, r1, r2):
+        self.v0, self.e1, self.e2 = v0, v1 - v0, v2 - v0
+        n = np.cross(self.e1, self.e2)
+        self.n = n / np.linalg.norm(n, axis=1, keepdims=True)
+        self.d00 = np.einsum("ki,ki->k", self.e1, self.e1)
+        self.d01 = np.einsum("ki,ki->k", self.e1, self.e2)
+        self.d11 = np.einsum("ki,ki->k", self.e2, self.e2)
+        self.inv_den = 1.0 / (self.d00 * self.d11 - self.d01 ** 2)
+        self.r0, self.a1, self.a2 = r0, r1 - r0, r2 - r0
+        c1 = (self.d11 * self.a1 - self.d01 * self.a2) * self.inv_den
+        c2 = (self.d00 * self.a2 - self.d01 * self.a1) * self.inv_den
+        self.G = c1[:, None] * self.e1 + c2[:, None] * self.e2
+        verts, radii = (v0, v1, v2), (r0, r1, r2)
+        self.A = np.stack(verts, axis=1)  # (E, 3 edges, 3)
+        self.E = np.stack([verts[(i + 1) % 3] - verts[i] for i in range(3)], axis=1)
+        self.le = np.linalg.norm(self.E, axis=2)
+        self.inv_l2 = 1.0 / self.le ** 2
+        self.u = self.E / self.le[..., None]
+        self.m = np.cross(self.n[:, None, :], self.u)
+        self.rA = np.stack(radii, axis=1)
+        self.dr = np.stack([radii[(i + 1) % 3] - radii[i] for i in range(3)], axis=1)
+
+
+def _triangles(p, g, e, gradient, reject=None):
+    """Nearest points of triangles ``e`` (of :class:`TriangleGeometry` ``g``) to ``p``.
+
+    Interior region: the orthogonal projection, radius by barycentric
+    interpolation (its gradient is the in-plane gradient ``G`` of the
+    linear radius). Outside it the nearest point lies on an edge *facing*
+    the projected point (a negative barycentric coordinate; the triangle is
+    convex): only those one or two edges are measured. Pairs whose plane
+    distance already reaches ``reject`` (K,) are skipped (``d = inf``).
+    """
+    x = p - g.v0[e]
+    z = np.einsum("ki,ki->k", x, g.n[e])
+    k = len(p)
+    d = np.abs(z)
+    R = np.ones(k)
+    gd = gR = None
+    if gradient:
+        gd = np.sign(z)[:, None] * g.n[e]
+        gR = g.G[e].copy()
+    live = np.ones(k, bool) if reject is None else d < reject
+    d[~live] = np.inf
+    li = np.flatnonzero(live)
+    if len(li) == 0:
+        return d, gd, R, gR
+    el, xl = e[li], x[li]
+    d20 = np.einsum("ki,ki->k", xl, g.e1[el])
+    d21 = np.einsum("ki,ki->k", xl, g.e2[el])
+    bv = (g.d11[el] * d20 - g.d01[el] * d21) * g.inv_den[el]
+    bw = (g.d00[el] * d21 - g.d01[el] * d20) * g.inv_den[el]
+    bu = 1.0 - bv - bw
+    R[li] = g.r0[el] + bv * g.a1[el] + bw * g.a2[el]
+    # Edge i (v_i -> v_{i+1}) faces the point when the coordinate of the opposite vertex is < 0.
+    opposite = (bw, bu, bv)
+    out = (bu < 0) | (bv < 0) | (bw < 0)
+    if out.any():
+        o_rows = li[out]
+        best = np.full(len(o_rows), np.inf)
+        for i in range(3):
+            need = opposite[i][out] < 0
+            if not need.any():
+                continue
+            rows = o_rows[need]
+            ee = e[rows]
+            res = _segments(p[rows], g.A[ee, i], g.E[ee, i], g.inv_l2[ee, i], g.rA[ee, i], g.dr[ee, i],
+                            gradient)
+            better = res[0] < best[need]
+            sel = np.flatnonzero(need)[better]
+            best[sel] = res[0][better]
+            r = rows[better]
+            d[r], R[r] = res[0][better], res[2][better]
+            if gradient:
+                gd[r], gR[r] = res[1][better], res[3][better]
     return d, gd, R, gR
 
 
 def closest_on_triangles(p, v0, v1, v2, r0, r1, r2):
-    """Nearest points of triangles to ``p``: same outputs as :func:`closest_on_segments`.
-
-    Interior region: the orthogonal projection, radius by barycentric
-    interpolation (its gradient is the in-plane gradient of the linear
-    radius); outside it: the nearest of the three edges.
-    """
-    e1, e2 = v1 - v0, v2 - v0
-    x = p - v0
-    d00 = np.einsum("ki,ki->k", e1, e1)
-    d01 = np.einsum("ki,ki->k", e1, e2)
-    d11 = np.einsum("ki,ki->k", e2, e2)
-    d20 = np.einsum("ki,ki->k", x, e1)
-    d21 = np.einsum("ki,ki->k", x, e2)
-    den = d00 * d11 - d01 * d01
-    bv = (d11 * d20 - d01 * d21) / den
-    bw = (d00 * d21 - d01 * d20) / den
-    inside = (bv >= 0) & (bw >= 0) & (bv + bw <= 1)
-    nrm = np.cross(e1, e2)
-    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    z = np.einsum("ki,ki->k", x, nrm)
-    d = np.abs(z)
-    gd = np.sign(z)[:, None] * nrm
-    R = r0 + bv * (r1 - r0) + bw * (r2 - r0)
-    # In-plane gradient G of the linear radius: G.e1 = r1 - r0, G.e2 = r2 - r0.
-    a1, a2 = r1 - r0, r2 - r0
-    c1 = (d11 * a1 - d01 * a2) / den
-    c2 = (d00 * a2 - d01 * a1) / den
-    gR = c1[:, None] * e1 + c2[:, None] * e2
-    out = ~inside
-    if out.any():
-        o = np.flatnonzero(out)
-        best = None
-        for A, B, ra, rb in ((v0, v1, r0, r1), (v1, v2, r1, r2), (v2, v0, r2, r0)):
-            res = closest_on_segments(p[o], A[o], B[o], ra[o], rb[o])
-            if best is None:
-                best = list(res)
-            else:
-                better = res[0] < best[0]
-                for j in range(4):
-                    best[j] = np.where(better[:, None] if best[j].ndim == 2 else better, res[j], best[j])
-        d[o], gd[o], R[o], gR[o] = best
-    return d, gd, R, gR
+    """Nearest points of triangles to ``p``: same outputs as :func:`closest_on_segments`."""
+    g = TriangleGeometry(v0, v1, v2, r0, r1, r2)
+    return _triangles(p, g, np.arange(len(p)), True)
 
 
 # ---------------------------------------------------------------------------
@@ -262,12 +322,16 @@ class SkeletalPrimitive(Primitive):
     _unit = "elements"
 
     # -- per-pair geometry (subclasses) ----------------------------------------------
-    def _distance(self, p, e):
-        """``(d, grad d, R, grad R)`` for pairs (point rows ``p``, element ids ``e``)."""
+    def _distance(self, p, e, gradient=True, cull=True):
+        """``(d, grad d, R, grad R)`` for pairs (point rows ``p``, element ids ``e``).
+
+        Without ``gradient`` the two gradients are ``None``. With ``cull``,
+        pairs certainly beyond the kernel's support may report ``d = inf``.
+        """
         raise NotImplementedError
 
-    def _convolve(self, p, e):
-        """Unnormalized ``(integral, gradient)`` for pairs."""
+    def _convolve(self, p, e, gradient=True):
+        """Unnormalized ``(integral, gradient or None)`` for pairs."""
         raise NotImplementedError
 
     def _measure(self):
@@ -283,29 +347,73 @@ class SkeletalPrimitive(Primitive):
 
     # -- evaluation ----------------------------------------------------------------------
     def local_evaluate(self, points):
-        p = as_points(points)
+        return self._evaluate(as_points(points), True)
+
+    def local_values(self, points):
+        return self._evaluate(as_points(points), False)[0]
+
+    def _evaluate(self, p, gradient):
+        """Field (and gradient) in bounded memory: points in chunks, pairs in chunks."""
         n = len(p)
         val = np.zeros(n)
-        grad = np.zeros((n, 3))
-        pi, ei = candidate_pairs(p, self._slo, self._shi)
-        if len(pi) == 0:
-            return val, grad
-        if self.surface == "convolution":
-            v, g = self._convolve(p[pi], ei)
-            c = self.weight / self._norm()
-            val = c * np.bincount(pi, v, minlength=n)
-            for ax in range(3):
-                grad[:, ax] = c * np.bincount(pi, g[:, ax], minlength=n)
-            return val, grad
-        d, gd, R, gR = self._distance(p[pi], ei)
-        s = d / R
-        order = np.lexsort((s, pi))
-        first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
-        rows = pi[first]
-        s, d, gd, R, gR = s[first], d[first], gd[first], R[first], gR[first]
-        val[rows] = self.weight * self.kernel.value(s)
-        ds = gd / R[:, None] - (d / (R * R))[:, None] * gR
-        grad[rows] = (self.weight * self.kernel.derivative(s))[:, None] * ds
+        grad = np.zeros((n, 3)) if gradient else None
+        for s0 in range(0, n, _POINT_CHUNK):
+            q = p[s0:s0 + _POINT_CHUNK]
+            pi, ei = candidate_pairs(q, self._slo, self._shi)
+            if len(pi) == 0:
+                continue
+            if self.surface == "convolution":
+                v, g = self._convolve_chunks(q, pi, ei, gradient)
+            else:
+                v, g = self._distance_chunks(q, pi, ei, gradient)
+            val[s0:s0 + len(q)] = v
+            if gradient:
+                grad[s0:s0 + len(q)] = g
+        return val, grad
+
+    def _convolve_chunks(self, q, pi, ei, gradient):
+        m = len(q)
+        c = self.weight / self._norm()
+        val = np.zeros(m)
+        grad = np.zeros((m, 3)) if gradient else None
+        for c0 in range(0, len(pi), _PAIR_CHUNK):
+            a, e = pi[c0:c0 + _PAIR_CHUNK], ei[c0:c0 + _PAIR_CHUNK]
+            v, g = self._convolve(q[a], e, gradient)
+            val += c * np.bincount(a, v, minlength=m)
+            if gradient:
+                for ax in range(3):
+                    grad[:, ax] += c * np.bincount(a, g[:, ax], minlength=m)
+        return val, grad
+
+    def _distance_chunks(self, q, pi, ei, gradient):
+        """``w k(min_e s_e)``: running minimum of ``s = d / R`` over pair chunks."""
+        m = len(q)
+        best = np.full(m, np.inf)
+        best_ds = np.zeros((m, 3)) if gradient else None
+        for c0 in range(0, len(pi), _PAIR_CHUNK):
+            a, e = pi[c0:c0 + _PAIR_CHUNK], ei[c0:c0 + _PAIR_CHUNK]
+            d, gd, R, gR = self._distance(q[a], e, gradient)
+            s = d / R
+            # Pairs come sorted by point: the first minimum of each run.
+            starts = np.r_[0, np.flatnonzero(a[1:] != a[:-1]) + 1]
+            run = np.cumsum(np.r_[0, (a[1:] != a[:-1]).astype(np.int64)])
+            mins = np.minimum.reduceat(s, starts)
+            hit = np.flatnonzero(s == mins[run])
+            hit = hit[np.r_[True, run[hit][1:] != run[hit][:-1]]]
+            rows = a[hit]
+            better = s[hit] < best[rows]
+            hit, rows = hit[better], rows[better]
+            best[rows] = s[hit]
+            if gradient:
+                Rh = R[hit]
+                best_ds[rows] = gd[hit] / Rh[:, None] - (d[hit] / (Rh * Rh))[:, None] * gR[hit]
+        val = np.zeros(m)
+        live = np.isfinite(best)
+        val[live] = self.weight * self.kernel.value(best[live])
+        grad = None
+        if gradient:
+            grad = np.zeros((m, 3))
+            grad[live] = (self.weight * self.kernel.derivative(best[live]))[:, None] * best_ds[live]
         return val, grad
 
     def _radius_slope(self):
@@ -379,7 +487,7 @@ class SkeletalPrimitive(Primitive):
             return fmin, fmax
         c = 0.5 * (lo + hi)
         half = 0.5 * np.linalg.norm(hi - lo, axis=1)
-        d = self._distance(c[bi], ei)[0]
+        d = self._distance(c[bi], ei, False, cull=False)[0]
         delta = half[bi]
         w = self.weight
         if self.surface == "distance":
@@ -490,17 +598,20 @@ class Polyline(SkeletalPrimitive):
         ia, ib = ia[keep], ib[keep]
         self._a, self._b = pts[ia], pts[ib]
         self._ra, self._rb = radii[ia], radii[ib]
+        self._e = self._b - self._a
+        self._inv_l2 = 1.0 / np.einsum("ki,ki->k", self._e, self._e)
+        self._dr = self._rb - self._ra
         self._elem_radii = np.stack([self._ra, self._rb], axis=1)
         self._elem_box = (np.minimum(self._a, self._b), np.maximum(self._a, self._b))
         self._finish()
 
-    def _distance(self, p, e):
-        return closest_on_segments(p, self._a[e], self._b[e], self._ra[e], self._rb[e])
+    def _distance(self, p, e, gradient=True, cull=True):
+        return _segments(p, self._a[e], self._e[e], self._inv_l2[e], self._ra[e], self._dr[e], gradient)
 
-    def _convolve(self, p, e):
+    def _convolve(self, p, e, gradient=True):
         R = self._width
         return segment_integral(self._profile, p, self._a[e], self._b[e], self._ra[e] / R,
-                                self._rb[e] / R, R)
+                                self._rb[e] / R, R, gradient)
 
     def _measure(self):
         return np.linalg.norm(self._b - self._a, axis=1)
@@ -673,16 +784,16 @@ class TriangleMesh(SkeletalPrimitive):
         tri = np.stack(self._v, axis=1)
         self._elem_box = (tri.min(axis=1), tri.max(axis=1))
         self._area = 0.5 * area2
+        self._geom = TriangleGeometry(*self._v, *self._r)
         self._finish()
 
-    def _distance(self, p, e):
-        v0, v1, v2 = self._v
-        r0, r1, r2 = self._r
-        return closest_on_triangles(p, v0[e], v1[e], v2[e], r0[e], r1[e], r2[e])
+    def _distance(self, p, e, gradient=True, cull=True):
+        # |z| >= R_max S: the kernel is 0 there whatever the in-plane position.
+        reject = self._rmax[e] * self.kernel.support if cull else None
+        return _triangles(p, self._geom, e, gradient, reject=reject)
 
-    def _convolve(self, p, e):
-        v0, v1, v2 = self._v
-        return triangle_integral(self._profile, p, v0[e], v1[e], v2[e], self._width)
+    def _convolve(self, p, e, gradient=True):
+        return triangle_pairs(self._profile, p, self._geom, e, self._width, gradient)
 
     def _measure(self):
         return self._area
@@ -783,9 +894,11 @@ class _Clamped(SkeletalPrimitive):
         self._elem_box = (-h[None, :], h[None, :])
         self._finish()
 
-    def _distance(self, p, e):
+    def _distance(self, p, e, gradient=True, cull=True):
         diff = p - np.clip(p, -self._h, self._h)
         d = np.sqrt(np.einsum("ki,ki->k", diff, diff))
+        if not gradient:
+            return d, None, np.full(len(p), self.radius), None
         gd = diff / np.where(d > 0, d, 1.0)[:, None]
         return d, gd, np.full(len(p), self.radius), np.zeros_like(p)
 

@@ -361,13 +361,14 @@ def test_many_elements_touch_only_nearby_pairs(monkeypatch):
     th = np.linspace(0, 4 * np.pi, 200)
     curve = bound(S.Curve(np.stack([np.cos(th), np.sin(th), 0.1 * th], axis=1), radius=0.1))
     seen = []
-    real = S.closest_on_segments
+    real = S._segments
 
     def spy(p, *args):
         seen.append(len(p))
         return real(p, *args)
 
-    monkeypatch.setattr(S, "closest_on_segments", spy)
+    monkeypatch.setattr(S, "_segments", spy)
     p = RNG.uniform(-1.2, 1.2, (5000, 3)) * [1, 1, 1.2] + [0, 0, 0.6]
-    curve.values(p)
+    v = curve.values(p)
+    assert sum(seen) > 0 and np.count_nonzero(v) > 100
     assert sum(seen) < 0.05 * len(p) * curve.element_count()
