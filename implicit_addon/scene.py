@@ -272,8 +272,11 @@ def read_scene(source, frame=None):
         Anything wrong with the scene, with the path of the bad value.
     """
     text, name = _read_source(source)
+    from_file = name != "<string>"
+    base = Path(name).parent if from_file else Path.cwd()
+    stack = (Path(name).resolve(),) if from_file else ()
     try:
-        scene = scene_from_dict(parse_json(text), frame)
+        scene = scene_from_dict(parse_json(text), frame, base_dir=base, _stack=stack)
     except ModelError as e:
         e.source = name  # front-ends print "file: path: message"
         raise
@@ -286,13 +289,21 @@ def load_scene(source, frame=None):
     return read_scene(source, frame).model
 
 
-def scene_from_dict(d, frame=None):
-    """Build a :class:`Scene` from a parsed scene object (at ``frame`` if given)."""
+def scene_from_dict(d, frame=None, base_dir=None, _stack=()):
+    """Build a :class:`Scene` from a parsed scene object (at ``frame`` if given).
+
+    ``base_dir`` is where ``include`` nodes' relative file names start
+    (default: the current directory).
+    """
     if not isinstance(d, dict):
         raise ModelError("", f"a scene must be a JSON object, got {validate.type_name(d)}")
     check_json_values(d)
     if "root" not in d and "type" in d:
         raise ModelError("root", 'missing: this looks like a bare node; put it under "root"')
+    if "root" in d and _has_include(d["root"]):
+        d = dict(d)
+        d["root"] = _expand_includes(d["root"], "root", Path.cwd() if base_dir is None else Path(base_dir),
+                                     _stack, d.get("threshold", DEFAULT_THRESHOLD))
     animation = None
     if "animation" in d:
         from .animation import Animation
@@ -365,6 +376,68 @@ def _build_scene(d, animation, frame):
     )
     model.scene = scene
     return scene
+
+
+# ----------------------------------------------------------------------
+# include: a node that stands for the tree of another scene file
+# ----------------------------------------------------------------------
+#: Scene ``type`` of a node replaced at load time by another file's root.
+INCLUDE = "include"
+#: Deepest chain of files including files.
+MAX_INCLUDE_DEPTH = 16
+
+
+def _has_include(v):
+    stack = [v]
+    while stack:
+        v = stack.pop()
+        if isinstance(v, dict):
+            if v.get("type") == INCLUDE:
+                return True
+            stack.extend(v.values())
+        elif isinstance(v, list):
+            stack.extend(v)
+    return False
+
+
+def _expand_includes(v, path, base_dir, stack, threshold):
+    """Copy of the tree ``v`` with every include node replaced by its file's root."""
+    def sub(c, key):
+        return _expand_includes(c, validate.join(path, key), base_dir, stack, threshold)
+
+    if isinstance(v, list):
+        return [sub(c, i) for i, c in enumerate(v)]
+    if not isinstance(v, dict):
+        return v
+    if v.get("type") != INCLUDE:
+        return {k: sub(c, k) for k, c in v.items()}
+    validate.check_keys(v, path, {"file"})
+    fp = validate.join(path, "file")
+    name = validate.get_string(v, "file", path)
+    file = (base_dir / name).resolve()
+    if file in stack:
+        chain = " -> ".join(p.name for p in (*stack, file))
+        raise ModelError(fp, f"{name!r} includes itself ({chain})")
+    if len(stack) >= MAX_INCLUDE_DEPTH:
+        raise ModelError(fp, f"includes nested more than {MAX_INCLUDE_DEPTH} files deep")
+    try:
+        text, _ = _read_source(file)
+        inner = parse_json(text)
+        if isinstance(inner, dict) and "animation" in inner:
+            raise ModelError("animation", "an included scene's animation is not applied; "
+                             "animate its nodes from the including scene")
+        # Validate the included scene on its own, so errors name paths in *its* file.
+        scene = scene_from_dict(inner, base_dir=file.parent, _stack=(*stack, file))
+    except ModelError as e:
+        raise ModelError(fp, f"{name}: {e}") from None
+    numeric = isinstance(threshold, (int, float)) and not isinstance(threshold, bool)
+    if "threshold" in inner and numeric and scene.model.threshold != threshold:
+        raise ModelError(fp, f"{name} is made for threshold {scene.model.threshold:g}, this scene uses "
+                         f"{threshold:g} (its shapes would change size)")
+    root = scene.model.root.to_dict()
+    if "name" in v:
+        root["name"] = validate.get_string(v, "name", path)
+    return root
 
 
 def _materials(d):

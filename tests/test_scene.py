@@ -347,3 +347,60 @@ def test_mutated_examples_fail_only_with_model_errors():
                 failures += 1
                 assert "\n" not in str(e)
     assert failures > 50  # the mutations do hit checks
+
+
+# ----------------------------------------------------------------------
+# include
+# ----------------------------------------------------------------------
+def write(path, d):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(d))
+    return path
+
+
+def test_include_stands_for_the_other_files_tree(tmp_path):
+    arm = {"type": "segment", "start": [0, 0, 0], "end": [1, 0, 0], "radius": 0.3, "weight": 1.5}
+    write(tmp_path / "parts" / "arm.json", {"threshold": T, "root": arm})
+    main = write(tmp_path / "scene.json", {"threshold": T, "root": {"type": "sum", "children": [
+        {"type": "ball", "weight": 2}, {"type": "include", "file": "parts/arm.json", "name": "left arm"}]}})
+    s = read_scene(main)
+    inline = read_scene(scene_text({"type": "sum", "children": [{"type": "ball", "weight": 2}, arm]}))
+    p = random_points(inline.model.bounds())
+    np.testing.assert_array_equal(s.model.values(p), inline.model.values(p))
+    assert s.model.root.children[1].name == "left arm"
+    # Saving inlines the included tree: the saved file stands alone.
+    assert "include" not in dump_scene(s)
+    np.testing.assert_array_equal(read_scene(dump_scene(s)).model.values(p), inline.model.values(p))
+
+
+@pytest.mark.parametrize(
+    "part, path, words",
+    [
+        ({"root": {"type": "sum", "children": [{"type": "ball"}, {"type": "ball", "radius": -1}]}},
+         "root.children[1].file", "part.json: root.children[1].radius: must be > 0"),
+        ({"threshold": 0.6, "root": {"type": "ball"}}, "root.children[1].file", "threshold 0.6"),
+        ({"root": {"type": "ball"}, "animation": {"tracks": []}}, "root.children[1].file", "animation"),
+        ('{"root": {"type": "ball",}}', "root.children[1].file", "part.json: invalid JSON at line 1"),
+        (None, "root.children[1].file", "no such file"),
+    ],
+)
+def test_include_errors_name_both_files_paths(tmp_path, part, path, words):
+    if part is not None:
+        f = tmp_path / "part.json"
+        f.write_text(part if isinstance(part, str) else json.dumps(part))
+    main = write(tmp_path / "scene.json", {"root": {"type": "sum", "children": [
+        {"type": "ball"}, {"type": "include", "file": "part.json"}]}})
+    e = error_of(str(main))
+    assert e.path == path and words in str(e), str(e)
+
+
+def test_include_cycles_and_bad_include_nodes(tmp_path):
+    write(tmp_path / "a.json", {"root": {"type": "include", "file": "sub/b.json"}})
+    write(tmp_path / "sub" / "b.json", {"root": {"type": "sum", "children": [
+        {"type": "include", "file": "../a.json"}]}})
+    e = error_of(str(tmp_path / "a.json"))
+    assert "includes itself (a.json -> b.json -> a.json)" in str(e)
+    main = write(tmp_path / "c.json", {"root": {"type": "include", "file": "a.json", "scale": 2}})
+    assert error_of(str(main)).path == "root.scale"
+    main = write(tmp_path / "d.json", {"root": {"type": "include"}})
+    assert error_of(str(main)).path == "root.file"

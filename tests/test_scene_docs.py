@@ -46,7 +46,7 @@ def test_every_registered_node_type_is_documented():
     types = {t for t in register_node_types() if not t.startswith("test_")}  # test-only leaves
     missing = sorted(types - set(sections))
     assert not missing, f"node types missing from docs/scene-format.md: {missing}"
-    unknown = sorted(set(sections) - types)
+    unknown = sorted(set(sections) - types - {scene_mod.INCLUDE})  # include: expanded by the loader
     assert not unknown, f"documented node types that do not exist: {unknown}"
 
 
@@ -67,7 +67,8 @@ def test_every_module_that_registers_nodes_is_imported_by_the_loader():
 
 def test_examples_exist():
     names = {f.stem for f in EXAMPLES}
-    assert {"metaball-family", "stick-figure", "csg-bracket", "twisted-column", "blobs-to-torus"} <= names
+    assert {"metaball-family", "stick-figure", "csg-bracket", "twisted-column", "blobs-to-torus",
+            "gallery", "assembly"} <= names
 
 
 @pytest.mark.parametrize("path", EXAMPLES, ids=lambda p: p.stem)
@@ -266,3 +267,12 @@ def test_json_blocks_in_the_doc_load():
     for text in blocks:
         s = read_scene(text)
         assert s.model.root.element_count() >= 1
+
+
+def test_assembly_is_the_included_figure_plus_the_halo():
+    asm = read_scene(ROOT / "docs/examples/assembly.json").model
+    figure = read_scene(ROOT / "docs/examples/stick-figure.json").model
+    halo = asm.root.children[1]
+    assert asm.root.children[0].name == "figure" and halo.name == "halo"
+    p = np.random.default_rng(3).uniform(-1, 1, (3000, 3)) * [1, 1, 1.5] + [0, 0, 1.5]
+    np.testing.assert_array_equal(asm.values(p), figure.values(p) + halo.values(p))
