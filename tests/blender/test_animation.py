@@ -172,10 +172,15 @@ def test_bake_playback_equals_remeshing_and_clear(scene, addon, tmp_path):
         fresh, _, _ = addon.operators.live.mesh_model(model, depsgraph, render=True)
         np.testing.assert_array_equal(baked.vertices, fresh.vertices.astype(np.float32))
         np.testing.assert_array_equal(baked.faces, fresh.faces)
-        # Velocity from the bake (central difference): per second, along +x on the leading side.
+        # Velocity from the bake (differences at frame +- 0.005): per second, along +x on the
+        # leading side; at frames 1 and 3 the F-curves are at rest (constant outside the keys).
         vel = baked.vertex_attributes["velocity"]
         lead = baked.vertices[:, 0] > XS[f - 1] + 0.9 * C * RADII[f - 1]
-        assert lead.any() and np.all(vel[lead, 0] > 0)
+        assert lead.any()
+        if f in (1, 3):
+            assert np.abs(vel).max() < 1e-3
+        else:
+            assert np.all(vel[lead, 0] > 1.0)
     # A change the bake did not see makes the cache stale: the handler re-meshes instead.
     a._last.clear()
     src.implicit.source.weight = 1.5
