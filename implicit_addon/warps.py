@@ -79,8 +79,9 @@ def _axis_index(axis):
 
 
 def _wrap(a):
-    """Angle to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    """Angle to (-pi, pi] (untouched inside, so small angles keep full precision)."""
+    a = np.asarray(a, dtype=np.float64)
+    return np.where(np.abs(a) <= np.pi, a, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
 
 
 class Warp(InnerNode):
@@ -594,7 +595,8 @@ class Bend(FramedWarp):
         th = k * uh
         cs, sn = np.cos(th), np.sin(th)
         U = sn * (R - v0) + cs * (u0 - uh)
-        V = R - cs * (R - v0) + sn * (u0 - uh)
+        # R - cos(th) (R - v), written without cancellation for tiny curvatures.
+        V = 2.0 * R * np.sin(0.5 * th) ** 2 + cs * v0 + sn * (u0 - uh)
         out = q0.copy()
         u, v, _ = self._uvw
         out[:, u], out[:, v] = U, self._sg * V
@@ -611,7 +613,8 @@ class Bend(FramedWarp):
         rho = np.hypot(U, Yp)
         srho = np.where(rho > 0, rho, 1.0)
         u0 = th / k
-        v0 = R - rho
+        # R - rho without cancellation: (R^2 - rho^2) / (R + rho).
+        v0 = (2.0 * R * V - V * V - U * U) / (R + rho)
         j00 = Yp / (k * srho ** 2)
         j01 = U / (k * srho ** 2)
         j10 = -U / srho
@@ -621,7 +624,7 @@ class Bend(FramedWarp):
                 continue
             cm, sm = math.cos(tb), math.sin(tb)
             dU = U - sm * R
-            dV = V - R + cm * R
+            dV = V - 2.0 * R * math.sin(0.5 * tb) ** 2  # V - R (1 - cos tb), no cancellation
             u0 = np.where(beyond, ub + cm * dU + sm * dV, u0)
             v0 = np.where(beyond, -sm * dU + cm * dV, v0)
             j00 = np.where(beyond, cm, j00)

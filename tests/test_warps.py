@@ -321,3 +321,17 @@ def test_ffd_lattice_frame_transform():
     assert_interval_conservative(node, rng, n_boxes=30, samples=100, max_size=1.0)
     assert assert_bounds_conservative(node, T, rng, extent=2.0) is not None
     assert_gradient_matches(node, smooth_points(node, rng.uniform(-1.2, 1.2, (500, 3))), rtol=2e-5, atol=2e-6)
+
+
+@pytest.mark.parametrize("k", [1e-10, 1e-4, 0.7, -2.0])
+@pytest.mark.parametrize("region", [None, (-1.0, 0.5)])
+def test_bend_inverse_is_exact_in_its_faithful_region(k, region, rng):
+    """W^-1(W(q)) = q for material within R of the bar on the concave side and
+    bent less than a half turn; no precision lost for tiny curvatures."""
+    R = 1 / abs(k)
+    q = rng.uniform(-2, 2, (2000, 3))
+    q[:, 2] = np.clip(q[:, 2], -0.9 * R, 0.9 * R)  # toward = z
+    q[:, 0] = np.clip(q[:, 0], -0.9 * np.pi * R, 0.9 * np.pi * R)
+    node = bind(Bend(BoxSDF(), k, "x", "z", range=region))
+    back = node.local_inverse(node.local_forward(q), False)[0]
+    np.testing.assert_allclose(back, q, atol=1e-12)
