@@ -21,9 +21,14 @@ Every problem with a scene raises :class:`~.errors.ModelError` whose path
 names the offending value exactly as it sits in the file
 (``root.children[3].radius: must be > 0``), so front-ends can print one
 clear line. Malformed JSON gives its line and column. JSON's non-standard
-``NaN`` / ``Infinity`` literals (which Python's :mod:`json` would accept)
-and numbers too large for a double are rejected with their path, and so are
-duplicate keys (JSON would silently keep the last one).
+``NaN`` / ``Infinity`` literals (which Python's :mod:`json` would accept),
+numbers too large for a double and numbers beyond :data:`MAX_MAGNITUDE` are
+rejected with their path, and so are duplicate keys (JSON would silently
+keep the last one).
+
+An ``{"type": "include", "file": ...}`` node stands for the tree of another
+scene file; the loader expands it (see :func:`scene_from_dict`), so saving
+writes the tree inline.
 """
 
 import importlib
@@ -83,7 +88,7 @@ TOP_LEVEL_KEYS = {
     "adaptivity": "default mesh adaptivity in [0, 1] (OpenVDB mesher)",
     "animation": "keyframe tracks applied per frame (see docs/animation.md)",
     "metadata": "free-form object kept as is (pipeline data: author, asset id...)",
-    "comment": "ignored (string or anything)",
+    "comment": "a note for people (anything), kept on save",
 }
 
 MESHERS = ("auto", "numpy", "skimage", "openvdb")
