@@ -188,6 +188,10 @@ def update_for_frame(model, scene, depsgraph):
                 d_render = d if render else sfb.scene_dict_for(model, depsgraph, render=True)
                 if cache.is_current(int(frame), engine_bake.scene_hash(d_render)):
                     mesh = cache.load(int(frame))
+                    vel = mesh.vertex_attributes.get("velocity")
+                    if vel is not None and abs(cache.fps - scene_fps(scene)) > 1e-9:
+                        # Per-second velocities follow the scene's current frame rate.
+                        mesh.vertex_attributes["velocity"] = vel * (scene_fps(scene) / cache.fps)
                     _write(model, mesh)
                     live._record(ms, seconds=time.perf_counter() - t0, mesh=mesh,
                                  elements=ms.last_elements)
