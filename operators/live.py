@@ -9,7 +9,8 @@ Live updating: a persistent ``depsgraph_update_post`` handler maps every
 updated ID to the model(s) it belongs to (parent chain; data-blocks through
 their users) and queues them; a ``bpy.app.timers`` callback re-meshes the
 queued models: "Live" ones at most once per tick (a burst of edits is
-coalesced), "On Release" ones once edits have stopped for
+coalesced), "On Release" ones -- and "Live" ones whose last re-mesh was
+slower than :data:`SLOW_MESH` -- once edits have stopped for
 :data:`RELEASE_DELAY`, "Manual" ones never (Update Now). A model is only re-meshed when its scene
 dict actually changed (its *signature*), so the add-on's own writes (mesh,
 stats) never loop and moving the model object itself costs nothing.
@@ -26,6 +27,7 @@ import time
 import traceback
 
 import bpy
+import numpy as np
 
 from ..implicit_addon.errors import ModelError
 from . import mesh_writer
@@ -37,6 +39,9 @@ LIVE_DELAY = 0.02
 #: Quiet time before an "on release" re-mesh: the model waits until edits
 #: stop arriving (the mouse was released or paused), then re-meshes once.
 RELEASE_DELAY = 0.4
+#: A "Live" model whose last re-mesh took longer than this waits like an
+#: "On Release" one, so dragging its sources stays fluid.
+SLOW_MESH = 0.25
 
 _pending = {}  # model name -> time of the last change
 _signatures = {}  # model name -> signature of the scene dict last meshed
@@ -58,22 +63,32 @@ def _polygonize():
     return polygonize
 
 
-def _rounded(v):
-    """Floats to 10 significant digits: moving the model re-derives its
-    sources' model-space matrices with 1e-16 noise, which must not count
-    as a change."""
-    if isinstance(v, float):
-        return float(f"{v:.10g}")
+def _canonical(v):
+    """JSON-able digest of a scene dict value.
+
+    Numeric arrays (points, radii, matrices) are hashed as float32 (Blender's
+    own precision) in one NumPy call instead of being serialized digit by
+    digit, which keeps the check cheap for thousands of points.
+    """
     if isinstance(v, dict):
-        return {k: _rounded(x) for k, x in v.items()}
+        return {k: _canonical(x) for k, x in v.items()}
     if isinstance(v, list):
-        return [_rounded(x) for x in v]
+        if v and not isinstance(v[0], (dict, str)):
+            try:
+                a = np.asarray(v, dtype=np.float64)
+            except (ValueError, TypeError):
+                a = None
+            if a is not None and a.dtype != object:
+                return [list(a.shape), hashlib.sha1(a.astype(np.float32).tobytes()).hexdigest()]
+        return [_canonical(x) for x in v]
+    if isinstance(v, float):
+        return float(np.float32(v))
     return v
 
 
 def signature(scene_dict):
     """Stable hash of a scene dict (what the mesh depends on)."""
-    text = json.dumps(_rounded(scene_dict), sort_keys=True, separators=(",", ":"))
+    text = json.dumps(_canonical(scene_dict), sort_keys=True, separators=(",", ":"))
     return hashlib.sha1(text.encode()).hexdigest()
 
 
@@ -115,8 +130,6 @@ def fallback_bounds(engine_model, ms):
     The model's box (``bounds_size``) grown to hold every bounded leaf's
     support, so compact sources are never cut by it.
     """
-    import numpy as np
-
     lo, hi = (np.asarray(v, dtype=np.float64) for v in sfb.bounds_box(ms))
     for leaf in engine_model.root.leaves():
         b = leaf.support() or leaf.bounds(leaf.iso)
@@ -284,7 +297,9 @@ def _timer():
         if model is None or not sfb.is_model(model):
             _pending.pop(name, None)
             continue
-        delay = RELEASE_DELAY if model.implicit.model.update_mode == "RELEASE" else 0.0
+        ms = model.implicit.model
+        slow = ms.update_mode == "RELEASE" or ms.last_seconds > SLOW_MESH
+        delay = RELEASE_DELAY if slow else 0.0
         if now - t >= delay:
             ready.append(name)
     global _busy

@@ -869,3 +869,32 @@ def test_particles_and_point_clouds_become_point_blobs(scene):
     v = verts(model)
     expected = analytic_radius("wyvill", 0.5, 1, 0.5)
     assert np.abs(np.linalg.norm(v - (0, 0, 3), axis=1) - expected).max() < 0.1 * VOXEL
+
+
+def test_live_timer_throttles_and_waits_for_release(scene, monkeypatch):
+    """The timer callback (run by hand: background mode has no event loop)."""
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "Ball")
+    update(model)
+    calls = []
+    monkeypatch.setattr(live, "update_model", lambda m, *a, **k: calls.append(m.name) or True)
+    now = live.time.monotonic()
+    live._pending.clear()
+    live._pending[model.name] = now  # a live model re-meshes on the next tick
+    assert live._timer() == live.LIVE_DELAY and calls == ["Model"]
+    model.implicit.model.update_mode = "RELEASE"
+    live._pending[model.name] = live.time.monotonic()  # just edited: wait
+    live._timer()
+    assert calls == ["Model"] and model.name in live._pending
+    live._pending[model.name] = live.time.monotonic() - live.RELEASE_DELAY - 0.01  # edits paused
+    live._timer()
+    assert calls == ["Model", "Model"] and not live._pending
+    assert live._timer() is None  # nothing pending: the timer stops itself
+    model.implicit.model.update_mode = "LIVE"
+    model.implicit.model.last_seconds = 2 * live.SLOW_MESH  # a slow live model also waits
+    live._pending[model.name] = live.time.monotonic()
+    live._timer()
+    assert calls == ["Model", "Model"]
+    live._pending.clear()
