@@ -276,3 +276,33 @@ def test_assembly_is_the_included_figure_plus_the_halo():
     assert asm.root.children[0].name == "figure" and halo.name == "halo"
     p = np.random.default_rng(3).uniform(-1, 1, (3000, 3)) * [1, 1, 1.5] + [0, 0, 1.5]
     np.testing.assert_array_equal(asm.values(p), figure.values(p) + halo.values(p))
+
+
+def accepted_fields(type_name):
+    """The fields a node type's from_dict accepts, read from its own unknown-field error."""
+    from implicit_addon import ModelError
+    from implicit_addon.validate import build_node
+
+    with pytest.raises(ModelError) as e:
+        build_node({"type": type_name, "zz_probe": 1}, "root")
+    m = re.search(r"allowed: ([\w, ]+)\)", e.value.message)
+    assert e.value.path == "root.zz_probe" and m, f"{type_name}: {e.value}"
+    return set(m.group(1).split(", "))
+
+
+@pytest.mark.parametrize("type_name", sorted(t for t in register_node_types() if not t.startswith("test_")))
+def test_documented_fields_match_what_the_node_accepts(type_name):
+    sections, common = doc_sections()
+    sec = sections[type_name]
+    rows = [ln.split("|")[1] for ln in sec.splitlines() if ln.startswith("| `")]
+    own = {k for cell in rows for k in re.findall(r"`(\w+)`", cell)}
+    if "common" in sec:
+        common_keys = {k for ln in common.splitlines() if ln.startswith("| `")
+                       for k in re.findall(r"`(\w+)`", ln.split("|")[1])}
+    else:
+        common_keys = set()
+    accepted = accepted_fields(type_name)
+    undocumented = sorted(accepted - own - common_keys)
+    assert not undocumented, f"{type_name}: undocumented fields {undocumented}"
+    phantom = sorted(own - accepted - ALWAYS)
+    assert not phantom, f"{type_name}: documented fields it refuses {phantom}"
