@@ -103,8 +103,8 @@ class LineProfile:
         raise NotImplementedError
 
     # -- over a plane, fan decomposition ------------------------------------
-    def fan_line(self, d, z, s1, s2, R):
-        """``d * int_{s1}^{s2} Psi(d^2 + s^2) ds`` for ``f`` and for ``f'``."""
+    def fan_line(self, d, z, s1, s2, R, derivative=True):
+        """``d * int_{s1}^{s2} Psi(d^2 + s^2) ds`` for ``f`` and (if asked) for ``f'``."""
         raise NotImplementedError
 
     def radial(self, rc, z, R):
@@ -145,27 +145,44 @@ class PolynomialProfile(LineProfile):
         fp = _poly(self.dc, v) * w / (R * R)
         return (f.sum(1), (f * tau).sum(1), fp.sum(1), (fp * tau).sum(1), (fp * tau * tau).sum(1))
 
-    def _psi(self, coeffs, r2, rc2, R):
-        # Psi(r^2) = Phi(r) / r^2 = 1/2 int_0^1 f(r^2 t + z^2) dt (substituting r'^2 = r^2 t);
-        # v = (R^2 - z^2 - r^2 t) / R^2 = (rc^2 - r^2 t) / R^2.
-        t = 0.5 * (_GL_X + 1.0)
-        v = (rc2[..., None] - r2[..., None] * t) / (R * R)
-        return 0.25 * (_poly(coeffs, v) * _GL_W).sum(-1)
+    @staticmethod
+    def _psi(coeffs, alpha, v):
+        """``Psi(r^2) = Phi(r) / r^2`` in closed form (derived here).
 
-    def fan_line(self, d, z, s1, s2, R):
+        With ``alpha = r_c^2 / R^2`` and ``v = (r_c^2 - r^2) / R^2`` (the
+        kernel's ``v`` at in-plane radius ``r``), substituting ``r'^2`` gives
+        ``Phi(r) = R^2/2 int_v^alpha Q(u) du``, hence
+        ``Psi = 1/2 sum_j c_j / (j + 1) h_j(alpha, v)`` with
+        ``h_j = sum_i alpha^(j-i) v^i`` (``(alpha^(j+1) - v^(j+1)) / (alpha - v)``
+        without the cancellation). Recurrence ``h_j = alpha h_(j-1) + v^j``.
+        """
+        h = np.ones_like(v)
+        vj = np.ones_like(v)
+        out = coeffs[0] * h
+        for j in range(1, len(coeffs)):
+            vj = vj * v
+            h = alpha * h + vj
+            out = out + coeffs[j] / (j + 1) * h
+        return 0.5 * out
+
+    def fan_line(self, d, z, s1, s2, R, derivative=True):
         mid = 0.5 * (s1 + s2)[:, None]
         half = 0.5 * (s2 - s1)[:, None]
         s = mid + half * _GL_X
-        r2 = d[:, None] ** 2 + s * s
-        rc2 = np.broadcast_to((R * R - z * z)[:, None], r2.shape)
+        rc2 = (R * R - z * z)[:, None]
+        alpha = rc2 / (R * R)
+        v = (rc2 - d[:, None] ** 2 - s * s) / (R * R)  # >= 0 on the clipped chord
         w = half * _GL_W * d[:, None]
-        return ((self._psi(self.c, r2, rc2, R) * w).sum(1),
-                (self._psi(self.dc, r2, rc2, R) * w).sum(1) / (R * R))
+        f = (self._psi(self.c, alpha, v) * w).sum(1)
+        if not derivative:
+            return f, None
+        return f, (self._psi(self.dc, alpha, v) * w).sum(1) / (R * R)
 
     def radial(self, rc, z, R):
         r2 = rc * rc
-        rc2 = R * R - z * z
-        return (r2 * self._psi(self.c, r2, rc2, R), r2 * self._psi(self.dc, r2, rc2, R) / (R * R))
+        alpha = (R * R - z * z) / (R * R)
+        zero = np.zeros_like(alpha)
+        return (r2 * self._psi(self.c, alpha, zero), r2 * self._psi(self.dc, alpha, zero) / (R * R))
 
 
 class CauchyProfile(LineProfile):
@@ -194,7 +211,7 @@ class CauchyProfile(LineProfile):
         M0, M1, J0, J1, J2 = (x - y for x, y in zip(A, B))
         return R4 * M0, R4 * M1, -2 * R4 * J0, -2 * R4 * J1, -2 * R4 * J2
 
-    def fan_line(self, d, z, s1, s2, R):
+    def fan_line(self, d, z, s1, s2, R, derivative=True):
         R4 = R ** 4
         q2 = R * R + z * z
         g2 = q2 + d * d
@@ -349,7 +366,7 @@ def triangle_pairs(prof, p, g, e, R, gradient=True):
         inside = (d < rc) & (s2 > s1)
         s1 = np.where(inside, s1, 0.0)
         s2 = np.where(inside, s2, 0.0)
-        in_f, in_fp = prof.fan_line(d, zk, s1, s2, R)
+        in_f, in_fp = prof.fan_line(d, zk, s1, s2, R, gradient)
         span_in = np.where(inside, np.arctan2(s2, d) - np.arctan2(s1, d), 0.0)
         out = span - span_in
         tot_f += sign * (in_f + phi_f * out)
