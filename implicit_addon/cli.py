@@ -10,6 +10,9 @@ Commands
     Print the blob tree, bounds and element counts (``--json`` for tools).
 ``check SCENE.json ...``
     Validate scene files; one line per file.
+``flatten SCENE.json -o OUT.json [--frame F]``
+    Write the scene self-contained (includes inlined, every field explicit),
+    optionally with its animation baked at one frame.
 ``bench ...`` / ``bake ...``
     Handed to :mod:`implicit_addon.bench` / :mod:`implicit_addon.bake`.
 
@@ -155,6 +158,12 @@ def build_parser():
 
     c = sub.add_parser("check", help="validate scene files (one line each)")
     c.add_argument("scenes", nargs="+")
+
+    f = sub.add_parser("flatten", help="write a scene as one self-contained, normalized file")
+    f.add_argument("scene", help="scene file (.json), or - for standard input")
+    f.add_argument("-o", "--output", required=True, help="output scene (.json)")
+    f.add_argument("--frame", type=_finite_float,
+                   help="bake the animation at this frame into a static scene (the tracks are dropped)")
 
     for name in DELEGATED:
         sub.add_parser(name, help=f"see python -m implicit_addon {name} --help", add_help=False)
@@ -368,6 +377,32 @@ def cmd_check(args):
     return worst
 
 
+def cmd_flatten(args):
+    """Includes inlined, every field explicit, optionally the animation baked at one frame."""
+    from .scene import dump_scene
+
+    out = Path(args.output)
+    if out.suffix.lower() != ".json":
+        return _fail(args.output, "the output of flatten is a scene file: use a .json name")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        return _fail(args.output, f"directory {str(parent)!r} does not exist")
+    scene, rc = _load(args.scene, args.frame)
+    if scene is None:
+        return rc
+    if args.frame is not None:
+        scene.animation = None  # its values are in the tree now
+    try:
+        text = dump_scene(scene)
+    except ModelError as e:
+        return _fail(args.scene, e)
+    try:
+        atomic_write(out, text.encode("utf-8"))
+    except OSError as e:
+        return _fail(args.output, f"cannot write ({e.strerror or e})")
+    return 0
+
+
 def _delegate(name, argv):
     try:
         module = importlib.import_module(f"{__package__}.{DELEGATED[name]}")
@@ -398,7 +433,8 @@ def main(argv=None):
         if args.command is None:
             parser.print_help(sys.stderr)
             return EXIT_BAD_INPUT
-        return {"mesh": cmd_mesh, "info": cmd_info, "check": cmd_check}[args.command](args)
+        commands = {"mesh": cmd_mesh, "info": cmd_info, "check": cmd_check, "flatten": cmd_flatten}
+        return commands[args.command](args)
     except KeyboardInterrupt:
         print("error: interrupted; nothing written", file=sys.stderr)
         return 130

@@ -353,3 +353,30 @@ def test_scene_from_standard_input(tmp_path):
     assert out.stat().st_size > 0
     r = run_cli("info", "-", stdin='{"root": {"type": "ball", "radius": -1}}')
     assert_one_line_error(r, "error: <stdin>: root.radius: must be > 0")
+
+
+def test_flatten_inlines_includes_and_bakes_a_frame(tmp_path, capsys):
+    from implicit_addon.scene import read_scene
+
+    flat = tmp_path / "flat.json"
+    r = run_main(capsys, "flatten", ROOT / "docs/examples/assembly.json", "-o", flat)
+    assert r.returncode == 0, r.stderr
+    assert '"include"' not in flat.read_text()
+    p = np.random.default_rng(4).uniform(-1, 1, (2000, 3)) * [1, 1, 1.5] + [0, 0, 1.5]
+    a, b = read_scene(flat).model, read_scene(ROOT / "docs/examples/assembly.json").model
+    np.testing.assert_array_equal(a.values(p), b.values(p))
+
+    baked = tmp_path / "frame48.json"
+    r = run_main(capsys, "flatten", ROOT / "docs/examples/blobs-to-torus.json", "-o", baked, "--frame", 48)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(baked.read_text())
+    assert "animation" not in d and d["root"]["factor"] == 1.0
+    ref = read_scene(ROOT / "docs/examples/blobs-to-torus.json", frame=48).model
+    np.testing.assert_array_equal(read_scene(baked).model.values(p), ref.values(p))
+
+    baked.write_text("keep")
+    assert_one_line_error(run_main(capsys, "flatten", ROOT / "docs/examples/gallery.json", "-o",
+                                   tmp_path / "x.ply"), ".json")
+    bad = write_scene(tmp_path, raw='{"root": {"type": "ball", "radius": 0}}')
+    assert_one_line_error(run_main(capsys, "flatten", bad, "-o", baked), "root.radius")
+    assert baked.read_text() == "keep"
