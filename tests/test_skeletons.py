@@ -372,3 +372,24 @@ def test_many_elements_touch_only_nearby_pairs(monkeypatch):
     v = curve.values(p)
     assert sum(seen) > 0 and np.count_nonzero(v) > 100
     assert sum(seen) < 0.05 * len(p) * curve.element_count()
+
+
+def test_polygonized_ring_is_a_torus_and_capsule_sits_at_its_radius():
+    from implicit_addon.analysis import genus, is_watertight
+    from implicit_addon.polygonize import polygonize
+
+    for surface, kernel in (("distance", "blender"), ("convolution", "cauchy")):
+        ring = S.Ring(1.0, 0.3, segments=24, surface=surface, kernel=kernel)
+        mesh = polygonize(Model(ring, T), resolution=40)
+        assert is_watertight(mesh.faces) and genus(mesh.vertex_count, mesh.faces) == 1
+    w, R = 1.0, 0.5
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([2.0, 0.5, 0.0])
+    seg = S.Segment(a, b, radius=R, weight=w, kernel="wyvill")
+    mesh = polygonize(Model(seg, T), resolution=60)
+    rstar = R / 2  # Wyvill's D(R/2) = 1/2: at T = 1/2 the capsule radius is R/2
+    d = S.closest_on_segments(mesh.vertices, np.tile(a, (mesh.vertex_count, 1)),
+                              np.tile(b, (mesh.vertex_count, 1)), np.ones(mesh.vertex_count),
+                              np.ones(mesh.vertex_count))[0]
+    h = float(np.max(seg.bounds(T).size)) / 60
+    assert np.abs(d - rstar).max() < 0.05 * h + 1e-3
+    assert genus(mesh.vertex_count, mesh.faces) == 0
