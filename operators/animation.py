@@ -256,7 +256,12 @@ def on_frame_change(scene, depsgraph=None):
         depsgraph = bpy.context.evaluated_depsgraph_get()
     _state["in_handler"] = True
     try:
-        for model in _models_in(scene):
+        models = _models_in(scene)
+        if models and depsgraph.mode != "RENDER" and not scene.render.use_lock_interface:
+            # Renders of this scene will write meshes from this handler: lock the UI then
+            # (F12 reads the flag before render_init runs).
+            scene.render.use_lock_interface = True
+        for model in models:
             update_for_frame(model, scene, depsgraph)
     finally:
         _state["in_handler"] = False
