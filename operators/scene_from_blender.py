@@ -639,7 +639,10 @@ SDF_TYPES = {"sphere", "torus", "superellipsoid", "halfspace", "quadric"}
 #: Blends that add or compare raw densities: a signed-distance child would
 #: swamp them (T - d is hugely negative far away), so such children join by
 #: hard union instead (see :func:`group_node`).
-DENSITY_BLENDS = {"sum", "max", "ricci", "super_elliptic"}
+DENSITY_BLENDS = {"sum", "max", "ricci"}
+#: Nodes that keep their children's signed-distance style (F = T + phi).
+SDF_PRESERVING = {"union", "intersection", "difference", "smooth_union", "smooth_intersection",
+                  "smooth_difference", "offset", "shell", "morph", "twist", "bend", "taper", "ffd"}
 
 
 def is_sdf(d):
@@ -647,16 +650,15 @@ def is_sdf(d):
     if d.get("type") in SDF_TYPES:
         return True
     kids = d.get("children")
-    return bool(kids) and d.get("type") in {"twist", "bend", "taper", "ffd", "union"} and all(
-        is_sdf(c) for c in kids)
+    return bool(kids) and d.get("type") in SDF_PRESERVING and all(is_sdf(c) for c in kids)
 
 
 def group_node(group_settings, children, name):
     """A blend/CSG/morph node dict over ``children`` (dicts).
 
     Algebraic primitives (torus, superellipsoid, half space, quadric) are
-    signed distances; in a density blend (sum, max, Ricci, super-elliptic)
-    they would not mean anything, so there they are combined with the
+    signed distances; in a density blend (sum, max, Ricci) they would not
+    mean anything, so there they are combined with the
     blended densities by hard union: ``union(blend(densities), sdf...)``.
     Use a Smooth Union group for a fillet between them.
     """
@@ -702,28 +704,28 @@ def warp_node(obj, obj_eval, to_model, children, depsgraph):
 
 
 def lattice_node(lat, lat_eval, to_model, kids, name):
-    """Lattice -> free-form deformation (Sederberg & Parry) of its rest box.
+    """Lattice -> free-form deformation (Sederberg & Parry) in the lattice's frame.
 
-    The engine's FFD box is axis-aligned in model space, so the lattice may
-    be moved and scaled but not rotated relative to the model.
+    ``transform`` maps the lattice frame to the model; ``lo``/``hi`` is the
+    rest grid's box and ``points`` the deformed control points, both in the
+    lattice's own space (Blender orders points u fastest, then v, then w).
+    Blender deforms meshes with B-spline weights; the engine uses Bernstein
+    polynomials, which coincide for 2 points per axis.
     """
     data = lat_eval.data
     u, v, w = data.points_u, data.points_v, data.points_w
     if min(u, v, w) < 2:
         raise ValueError(f"{lat.name}: the lattice needs at least 2 points along each axis")
-    m = _np_matrix(to_model.of(lat_eval))
-    lin = m[:3, :3]
-    if np.abs(lin - np.diag(np.diag(lin))).max() > 1e-6 * np.abs(lin).max():
-        raise ValueError(f"{lat.name}: a lattice warp must not be rotated relative to the model")
     co = np.zeros(len(data.points) * 3)
     data.points.foreach_get("co_deform", co)
     rest = np.zeros(len(data.points) * 3)
     data.points.foreach_get("co", rest)
-    rest = _apply(m, rest.reshape(-1, 3))
-    pts = _apply(m, co.reshape(-1, 3)).reshape(w, v, u, 3).transpose(2, 1, 0, 3)
+    rest = rest.reshape(-1, 3)
+    pts = co.reshape(w, v, u, 3).transpose(2, 1, 0, 3)
     return {
         "type": "ffd",
         "name": name,
+        "transform": _rows(to_model.of(lat_eval)),
         "lo": rest.min(axis=0).tolist(),
         "hi": rest.max(axis=0).tolist(),
         "points": pts.tolist(),

@@ -273,6 +273,8 @@ def import_menu(self, context):
 
 def export_menu(self, context):
     self.layout.operator("implicit.export_scene", text="Implicit Modeling Scene (.json)")
+    if hasattr(bpy.types, "IMPLICIT_OT_export_animation"):  # from the animation layer
+        self.layout.operator("implicit.export_animation", text="Implicit Modeling Animation (.json)")
 
 
 CLASSES = (IMPLICIT_UL_sources, IMPLICIT_PT_model, IMPLICIT_PT_sources,

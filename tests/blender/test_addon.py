@@ -597,6 +597,7 @@ def test_twist_bend_taper_and_lattice_warps(scene):
     bpy.context.scene.collection.objects.link(lat)
     lat.parent = model
     lat.scale = (1.0, 1.0, 2.4)
+    lat.rotation_euler = (0, 0, 0.5)  # the lattice may be turned relative to the model
     lat.implicit.role = "WARP"
     bpy.context.view_layer.update()
     src.parent = lat
