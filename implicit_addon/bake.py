@@ -631,8 +631,23 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
 # ----------------------------------------------------------------------
 # Command line
 # ----------------------------------------------------------------------
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, like the rest of the CLI
+        raise _Usage(f"{message} (see {self.prog} --help)")
+
+
+class _Usage(Exception):
+    pass
+
+
+def _bytes(text):
+    from .cli import parse_bytes
+
+    return parse_bytes(text)
+
+
 def build_parser():
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="python -m implicit_addon bake",
         description="Mesh every frame of an animated scene into a cache directory "
                     "(one .npz per frame, see implicit_addon/bake.py for the format).")
@@ -647,7 +662,7 @@ def build_parser():
     p.add_argument("--adaptivity", type=float)
     p.add_argument("--velocity", choices=VELOCITY_MODES, default="full",
                    help="per-vertex velocity for motion blur (default full)")
-    p.add_argument("--budget", type=float, help="memory budget per frame in bytes")
+    p.add_argument("--budget", type=_bytes, help="memory budget per frame, e.g. 2GiB or 512MB")
     p.add_argument("--overwrite", action="store_true", help="replace a cache of another scene in --out")
     p.add_argument("--clear", action="store_true", help="only delete the cache in --out")
     p.add_argument("--quiet", "-q", action="store_true")
@@ -665,7 +680,9 @@ def main(argv=None):
 
     try:
         args = parser.parse_args(argv)
-    except SystemExit as e:
+    except _Usage as e:
+        return fail(e)
+    except SystemExit as e:  # --help
         return int(e.code or 0)
     if args.clear:
         n = clear_cache(args.out)
@@ -681,7 +698,7 @@ def main(argv=None):
     try:
         settings = BakeSettings(voxel_size=args.voxel_size, resolution=args.resolution, mesher=args.mesher,
                                 adaptivity=args.adaptivity, velocity=args.velocity,
-                                budget_bytes=None if args.budget is None else int(args.budget))
+                                budget_bytes=args.budget)
         cache = bake(args.scene, args.out, frames=args.frames, jobs=args.jobs, settings=settings,
                      overwrite=args.overwrite, progress=report)
     except ModelError as e:

@@ -180,3 +180,15 @@ def test_budget_refusal_names_the_frame_and_corrupt_caches_are_reported(tmp_path
     data[len(data) // 2] ^= 0xFF
     p.write_bytes(bytes(data))
     assert not cache.verify(1)
+
+
+def test_cli_usage_errors_are_one_line(tmp_path, capsys):
+    scene = write_scene(tmp_path, moving_scene())
+    for argv in ([str(scene), "--out", str(tmp_path / "o"), "--jobs", "two"],
+                 [str(scene)],
+                 [str(scene), "--out", str(tmp_path / "o"), "--budget", "lots"],
+                 [str(scene), "--out", str(tmp_path / "o"), "--voxel-size", "-1"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error:") and err.count("\n") == 1, err
+    assert not (tmp_path / "o").exists()
