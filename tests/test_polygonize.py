@@ -257,3 +257,19 @@ def test_bounds_cut_is_capped_and_clipped():
         rep = A.analyze(m)
         assert rep["watertight"] and rep["genus"] == 0, mesher
         assert rep["volume"] > 0
+
+
+def test_algebraic_torus_and_ring_skeleton_genus_one():
+    from implicit_addon.algebraic import Torus
+    from implicit_addon.skeletons import Ring
+
+    torus = polygonize(Model(Torus(1.0, 0.3), T), voxel_size=0.05)
+    rep = A.analyze(torus)
+    assert rep["watertight"] and rep["components"] == 1 and rep["genus"] == 1
+    # exact distance field: vertices on the analytic torus within a tenth of a voxel
+    v = torus.vertices
+    d = np.hypot(np.hypot(v[:, 0], v[:, 1]) - 1.0, v[:, 2]) - 0.3
+    assert np.abs(d).max() < 0.1 * torus.stats["voxel_size"]
+    ring = polygonize(Model(Ring(ring_radius=1.0, radius=0.5), T), voxel_size=0.05)
+    rep = A.analyze(ring)
+    assert rep["watertight"] and rep["components"] == 1 and rep["genus"] == 1
