@@ -220,8 +220,8 @@ def _radii_from(d, path, n):
     return np.full(n, V.get_number(d, "radius", path, 1.0, positive=True))
 
 
-_COMMON_KEYS = {"weight", "radius", "radii", "kernel", "kernel_params", "surface", "transform", "color",
-                "material"}
+_COMMON_KEYS = {"weight", "radius", "radii", "kernel", "kernel_params", "surface", "width", "transform",
+                "color", "material"}
 
 
 def _common_from(d, path):
@@ -233,10 +233,14 @@ def _common_from(d, path):
             f"convolution surfaces need a kernel with a closed-form integral "
             f"({', '.join(CONVOLUTION_KERNELS)}), got {kernel.name!r}",
         )
+    width = V.get_number(d, "width", path, None, positive=True)
+    if width is not None and surface != "convolution":
+        raise ModelError(V.join(path, "width"), "applies to surface 'convolution' only")
     return dict(
         weight=V.get_number(d, "weight", path, 1.0),
         kernel=kernel,
         surface=surface,
+        width=width,
         transform=V.get_matrix4(d, "transform", path),
         color=V.get_color(d, "color", path),
         material=V.get_number(d, "material", path, 0, integer=True, nonnegative=True),
@@ -270,6 +274,10 @@ class SkeletalPrimitive(Primitive):
         Falloff (:data:`.kernels.KERNELS`); convolution needs one of
         :data:`.convolution.CONVOLUTION_KERNELS`.
     surface : {"distance", "convolution"}
+    width : float, optional
+        Convolution only: the kernel width ``R`` (default ``max(radii)``);
+        the line density is ``r / width``. Primitives that must join
+        seamlessly (superposition across primitives) share one width.
     transform, color, material, name
         See :class:`.field.Primitive`.
     """
@@ -278,7 +286,7 @@ class SkeletalPrimitive(Primitive):
     _dim = 1
 
     def __init__(self, weight=1.0, kernel="blender", surface="distance", transform=None,
-                 color=_GREY, material=0, name="", kernel_params=None):
+                 color=_GREY, material=0, name="", kernel_params=None, width=None):
         super().__init__(transform, color, material, name)
         weight = float(weight)
         if not np.isfinite(weight):
@@ -289,6 +297,13 @@ class SkeletalPrimitive(Primitive):
             raise ValueError(f"surface must be one of {', '.join(SURFACES)}, got {surface!r}")
         self.surface = surface
         self._profile = profile(self.kernel) if surface == "convolution" else None
+        if width is not None:
+            width = float(width)
+            if surface != "convolution":
+                raise ValueError("width applies to convolution surfaces only")
+            if not (width > 0 and np.isfinite(width)):
+                raise ValueError("width must be > 0")
+        self.width = width
 
     # -- setup -----------------------------------------------------------------
     def _finish(self):
@@ -298,7 +313,7 @@ class SkeletalPrimitive(Primitive):
         self._rmax = r.max(axis=1)
         lo, hi = self._elem_box
         if self.surface == "convolution":
-            self._width = float(r.max())
+            self._width = float(r.max()) if self.width is None else self.width
             grow = np.full(len(lo), self._width * self._profile.support)
         else:
             grow = self._rmax * self.kernel.support
@@ -343,7 +358,8 @@ class SkeletalPrimitive(Primitive):
                                            else self._profile.plane_norm)
 
     def _density_max(self):
-        return 1.0
+        """Largest line (area) density ``r / width`` of a convolution surface."""
+        return float(self._rmax.max() / self._width) if self.surface == "convolution" else 1.0
 
     # -- evaluation ----------------------------------------------------------------------
     def local_evaluate(self, points):
@@ -532,6 +548,8 @@ class SkeletalPrimitive(Primitive):
         if self.kernel.params():
             d["kernel_params"] = self.kernel.params()
         d["surface"] = self.surface
+        if self.width is not None:
+            d["width"] = self.width
         if not self._identity:
             d["transform"] = self.transform.tolist()
         d["color"] = list(self.color)
@@ -619,8 +637,6 @@ class Polyline(SkeletalPrimitive):
     def _radius_slope(self):
         return np.abs(self._rb - self._ra) / self._measure()
 
-    def _density_max(self):
-        return float(self.radii.max() / self._width) if self.surface == "convolution" else 1.0
 
     def to_dict(self):
         d = {"type": self.type_name, "points": self.points.tolist()}
@@ -793,7 +809,9 @@ class TriangleMesh(SkeletalPrimitive):
         return _triangles(p, self._geom, e, gradient, reject=reject)
 
     def _convolve(self, p, e, gradient=True):
-        return triangle_pairs(self._profile, p, self._geom, e, self._width, gradient)
+        v, g = triangle_pairs(self._profile, p, self._geom, e, self._width, gradient)
+        lam = self._density_max()  # uniform radius r: density r / width
+        return lam * v, (None if g is None else lam * g)
 
     def _measure(self):
         return self._area
@@ -909,7 +927,7 @@ class _Clamped(SkeletalPrimitive):
 
     @classmethod
     def from_dict(cls, d, path):
-        V.check_keys(d, path, (_COMMON_KEYS - {"radii"}) | {"half_size"})
+        V.check_keys(d, path, (_COMMON_KEYS - {"radii", "width"}) | {"half_size"})
         hs = V.get_array(d, "half_size", path, (cls._naxes,), nonnegative=True)
         common = _common_from(d, path)
         if common["surface"] != "distance":

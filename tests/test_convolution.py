@@ -302,3 +302,39 @@ def test_joint_of_a_straight_polyline_is_invisible():
     dist = bound(S.Segment([-2, 0, 0], [2, 0, 0], radius=R))
     at_joint = np.array([[0.0, 0.5 * R, 0.0]])
     assert np.isclose(d1.values(at_joint) + d2.values(at_joint), 2 * dist.values(at_joint))
+
+
+@pytest.mark.parametrize("name", KS)
+def test_shared_width_makes_separate_primitives_superpose(name):
+    # Two segment nodes with different radii but one kernel width equal the single
+    # tapered segment with that width: seamless joints across primitives.
+    a, b, c = np.array([0.0, 0, 0]), np.array([1.0, 0.4, 0]), np.array([1.8, 1.2, 0.3])
+    kw = dict(surface="convolution", kernel=name, width=0.5)
+    whole = bound(S.Polyline([a, b, c], radius=[0.5, 0.35, 0.2], **kw))
+    s1 = bound(S.Segment(a, b, radius=[0.5, 0.35], **kw))
+    s2 = bound(S.Segment(b, c, radius=[0.35, 0.2], **kw))
+    t = RNG.uniform(0, 1, (3000, 1))
+    p = np.where(t < 0.5, a + 2 * t * (b - a), b + (2 * t - 1) * (c - b)) + RNG.normal(size=(3000, 3)) * 0.3
+    fw = whole.values(p)
+    live = fw > 1e-12
+    assert live.sum() > 500
+    ok, err = relative_close(fw[live], (s1.values(p) + s2.values(p))[live])
+    assert ok, err
+    # The width is the kernel's: a long segment of radius r and width W reads w r / W on its axis.
+    seg = bound(S.Segment([-5, 0, 0], [5, 0, 0], radius=0.3, **kw))
+    assert math.isclose(seg.values([[0.0, 0, 0]])[0], 0.3 / 0.5, rel_tol=1e-12)
+    tri = bound(S.Triangle([[-20, -20, 0], [20, -20, 0], [0, 20, 0]], radius=0.3, **kw))
+    assert math.isclose(tri.values([[0.0, -1, 0]])[0], 0.3 / 0.5, rel_tol=1e-12)
+
+
+def test_width_is_for_convolution_only():
+    with pytest.raises(ValueError, match="convolution"):
+        S.Segment([0, 0, 0], [1, 0, 0], width=0.3)
+    from implicit_addon.errors import ModelError
+    from implicit_addon.validate import build_node
+
+    with pytest.raises(ModelError, match=r"^root\.width: applies to surface 'convolution' only"):
+        build_node({"type": "segment", "start": [0, 0, 0], "end": [1, 0, 0], "width": 1}, "root")
+    with pytest.raises(ModelError, match=r"^root\.width: must be > 0"):
+        build_node({"type": "segment", "start": [0, 0, 0], "end": [1, 0, 0], "width": 0,
+                    "surface": "convolution"}, "root")

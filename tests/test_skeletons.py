@@ -193,7 +193,7 @@ def all_primitives():
         S.Segment([0, 0, 0], [1, 0.5, 0.2], radius=[0.3, 0.7], surface="convolution", kernel="blender"),
         S.Polyline(pts, radius=RNG.uniform(0.2, 0.6, 12), surface="convolution", kernel="cauchy",
                    transform=TX),
-        S.Ring(1.0, 0.3, segments=10, surface="convolution", kernel="wyvill", weight=-1.0),
+        S.Ring(1.0, 0.3, segments=10, surface="convolution", kernel="wyvill", weight=-1.0, width=0.4),
         S.TriangleMesh(verts, [[0, 1, 2], [2, 3, 4], [4, 5, 6]], radius=0.4, surface="convolution",
                        kernel="cauchy"),
         S.Triangle([[0, 0, 0], [1, 0, 0.1], [0.2, 1, 0]], radius=0.4, surface="convolution",
