@@ -31,11 +31,14 @@ modeling", 1990; seed 001 "Skeleton Surface", "Distance Surface",
     less matter and a thinner surface while the integral stays a
     polynomial (or Cauchy rational) in ``u``: closed form, and the
     superposition still exact when a segment is split at a point with the
-    interpolated radius. Triangles in convolution mode need a uniform
-    radius.
+    interpolated radius. The optional ``width`` sets ``R`` explicitly
+    (density ``r / width``): separate primitives sharing one width
+    superpose exactly too, so a figure built from many nodes has seamless
+    joints. Triangles in convolution mode need a uniform radius (their
+    density is ``r / width``).
 
 Blender's plane and cube metaball elements are :class:`Rectangle` and
-:class:`Box`: the distance to a rectangle of half-sizes ``(a, b)`` (in the
+:class:`BoxSkeleton`: the distance to a rectangle of half-sizes ``(a, b)`` (in the
 local XY plane) or a box of half-sizes ``(a, b, c)``, pushed through the
 kernel, ``w k(d / R)`` -- exactly Blender's ``densfunc``
 (``mball_tessellate.cc``: the point is clamped into the box, then
