@@ -23,6 +23,7 @@ after undo/redo; :func:`unregister` removes every handler and timer.
 
 import hashlib
 import json
+import re
 import time
 import traceback
 
@@ -92,6 +93,32 @@ def signature(scene_dict):
     return hashlib.sha1(text.encode()).hexdigest()
 
 
+_TOKEN = re.compile(r"\.?([A-Za-z_]\w*)|\[(\d+)\]")
+
+
+def object_for_path(scene_dict, path):
+    """Name of the Blender object whose node holds scene ``path`` (or "").
+
+    Engine errors name a scene path (``root.children[2].radius``); the node
+    dicts carry the object names, so the panel can say which object is wrong.
+    """
+    node, name = scene_dict, ""
+    for key, index in _TOKEN.findall(path or ""):
+        try:
+            node = node[key] if key else node[int(index)]
+        except (KeyError, IndexError, TypeError):
+            break
+        if isinstance(node, dict) and node.get("name") and "type" in node:
+            name = node["name"]
+    return name
+
+
+def explain(error, scene_dict):
+    """``"Object: path: message"`` for an engine error inside ``scene_dict``."""
+    name = object_for_path(scene_dict, getattr(error, "path", ""))
+    return f"{name}: {error}" if name else str(error)
+
+
 def _record(ms, error="", seconds=0.0, mesh=None, elements=0):
     ms.last_error = error
     if mesh is not None:
@@ -151,6 +178,7 @@ def update_model(model, depsgraph=None, render=False, force=True):
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
     t0 = time.perf_counter()
+    d = None
     try:
         d = sfb.scene_dict_for(model, depsgraph, render=render)
         sig = signature(d)
@@ -161,7 +189,10 @@ def update_model(model, depsgraph=None, render=False, force=True):
         for o in sfb.source_tree(model):
             _members[o.name] = model.name
         mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
-    except (ModelError, ValueError, MemoryError) as e:
+    except ModelError as e:
+        _record(ms, error=explain(e, d) if d is not None else str(e))
+        return False
+    except (ValueError, MemoryError) as e:
         _record(ms, error=str(e))
         return False
     except Exception as e:  # an engine bug must not break Blender or other models

@@ -402,21 +402,29 @@ def test_error_keeps_last_mesh_and_others_update(scene):
     good = new_model(voxel=VOXEL, name="Good")
     add_empty(good, "G1")
     bad = new_model(voxel=VOXEL, name="Bad")
-    b = add_empty(bad, "B1")
+    tube = _source(bad, "Tube", _ring_curve("Tube", n=8), radius=0.3)
     live.update_all()
     n = len(bad.data.vertices)
     assert n > 0
-    b.implicit.source.kernel = "GAUSSIAN"
-    bad.implicit.source  # noqa: B018 (touch)
-    b.implicit.source.surface = "CONVOLUTION"
-    bpy.data.objects["B1"].data  # noqa: B018
-    bad.implicit.model.voxel_size = 1e-4  # absurd resolution: refused by the memory budget
+    # a bad parameter: convolution needs a kernel with a closed-form integral
+    tube.implicit.source.kernel, tube.implicit.source.surface = "GAUSSIAN", "CONVOLUTION"
     good.children[0].location.x = 0.5
     live.update_all()
-    assert bad.implicit.model.last_error  # a clear message ...
-    assert len(bad.data.vertices) == n  # ... and the last good mesh stays
-    assert good.implicit.model.last_error == ""
+    err = bad.implicit.model.last_error
+    assert err.startswith("Tube: root.children[0].kernel: convolution surfaces need"), err
+    assert len(bad.data.vertices) == n  # the last good mesh stays
+    assert good.implicit.model.last_error == ""  # and the other model still updates
     assert abs(verts(good).mean(axis=0)[0] - 0.5) < 0.01
+    # an absurd resolution is refused by the memory budget, before allocating
+    tube.implicit.source.kernel = "WYVILL"
+    bad.implicit.model.voxel_size = 1e-4
+    live.update_all()
+    err = bad.implicit.model.last_error.lower()
+    assert "budget" in err or "memory" in err, err
+    assert len(bad.data.vertices) == n
+    bad.implicit.model.voxel_size = VOXEL  # fixing it clears the error
+    live.update_all()
+    assert bad.implicit.model.last_error == "" and len(bad.data.vertices) != n
 
 
 # --------------------------------------------------------------------------
