@@ -140,12 +140,28 @@ def _engine_model(d):
 
 
 def velocity_between(points, d_now, d_before, d_after, dt, mode, fps):
-    """Velocity (units per second) at ``points`` from scene dicts at three times."""
-    from ..implicit_addon.velocity import robust_velocity
+    """Velocity (units per second) at ``points`` from scene dicts at ``t``, ``t -+ dt/2``.
+
+    ``None`` when neither neighbouring time has a valid model.
+    """
+    from ..implicit_addon.velocity import robust_velocity, surface_velocity
 
     m = _engine_model(d_now)
-    m0 = m if d_before is d_now else _engine_model(d_before)
-    m1 = m if d_after is d_now else _engine_model(d_after)
+
+    def other(d):
+        # A neighbouring time without sources or with an invalid model: use this side only.
+        if d is d_now or d["root"] is None:
+            return m
+        try:
+            return _engine_model(d)
+        except (ModelError, ValueError):
+            return m
+
+    m0, m1 = other(d_before), other(d_after)
+    if m0 is m and m1 is m:
+        return None
+    if m0 is m or m1 is m:  # one-sided
+        return surface_velocity(points, m, m0, m1, dt=dt / 2, mode=mode.lower(), fps=fps)
     return robust_velocity(points, m, m0, m1, dt=dt, mode=mode.lower(), fps=fps)
 
 
@@ -327,15 +343,18 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
 
         for f in range(int(frame_start), int(frame_end) + 1):
             now = dict_at(f)
-            if now["root"] is None:
-                raise ModelError("", f"{model.name}: no sources at frame {f}")
             depsgraph = context.evaluated_depsgraph_get()
-            mesh, _, _ = live.mesh_model(model, depsgraph, True, scene_dict=now)
+            try:
+                # No sources at this frame (all disabled): an empty frame.
+                mesh, _, _ = live.mesh_model(model, depsgraph, True, scene_dict=now)
+            except ModelError as e:
+                raise ModelError(e.path, f"{e.message} (at frame {f})") from None
             if mode != "NONE" and len(mesh.vertices):
                 before = dict_at(f - 1, 1.0 - dt / 2)
                 after = dict_at(f, dt / 2)
-                mesh.vertex_attributes["velocity"] = velocity_between(
-                    mesh.vertices, now, before, after, dt, mode, fps)
+                v = velocity_between(mesh.vertices, now, before, after, dt, mode, fps)
+                if v is not None:
+                    mesh.vertex_attributes["velocity"] = v
             try:
                 writer.write(f, mesh, engine_bake.scene_hash(now))
             except ModelError as e:

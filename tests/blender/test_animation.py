@@ -331,3 +331,18 @@ def test_exported_animated_scene_bakes_without_blender(scene, addon, tmp_path):
         # The same mesh (tracks reproduce each frame's values to rounding).
         assert len(mine.vertices) == len(theirs.vertices)
         np.testing.assert_allclose(mine.vertices, theirs.vertices, atol=1e-5)
+
+
+def test_bake_survives_sources_switched_off_by_keys(scene, addon, tmp_path):
+    model = new_model(voxel=0.15, name="Model")
+    model.implicit.model.render_voxel_size = 0.1
+    src = add_empty(model, "Only", radius=2.0)
+    for f, on in ((1, True), (2, False), (3, True)):
+        src.implicit.source.enabled = on
+        src.keyframe_insert("implicit.source.enabled", frame=f)
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "onoff.blend"))
+    bpy.context.view_layer.objects.active = bpy.data.objects["Model"]
+    assert bpy.ops.implicit.bake(frame_start=1, frame_end=3) == {"FINISHED"}
+    cache = anim(addon).open_cache(bpy.data.objects["Model"])
+    counts = [len(cache.load(f).vertices) for f in (1, 2, 3)]
+    assert counts[1] == 0 and counts[0] == counts[2] > 100
