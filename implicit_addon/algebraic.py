@@ -323,7 +323,8 @@ class Quadric(AlgebraicPrimitive):
     the coefficients; ``|grad q|`` is floored at ``1e-12`` (the center of a
     sphere gets a huge, correctly signed value). Gradient analytic:
     ``grad d = grad q / |grad q| - q H grad q / |grad q|^3`` with
-    ``H = 2 Q_3`` the Hessian. Unbounded in general: ``bounds`` is ``None``.
+    ``H = 2 Q_3`` the Hessian. Ellipsoids get a bounding box
+    (:meth:`local_box`); other quadrics are unbounded (``bounds`` is ``None``).
 
     Scene type ``"quadric"``: ``coefficients`` (10 numbers A..K) *or*
     ``matrix`` (4x4 symmetric), and the common fields.
@@ -394,6 +395,33 @@ class Quadric(AlgebraicPrimitive):
         dlo = np.where(qlo == 0, 0.0, dlo)
         dhi = np.where(qhi == 0, 0.0, dhi)
         return dlo, dhi
+
+    def local_box(self, delta):
+        """Box of ``{q / |grad q| < delta}`` for ellipsoids (``A`` positive definite), else ``None``.
+
+        With ``q = (p - m)^T A (p - m) - kappa`` (``m = -A^-1 b``,
+        ``kappa = b^T A^-1 b - c``): for ``delta <= 0`` the set lies in the
+        ellipsoid ``q < 0``, whose box has half-sizes
+        ``sqrt(kappa (A^-1)_ii)``; for ``delta > 0``, ``q < 2 delta |A y|`` and
+        ``q >= lmin |y|^2 - kappa`` bound ``|y|`` by the positive root of
+        ``lmin r^2 - 2 delta lmax r - kappa``.
+        """
+        lam = np.linalg.eigvalsh(self._A)
+        if lam[0] <= 1e-12 * max(abs(lam[-1]), 1e-300):
+            return None
+        ainv = np.linalg.inv(self._A)
+        m = -ainv @ self._b
+        kappa = float(self._b @ ainv @ self._b - self._c)
+        if delta <= 0:
+            if kappa <= 0:
+                return Box.empty()
+            h = np.sqrt(kappa * np.diag(ainv))
+            return Box(m - h, m + h)
+        disc = (delta * lam[-1]) ** 2 + lam[0] * kappa
+        if disc < 0:
+            return Box.empty()
+        r = (delta * lam[-1] + np.sqrt(disc)) / lam[0]
+        return Box(m - r, m + r)
 
     def describe(self):
         return "quadric (" + ", ".join(f"{v:g}" for v in self.coefficients) + ")"

@@ -235,3 +235,18 @@ def test_validation_messages_name_the_path(d, message):
     with pytest.raises(ModelError) as e:
         build_node(d, "root.children[3]")
     assert str(e.value).startswith(message)
+
+
+def test_ellipsoid_quadric_has_tight_conservative_bounds():
+    q = bound(A.Quadric(coefficients=QUADRICS["tilted"][0], transform=general_transform()))
+    pts = RNG.uniform(-4, 4, (40000, 3))
+    v = q.values(pts)
+    for level in (T, T + 0.2, T - 0.3, T - 1.0):
+        b = q.bounds(level)
+        assert b is not None and b.contains(pts[v > level]).all()
+    # At level T (the surface itself) the box is the ellipsoid's own box: tight.
+    ell = bound(A.Quadric(coefficients=QUADRICS["ellipsoid"][0]))
+    b = ell.bounds(T)
+    assert np.allclose(b.hi, np.sqrt(5 / np.array([2, 3, 4])), rtol=1e-12)
+    assert bound(A.Quadric(coefficients=[1, 1, 1, 0, 0, 0, 0, 0, 0, 1])).bounds(T).is_empty  # imaginary
+    assert bound(A.Quadric(coefficients=QUADRICS["cylinder"][0])).bounds(T) is None
