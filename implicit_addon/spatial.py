@@ -144,7 +144,7 @@ def _cell_size(elo, ehi, n_points, origin, top, cell_size):
         c = 0.3 * float(np.median(ext))
         if not c > 0:
             c = max(float(ext.max()), span / 64.0, 1e-12)
-    limit = max(8 * len(elo), 4 * n_points, 1024)
+    limit = max(64 * len(elo), 4 * n_points, 65536)
     for _ in range(64):
         dims = np.floor((top - origin) / c) + 1
         cells = np.prod(np.floor(ehi / c) - np.floor(elo / c) + 2, axis=1).sum()
