@@ -907,3 +907,55 @@ def test_live_timer_throttles_and_waits_for_release(scene, monkeypatch):
     live._timer()
     assert calls == ["Model", "Model"]
     live._pending.clear()
+
+
+def test_overlay_draw_callback_with_a_recording_gpu(scene, monkeypatch):
+    """The draw callback itself, with the gpu module replaced by a recorder
+    (background mode has no GPU): one batch per skeleton, selected ones
+    highlighted, nothing for a model whose overlay is off."""
+    import sys
+    import types
+
+    from implicit_modeling.operators import overlay
+
+    drawn = []
+
+    class Shader:
+        def uniform_float(self, name, value):
+            self.color = tuple(value)
+
+    shader = Shader()
+
+    class Batch:
+        def __init__(self, coords):
+            self.coords = np.asarray(coords)
+
+        def draw(self, sh):
+            drawn.append((sh.color, self.coords))
+
+    gpu = types.SimpleNamespace(
+        shader=types.SimpleNamespace(from_builtin=lambda name: shader),
+        state=types.SimpleNamespace(blend_set=lambda mode: None),
+    )
+    batch_mod = types.SimpleNamespace(batch_for_shader=lambda sh, kind, data: Batch(data["pos"]))
+    monkeypatch.setitem(sys.modules, "gpu", gpu)
+    monkeypatch.setitem(sys.modules, "gpu_extras", types.SimpleNamespace(batch=batch_mod))
+    monkeypatch.setitem(sys.modules, "gpu_extras.batch", batch_mod)
+
+    model = new_model(voxel=VOXEL)
+    model.location = (0, 0, 2)
+    a = add_empty(model, "A", location=(1, 0, 0), radius=0.5)
+    add_empty(model, "B", location=(-1, 0, 0), radius=0.5)
+    bpy.context.view_layer.update()
+    update(model)
+    a.select_set(True)
+    overlay.draw()
+    assert len(drawn) == 2
+    colors = sorted(c for c, _ in drawn)
+    assert overlay.SELECTED in colors and overlay.COLOR in colors
+    sel = next(p for c, p in drawn if c == overlay.SELECTED)
+    assert np.allclose(np.linalg.norm(sel - (1, 0, 2), axis=1), 0.5, atol=1e-5)  # world space
+    drawn.clear()
+    model.implicit.model.show_overlay = False
+    overlay.draw()
+    assert drawn == []
