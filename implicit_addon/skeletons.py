@@ -498,6 +498,14 @@ class SkeletalPrimitive(Primitive):
     def local_interval(self, lo, hi):
         lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
         hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
+        fmin = np.zeros(len(lo))
+        fmax = np.zeros(len(lo))
+        step = max(1, _POINT_CHUNK // 8)  # boxes per chunk: bounded (box, element) pair memory
+        for s0 in range(0, len(lo), step):
+            fmin[s0:s0 + step], fmax[s0:s0 + step] = self._interval_chunk(lo[s0:s0 + step], hi[s0:s0 + step])
+        return fmin, fmax
+
+    def _interval_chunk(self, lo, hi):
         nb = len(lo)
         fmin = np.zeros(nb)
         fmax = np.zeros(nb)
