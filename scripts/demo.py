@@ -153,4 +153,8 @@ def write_gif(paths, gif, fps):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except RuntimeError as exc:  # a model that cannot be meshed: say which, exit non-zero
+        print(exc, file=sys.stderr)
+        sys.exit(1)

@@ -332,21 +332,21 @@ def _twist_sources(scene, model, frames):
     warp.name = "TwistWarp"
     w = warp.implicit.warp
     w.axis = "Z"
-    _keyframe_loop(w, "amount", (0.0, 1.8), frames)
-    me = bpy.data.meshes.new("Bars")
-    verts, edges = [], []
-    for a, b, _r in TWIST_BARS:
-        edges.append((len(verts), len(verts) + 1))
-        verts += [a, b]
-    me.from_pydata(verts, edges, [])
-    bars = bpy.data.objects.new("Bars", me)
-    scene.collection.objects.link(bars)
-    bars.display_type = "WIRE"
-    bars.hide_render = True
-    _source(bars, warp, TWIST_BARS[0][2])
-    bars.implicit.source.mesh_elements = "EDGES"
-    bars.location = (0.0, 0.0, 0.0)
-    return [warp, bars]
+    _keyframe_loop(w, "amount", (0.0, 2.4), frames)
+    # One mesh-edges source per bar: the warp sums its children, so the bars
+    # blend into one soft column (a single source would take the nearest bar).
+    bars = []
+    for i, (a, b, r) in enumerate(TWIST_BARS):
+        me = bpy.data.meshes.new(f"Bar{i}")
+        me.from_pydata([a, b], [(0, 1)], [])
+        bar = bpy.data.objects.new(f"Bar{i}", me)
+        scene.collection.objects.link(bar)
+        bar.display_type = "WIRE"
+        bar.hide_render = True
+        _source(bar, warp, r)
+        bar.implicit.source.mesh_elements = "EDGES"
+        bars.append(bar)
+    return [warp, *bars]
 
 
 class AddonDriver:
@@ -377,7 +377,8 @@ class AddonDriver:
             self.live.update_model(model, depsgraph, render=True, force=True)
             ms = model.implicit.model
             if ms.last_error:
-                print(f"demo: WARNING {model.name}: {ms.last_error}", flush=True)
+                raise RuntimeError(f"demo: model {model.name!r} failed to mesh at frame {frame}: "
+                                   f"{ms.last_error}")
             out.append(f"{model.name} {ms.last_faces} faces ({ms.last_seconds:.2f} s)")
         return ", ".join(out)
 
