@@ -28,7 +28,7 @@ from .bounds import Box
 from .errors import ModelError
 from .field import Node, as_points
 from .kernels import KERNELS, make_kernel
-from .spatial import box_pairs, candidate_pairs, lattice_coords
+from .spatial import BoxIndex, box_pairs, lattice_coords
 
 _GREY = (0.8, 0.8, 0.8, 1.0)
 
@@ -139,6 +139,7 @@ class Balls(Node):
         if len(self.names) != m:
             raise ValueError(f"balls: {len(self.names)} names for {m} balls")
         self._support_cache = None
+        self._index = None
         self.name = ""
 
     # -- tree -------------------------------------------------------------
@@ -146,6 +147,7 @@ class Balls(Node):
         self.iso = float(iso)
         self.kernel = self.kernel.bind(iso)
         self._support_cache = None
+        self._index = None
         return self
 
     def element_count(self):
@@ -183,8 +185,9 @@ class Balls(Node):
         return np.einsum("kij,kj->ki", self.inv[ei], d)
 
     def _pairs(self, points):
-        lo, hi = self.support_boxes()
-        return candidate_pairs(points, lo, hi)
+        if self._index is None:
+            self._index = BoxIndex(*self.support_boxes())
+        return self._index.query(points)
 
     # -- evaluation ----------------------------------------------------------
     def values(self, points):

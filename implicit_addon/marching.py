@@ -176,7 +176,10 @@ def extract_blocks(values, block_coords, cells):
     if len(active) == 0:
         return empty
     acase = case.ravel()[active]
-    cb, rem = np.divmod(active, c ** 3)
+    # int32 indices halve the memory traffic (tables stay far below 2^31).
+    itype = np.int32 if nb * 3 * n ** 3 < 2**31 - 1 else np.int64
+    active = active.astype(itype)
+    cb, rem = np.divmod(active, itype(c ** 3))
     ci, rem = np.divmod(rem, c * c)
     cj, ck = np.divmod(rem, c)
 
@@ -186,8 +189,8 @@ def extract_blocks(values, block_coords, cells):
     # edge crosses), the others (on its upper faces) are copied from the
     # neighbour owning them.
     oc = ORIGIN_CROSS[acase]  # (K, 3): which of the cell's 3 origin edges cross
-    sel = np.flatnonzero(oc)
-    vcell, va = np.divmod(sel, 3)
+    sel = np.flatnonzero(oc).astype(itype)
+    vcell, va = np.divmod(sel, itype(3))
     vb, vi, vj, vk = cb[vcell], ci[vcell], cj[vcell], ck[vcell]
     local = (vi * n + vj) * n + vk
     pos = vb * (3 * n ** 3) + va * n ** 3 + local
@@ -213,9 +216,9 @@ def extract_blocks(values, block_coords, cells):
     # Triangles: all (padded) slots of each active cell, then the real ones.
     cell_base = cb * (3 * n ** 3) + (ci * n + cj) * n + ck
     nt = CASE_NTRI[acase]
-    tcell = np.repeat(np.arange(len(acase)), nt)
-    tslot = np.arange(len(tcell)) - np.repeat(np.cumsum(nt) - nt, nt)
-    flat = _tri_offsets(n)[acase[tcell], tslot]  # (F, 3) offsets in the vertex table
+    tcell = np.repeat(np.arange(len(acase), dtype=itype), nt)
+    tslot = np.arange(len(tcell), dtype=itype) - np.repeat((np.cumsum(nt) - nt).astype(itype), nt)
+    flat = _tri_offsets(n)[acase[tcell], tslot].astype(itype)  # (F, 3) offsets in the vertex table
     flat += cell_base[tcell, None]
     faces = vid.reshape(-1)[flat].astype(np.int64)
 
@@ -275,7 +278,7 @@ def _tri_offsets(n):
     """Per case, slot and corner: offset of the vertex in a block's vertex table."""
     if n not in _TRI_OFFSETS:
         ext = EDGE_AXIS * n ** 3 + (EDGE_ORIGIN[:, 0] * n + EDGE_ORIGIN[:, 1]) * n + EDGE_ORIGIN[:, 2]
-        _TRI_OFFSETS[n] = ext[CASE_TRIS]
+        _TRI_OFFSETS[n] = ext[CASE_TRIS].astype(np.int32)
     return _TRI_OFFSETS[n]
 
 

@@ -472,7 +472,12 @@ def _vertex_data(model, mesh, attributes, curvature):
     if len(v) == 0:
         mesh.normals = np.zeros((0, 3))
         return
-    _, g = model.evaluate(v)
+    # Chunks of spatially coherent vertices (they come out block by block)
+    # keep the evaluator's working arrays in cache.
+    step = 65536
+    g = np.empty((len(v), 3))
+    for s in range(0, len(v), step):
+        g[s:s + step] = model.evaluate(v[s:s + step])[1]
     gn = np.linalg.norm(g, axis=1, keepdims=True)
     mesh.normals = -g / np.where(gn > 0, gn, 1.0)
     if attributes:

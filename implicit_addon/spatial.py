@@ -32,82 +32,106 @@ def candidate_pairs(points, lo, hi, cell_size=None):
         Closed element boxes ``lo <= p <= hi``; a box with ``lo > hi`` on
         any axis is empty and matches nothing.
     cell_size : float, optional
-        Hash-grid cell size; default: the median element box size, grown
-        until the number of (cell, element) pairs stays bounded.
+        Hash-grid cell size; default: a third of the median element box
+        size, grown until the number of (cell, element) pairs stays bounded.
 
     Returns
     -------
     point_idx, elem_idx : ndarray (K,) int64
         The pairs, sorted by point index (then by element index).
+
+    See Also
+    --------
+    BoxIndex : the same query against boxes indexed once, for repeated use.
     """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
-    hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
-    if lo.shape != hi.shape:
-        raise ValueError(f"lo and hi must have the same shape, got {lo.shape} and {hi.shape}")
-    valid = np.all(hi >= lo, axis=1) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
-    if len(p) == 0 or not valid.any():
+    if len(p) == 0:
         return _EMPTY, _EMPTY
-    elems = np.flatnonzero(valid)
-    elo, ehi = lo[elems], hi[elems]
-    origin = elo.min(axis=0)
-    top = ehi.max(axis=0)
+    return BoxIndex(lo, hi, cell_size, n_points=len(p)).query(p)
 
-    c = _cell_size(elo, ehi, len(p), origin, top, cell_size)
-    ilo = np.floor((elo - origin) / c).astype(np.int64)
-    ihi = np.floor((ehi - origin) / c).astype(np.int64)
-    dims = ihi.max(axis=0) + 1
-    counts = ihi - ilo + 1
-    per_elem = counts.prod(axis=1)
 
-    # (cell key, element) table: each element expanded into its cells.
-    owner = np.repeat(np.arange(len(elems)), per_elem)
-    local = np.arange(len(owner)) - np.repeat(np.cumsum(per_elem) - per_elem, per_elem)
-    cz = counts[owner, 2]
-    cy = counts[owner, 1]
-    iz = local % cz
-    iy = (local // cz) % cy
-    ix = local // (cz * cy)
-    base = ilo[owner]
-    keys = ((ix + base[:, 0]) * dims[1] + (iy + base[:, 1])) * dims[2] + (iz + base[:, 2])
-    order = np.argsort(keys, kind="stable")
-    keys = keys[order]
-    owner = owner[order]
+class BoxIndex:
+    """A uniform hash grid over element boxes, built once, queried many times.
 
-    # Look the points' cells up.
-    inside = np.all((p >= origin) & (p <= top), axis=1)
-    pts = np.flatnonzero(inside)
-    if len(pts) == 0:
-        return _EMPTY, _EMPTY
-    pc = np.minimum(np.floor((p[pts] - origin) / c).astype(np.int64), dims - 1)
-    pkey = (pc[:, 0] * dims[1] + pc[:, 1]) * dims[2] + pc[:, 2]
-    ncells = int(np.prod(dims))
-    if ncells <= 4 * (len(keys) + len(pts)) + 4096:
-        # Dense cell directory: O(1) lookups.
-        count = np.bincount(keys, minlength=ncells)
-        start = np.cumsum(count) - count
-        left, n = start[pkey], count[pkey]
-    else:
-        left = np.searchsorted(keys, pkey, side="left")
-        n = np.searchsorted(keys, pkey, side="right") - left
-    # Expand and test in chunks of points so the candidate list stays
-    # bounded in memory however much the boxes overlap.
-    total = np.cumsum(n)
-    pcols = [np.ascontiguousarray(p[:, a]) for a in range(3)]
-    ecols = ([np.ascontiguousarray(elo[:, a]) for a in range(3)],
-             [np.ascontiguousarray(ehi[:, a]) for a in range(3)])
-    out_p, out_e = [], []
-    start = 0
-    while start < len(pts):
-        base = total[start - 1] if start else 0
-        stop = max(int(np.searchsorted(total, base + _CHUNK, side="right")), start + 1)
-        pi, ei = _expand(pcols, pts[start:stop], left[start:stop], n[start:stop], owner, ecols)
-        out_p.append(pi)
-        out_e.append(ei)
-        start = stop
-    point_idx = np.concatenate(out_p)
-    e = np.concatenate(out_e)
-    return point_idx, elems[e]
+    ``BoxIndex(lo, hi).query(points)`` is :func:`candidate_pairs`.
+    """
+
+    def __init__(self, lo, hi, cell_size=None, n_points=0):
+        lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
+        hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
+        if lo.shape != hi.shape:
+            raise ValueError(f"lo and hi must have the same shape, got {lo.shape} and {hi.shape}")
+        valid = np.all(hi >= lo, axis=1) & np.all(np.isfinite(lo) & np.isfinite(hi), axis=1)
+        self.empty = not valid.any()
+        if self.empty:
+            return
+        elems = np.flatnonzero(valid)
+        elo, ehi = lo[elems], hi[elems]
+        origin = elo.min(axis=0)
+        top = ehi.max(axis=0)
+        c = _cell_size(elo, ehi, n_points, origin, top, cell_size)
+        ilo = np.floor((elo - origin) / c).astype(np.int64)
+        ihi = np.floor((ehi - origin) / c).astype(np.int64)
+        dims = ihi.max(axis=0) + 1
+        counts = ihi - ilo + 1
+        per_elem = counts.prod(axis=1)
+        # (cell key, element) table: each element expanded into its cells.
+        owner = np.repeat(np.arange(len(elems)), per_elem)
+        local = np.arange(len(owner)) - np.repeat(np.cumsum(per_elem) - per_elem, per_elem)
+        cz = counts[owner, 2]
+        cy = counts[owner, 1]
+        iz = local % cz
+        iy = (local // cz) % cy
+        ix = local // (cz * cy)
+        base = ilo[owner]
+        keys = ((ix + base[:, 0]) * dims[1] + (iy + base[:, 1])) * dims[2] + (iz + base[:, 2])
+        order = np.argsort(keys, kind="stable")
+        self.keys = keys[order]
+        self.owner = owner[order]
+        self.elems, self.origin, self.top, self.c, self.dims = elems, origin, top, c, dims
+        self.ecols = ([np.ascontiguousarray(elo[:, a]) for a in range(3)],
+                      [np.ascontiguousarray(ehi[:, a]) for a in range(3)])
+        ncells = int(np.prod(dims))
+        self.directory = None
+        if ncells <= 4 * len(self.keys) + 4 * max(n_points, 65536):
+            # Dense cell directory: O(1) lookups.
+            count = np.bincount(self.keys, minlength=ncells)
+            self.directory = (np.cumsum(count) - count, count)
+
+    def query(self, points):
+        """``(point_idx, elem_idx)`` of every point inside an element box."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self.empty or len(p) == 0:
+            return _EMPTY, _EMPTY
+        inside = np.all((p >= self.origin) & (p <= self.top), axis=1)
+        pts = np.flatnonzero(inside)
+        if len(pts) == 0:
+            return _EMPTY, _EMPTY
+        dims = self.dims
+        pc = np.minimum(np.floor((p[pts] - self.origin) / self.c).astype(np.int64), dims - 1)
+        pkey = (pc[:, 0] * dims[1] + pc[:, 1]) * dims[2] + pc[:, 2]
+        if self.directory is not None:
+            start, count = self.directory
+            left, n = start[pkey], count[pkey]
+        else:
+            left = np.searchsorted(self.keys, pkey, side="left")
+            n = np.searchsorted(self.keys, pkey, side="right") - left
+        # Expand and test in chunks of points so the candidate list stays
+        # bounded in memory however much the boxes overlap.
+        total = np.cumsum(n)
+        pcols = [np.ascontiguousarray(p[:, a]) for a in range(3)]
+        out_p, out_e = [], []
+        start = 0
+        while start < len(pts):
+            base = total[start - 1] if start else 0
+            stop = max(int(np.searchsorted(total, base + _CHUNK, side="right")), start + 1)
+            pi, ei = _expand(pcols, pts[start:stop], left[start:stop], n[start:stop], self.owner, self.ecols)
+            out_p.append(pi)
+            out_e.append(ei)
+            start = stop
+        point_idx = np.concatenate(out_p)
+        e = np.concatenate(out_e)
+        return point_idx, self.elems[e]
 
 
 #: Candidate pairs expanded at once (bounds the working memory).
