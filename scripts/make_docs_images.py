@@ -342,9 +342,11 @@ def render_features(size=(360, 240), voxel=0.03, only=None):
     return written, missing
 
 
-def _optimize_png(path):
+def _optimize_png(path, colors=128):
+    """Palette PNG: renders of smooth shapes lose nothing visible at 128 colors, half the bytes."""
     img = Image.open(path).convert("RGB")
-    img.save(path, optimize=True)
+    img.quantize(colors=colors, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
+        path, optimize=True)
 
 
 # ----------------------------------------------------------------------------
