@@ -111,6 +111,10 @@ class LineProfile:
         """``Phi(rc) = int_0^rc f(r^2 + z^2) r dr`` for ``f`` and ``f'``."""
         raise NotImplementedError
 
+    def edge_phi(self, d, z, s1, s2, R, derivative=True):
+        """``int_{s1}^{s2} Phi(sqrt(d^2 + s^2)) ds`` for ``f`` and (if asked) ``f'``."""
+        raise NotImplementedError
+
     # -- normalization -------------------------------------------------------
     @property
     def line_norm(self):
@@ -178,6 +182,20 @@ class PolynomialProfile(LineProfile):
             return f, None
         return f, (self._psi(self.dc, alpha, v) * w).sum(1) / (R * R)
 
+    def edge_phi(self, d, z, s1, s2, R, derivative=True):
+        # Phi(r) = r^2 Psi(r^2): a polynomial of degree 8 in s, integrated exactly.
+        mid = 0.5 * (s1 + s2)[:, None]
+        half = 0.5 * (s2 - s1)[:, None]
+        s = mid + half * _GL_X
+        rc2 = (R * R - z * z)[:, None]
+        r2 = d[:, None] ** 2 + s * s
+        v = (rc2 - r2) / (R * R)
+        w = half * _GL_W * r2
+        f = (self._psi(self.c, rc2 / (R * R), v) * w).sum(1)
+        if not derivative:
+            return f, None
+        return f, (self._psi(self.dc, rc2 / (R * R), v) * w).sum(1) / (R * R)
+
     def radial(self, rc, z, R):
         r2 = rc * rc
         alpha = (R * R - z * z) / (R * R)
@@ -222,6 +240,20 @@ class CauchyProfile(LineProfile):
         f = d * R4 / (2 * q2) * i1
         fp = -d * R4 / (2 * q2 * q2) * (i1 + q2 * i2)
         return f, fp
+
+    def edge_phi(self, d, z, s1, s2, R, derivative=True):
+        # Phi(r) = R^4/(2 q^2) (1 - q^2 / (g^2 + s^2)), g^2 = q^2 + d^2.
+        R4 = R ** 4
+        q2 = R * R + z * z
+        g2 = q2 + d * d
+        g = np.sqrt(g2)
+        da = np.arctan(s2 / g) - np.arctan(s1 / g)
+        f = R4 / (2 * q2) * ((s2 - s1) - q2 * da / g)
+        if not derivative:
+            return f, None
+        # Phi_f'(r) = R^4/2 (1 / (g^2 + s^2)^2 - 1 / q^4)
+        i2 = (s2 / (g2 + s2 * s2) - s1 / (g2 + s1 * s1)) / (2 * g2) + da / (2 * g2 * g)
+        return f, 0.5 * R4 * (i2 - (s2 - s1) / (q2 * q2))
 
     def radial(self, rc, z, R):
         R4 = R ** 4
@@ -319,7 +351,7 @@ def triangle_integral(prof, p, v0, v1, v2, R, gradient=True):
                           gradient)
 
 
-def triangle_pairs(prof, p, g, e, R, gradient=True):
+def triangle_pairs(prof, p, g, e, R, gradient=True, density=None):
     """``iint_T f(|p - y|^2) dA(y)`` for points ``p`` (K, 3) and triangles ``e`` (K,).
 
     ``g`` is a :class:`~.skeletons.TriangleGeometry`. Fan decomposition
@@ -331,6 +363,17 @@ def triangle_pairs(prof, p, g, e, R, gradient=True):
     contributes ``d int Psi(d^2 + s^2) ds`` and the part outside it
     ``Phi(r_c)`` times the angle it subtends. Returns ``(value, gradient or
     None)``.
+
+    ``density = (lam0 (K,), G (K, 3))`` integrates ``lambda(y) f`` with the
+    linear density ``lambda(y) = lam0 + G . (y - v0)`` (``G`` in the plane).
+    Derived here: ``lambda = lambda(p') + G . (y - p')`` and
+    ``(y - p') f = grad_y Phi(|y - p'|) `` (truncated ``Phi``, Lipschitz), so by
+    the divergence theorem the first moment is
+    ``sum_edges (G . n_out) int_edge Phi dl`` -- line integrals in closed form.
+    The gradient follows the same way: in the plane
+    ``-oint lambda f n_out dl + G iint f``; along the normal
+    ``2 z iint lambda f'`` (same decomposition with ``f'``) minus the
+    truncation term ``k(S) z int_{arc in T} lambda dtheta``.
     """
     k_all = len(p)
     val = np.zeros(k_all)
@@ -352,6 +395,13 @@ def triangle_pairs(prof, p, g, e, R, gradient=True):
     tot_fp = np.zeros(len(k))
     theta_in = np.zeros(len(k))
     g_plane = np.zeros((len(k), 3)) if gradient else None
+    lin = density is not None and np.any(density[1])
+    if lin:
+        lam0, G = density[0][k], density[1][k]
+        lam_p = lam0 + np.einsum("ki,ki->k", pk - g.v0[ek], G)  # lambda at the foot point
+        mom_f = np.zeros(len(k))
+        mom_fp = np.zeros(len(k))
+        arc = np.zeros((len(k), 3))
     for i in range(3):
         di = delta[k, i]
         sign = np.sign(di)
@@ -370,16 +420,47 @@ def triangle_pairs(prof, p, g, e, R, gradient=True):
         span_in = np.where(inside, np.arctan2(s2, d) - np.arctan2(s1, d), 0.0)
         out = span - span_in
         tot_f += sign * (in_f + phi_f * out)
+        if lin:
+            # First moment: (G . n_out) int_edge Phi dl, Phi constant = Phi(r_c) off the disc.
+            gn = -np.einsum("ki,ki->k", G, g.m[ek, i])
+            e_f, e_fp = prof.edge_phi(d, zk, s1, s2, R, gradient)
+            off = le - np.where(inside, s2 - s1, 0.0)
+            mom_f += gn * (e_f + phi_f * off)
+            if gradient:
+                mom_fp += gn * (e_fp + phi_fp * off)
+                # Arcs of the support circle inside the fan triangle: first moment of directions.
+                foot = -sign[:, None] * g.m[ek, i]
+                pa, pb = np.arctan2(sA, d), np.arctan2(sB, d)
+                p1, p2 = np.arctan2(s1, d), np.arctan2(s2, d)
+                a_sin = np.where(inside, (np.sin(p1) - np.sin(pa)) + (np.sin(pb) - np.sin(p2)),
+                                 np.sin(pb) - np.sin(pa))
+                a_cos = np.where(inside, (np.cos(pa) - np.cos(p1)) + (np.cos(p2) - np.cos(pb)),
+                                 np.cos(pa) - np.cos(pb))
+                arc += sign[:, None] * (a_sin[:, None] * foot + a_cos[:, None] * u)
         if gradient:
             tot_fp += sign * (in_fp + phi_fp * out)
             theta_in += sign * out
-            # Divergence theorem: grad_p' iint_T f = -oint f n_out dl, n_out = -m.
-            one = np.ones(len(k))
-            ev, _ = segment_integral(prof, pk, A, A + g.E[ek, i], one, one, R, gradient=False)
+            # Divergence theorem: grad_p' iint_T lambda f = -oint lambda f n_out dl + G iint f,
+            # n_out = -m.
+            if lin:
+                la = lam0 + np.einsum("ki,ki->k", A - g.v0[ek], G)
+                lb = la + np.einsum("ki,ki->k", g.E[ek, i], G)
+            else:
+                la = lb = np.ones(len(k))
+            ev, _ = segment_integral(prof, pk, A, A + g.E[ek, i], la, lb, R, gradient=False)
             g_plane += ev[:, None] * g.m[ek, i]
-    val[k] = tot_f
+    if not lin:
+        c = 1.0 if density is None else density[0][k]  # constant density
+        val[k] = c * tot_f
+        if gradient:
+            dz = 2.0 * zk * tot_fp - prof.edge_value * zk * theta_in
+            grad[k] = (g_plane + dz[:, None] * nrm[k]) * np.broadcast_to(c, len(k))[:, None]
+        return val, grad
+    val[k] = lam_p * tot_f + mom_f
     if gradient:
-        dz = 2.0 * zk * tot_fp - prof.edge_value * zk * theta_in
+        g_plane += G * tot_f[:, None]
+        arc_lam = lam_p * theta_in + rc * np.einsum("ki,ki->k", G, arc)
+        dz = 2.0 * zk * (lam_p * tot_fp + mom_fp) - prof.edge_value * zk * arc_lam
         grad[k] = g_plane + dz[:, None] * nrm[k]
     return val, grad
 

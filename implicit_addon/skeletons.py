@@ -34,8 +34,9 @@ modeling", 1990; seed 001 "Skeleton Surface", "Distance Surface",
     interpolated radius. The optional ``width`` sets ``R`` explicitly
     (density ``r / width``): separate primitives sharing one width
     superpose exactly too, so a figure built from many nodes has seamless
-    joints. Triangles in convolution mode need a uniform radius (their
-    density is ``r / width``).
+    joints. Triangles likewise get the area density ``r(y) / width``,
+    linear over each triangle (closed form via the divergence theorem,
+    :func:`.convolution.triangle_pairs`).
 
 Blender's plane and cube metaball elements are :class:`Rectangle` and
 :class:`BoxSkeleton`: the distance to a rectangle of half-sizes ``(a, b)`` (in the
@@ -771,8 +772,8 @@ class TriangleMesh(SkeletalPrimitive):
         Vertex indices; degenerate (zero-area) triangles are refused.
     radius : float or array_like (N,)
         Uniform or per-vertex radius (barycentric interpolation at the
-        nearest point for distance surfaces; convolution needs a uniform
-        radius).
+        nearest point for distance surfaces; a linear area density
+        ``r / width`` for convolution surfaces).
 
     Scene type ``"triangle_mesh"``: ``vertices``, ``faces``, ``radius`` or
     ``radii`` and the common fields.
@@ -801,9 +802,6 @@ class TriangleMesh(SkeletalPrimitive):
         bad = area2 <= 1e-12 * scale * scale
         if bad.any():
             raise ValueError(f"face {int(np.argmax(bad))} is a degenerate triangle (zero area)")
-        if self.surface == "convolution" and np.ptp(radii) > 0:
-            raise ValueError("convolution triangles need a uniform radius; use surface 'distance' "
-                             "for per-vertex radii")
         self.vertices, self.faces, self.radii = v, f, radii
         self._v = (v[f[:, 0]], v[f[:, 1]], v[f[:, 2]])
         self._r = (radii[f[:, 0]], radii[f[:, 1]], radii[f[:, 2]])
@@ -820,9 +818,10 @@ class TriangleMesh(SkeletalPrimitive):
         return _triangles(p, self._geom, e, gradient, reject=reject)
 
     def _convolve(self, p, e, gradient=True):
-        v, g = triangle_pairs(self._profile, p, self._geom, e, self._width, gradient)
-        lam = self._density_max()  # uniform radius r: density r / width
-        return lam * v, (None if g is None else lam * g)
+        # Area density r(y) / width, linear over each triangle (r barycentric).
+        inv_w = 1.0 / self._width
+        dens = (self._geom.rA[e, 0] * inv_w, self._geom.G[e] * inv_w)
+        return triangle_pairs(self._profile, p, self._geom, e, self._width, gradient, dens)
 
     def _measure(self):
         return self._area
@@ -860,12 +859,7 @@ class TriangleMesh(SkeletalPrimitive):
         bad = area2 <= 1e-12 * scale * scale
         if bad.any():
             raise ModelError(f"{fp}[{int(np.argmax(bad))}]", "degenerate triangle (zero area)")
-        radii = _radii_from(d, path, len(v))
-        common = _common_from(d, path)
-        if common["surface"] == "convolution" and np.ptp(radii) > 0:
-            raise ModelError(V.join(path, "radii"), "convolution triangles need a uniform radius "
-                             "(use surface 'distance' for per-vertex radii)")
-        return _build(cls, path, v, f, radii, **common)
+        return _build(cls, path, v, f, _radii_from(d, path, len(v)), **_common_from(d, path))
 
 
 @V.register
@@ -889,12 +883,7 @@ class Triangle(TriangleMesh):
         v = V.get_array(d, "vertices", path, (3, 3))
         if np.linalg.norm(np.cross(v[1] - v[0], v[2] - v[0])) <= 1e-12 * max(float(np.ptp(v)), 1e-300) ** 2:
             raise ModelError(V.join(path, "vertices"), "degenerate triangle (zero area)")
-        radii = _radii_from(d, path, 3)
-        common = _common_from(d, path)
-        if common["surface"] == "convolution" and np.ptp(radii) > 0:
-            raise ModelError(V.join(path, "radii"), "convolution triangles need a uniform radius "
-                             "(use surface 'distance' for per-vertex radii)")
-        return _build(cls, path, v, radii, **common)
+        return _build(cls, path, v, _radii_from(d, path, 3), **_common_from(d, path))
 
 
 # ---------------------------------------------------------------------------

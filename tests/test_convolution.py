@@ -208,8 +208,11 @@ def test_triangle_superposition(name):
     assert np.abs(three.values(p) - fw).max() <= 1e-14 * peak
 
 
-def quad_triangle(k, p, v, R, n=48):
-    """Duffy-collapsed tensor Gauss-Legendre over a triangle (smooth integrands)."""
+def quad_triangle(k, p, v, R, n=48, lam=(1.0, 1.0, 1.0)):
+    """Duffy-collapsed tensor Gauss-Legendre of ``lambda k`` over a triangle (smooth integrands).
+
+    ``lam`` is the density at the three vertices (linear in between).
+    """
     xg, wg = np.polynomial.legendre.leggauss(n)
     u = 0.5 * (xg + 1)
     wu = 0.5 * wg
@@ -219,7 +222,8 @@ def quad_triangle(k, p, v, R, n=48):
     y = v[0] + s[..., None] * (v[1] - v[0]) + t[..., None] * (v[2] - v[0])
     area2 = np.linalg.norm(np.cross(v[1] - v[0], v[2] - v[0]))
     d = np.linalg.norm(y - p, axis=-1)
-    return float(np.sum(WW * (1 - U) * k.value(d / R)) * area2)
+    dens = lam[0] + s * (lam[1] - lam[0]) + t * (lam[2] - lam[0])
+    return float(np.sum(WW * (1 - U) * dens * k.value(d / R)) * area2)
 
 
 @pytest.mark.parametrize("name", KS)
@@ -338,3 +342,43 @@ def test_width_is_for_convolution_only():
     with pytest.raises(ModelError, match=r"^root\.width: must be > 0"):
         build_node({"type": "segment", "start": [0, 0, 0], "end": [1, 0, 0], "width": 0,
                     "surface": "convolution"}, "root")
+
+
+@pytest.mark.parametrize("name", KS)
+def test_triangle_with_vertex_radii_is_a_linear_area_density(name):
+    k = make_kernel(name)
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.1, 0.2], [0.2, 0.9, -0.1]])
+    radii = np.array([1.2, 0.6, 0.9]) if name != "cauchy" else np.array([0.3, 0.15, 0.22])
+    W = radii.max()
+    tri = bound(S.Triangle(v, radius=radii, surface="convolution", kernel=name, weight=1.3))
+    pts = v.mean(axis=0) + RNG.normal(size=(30, 3)) * 0.3
+    far = np.linalg.norm(pts[:, None, :] - v[None], axis=2).max(axis=1)
+    pts = pts[far < 0.95 * k.support * W]
+    assert len(pts) > 15
+    ref = np.array([quad_triangle(k, p, v, W, lam=radii / W) for p in pts]) * 1.3 / (W * W * plane_norm(name))
+    assert np.allclose(tri.values(pts), ref, rtol=1e-10, atol=1e-14)
+    # Superposition with interpolated radii: split at an edge point and at an interior point.
+    fw = tri.values(pts)
+    m = 0.4 * v[1] + 0.6 * v[2]
+    rm = 0.4 * radii[1] + 0.6 * radii[2]
+    two = bound(S.TriangleMesh([*v, m], [[0, 1, 3], [0, 3, 2]], radius=[*radii, rm], surface="convolution",
+                               kernel=name, weight=1.3))
+    assert np.allclose(two.values(pts), fw, rtol=1e-9, atol=1e-15)
+    b = np.array([0.2, 0.5, 0.3])
+    three = bound(S.TriangleMesh([*v, b @ v], [[0, 1, 3], [1, 2, 3], [2, 0, 3]], radius=[*radii, b @ radii],
+                                 surface="convolution", kernel=name, weight=1.3))
+    assert np.allclose(three.values(pts), fw, rtol=1e-9, atol=1e-15)
+
+
+def test_large_tapered_triangle_reads_the_local_density():
+    # Disc of support inside the triangle: the first moment vanishes by symmetry,
+    # F = w lambda(p') (1 - z^2 / W^2)^4 for the blender kernel.
+    v = np.array([[-3.0, -3.0, 0.0], [4.0, -3.0, 0.0], [-3.0, 4.0, 0.0]])
+    radii = np.array([0.3, 0.15, 0.2])
+    tri = bound(S.Triangle(v, radius=radii, surface="convolution", weight=1.1))
+    W = 0.3
+    q = np.stack([RNG.uniform(-1, 0.5, 30), RNG.uniform(-1, 0.5, 30), RNG.uniform(-0.99, 0.99, 30) * W],
+                 axis=1)
+    bary = np.linalg.solve(np.vstack([v[:, :2].T, np.ones(3)]), np.vstack([q[:, :2].T, np.ones(30)])).T
+    lam = bary @ radii / W
+    assert np.allclose(tri.values(q), 1.1 * lam * (1 - (q[:, 2] / W) ** 2) ** 4, rtol=1e-11, atol=1e-15)

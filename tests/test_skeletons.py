@@ -194,9 +194,9 @@ def all_primitives():
         S.Polyline(pts, radius=RNG.uniform(0.2, 0.6, 12), surface="convolution", kernel="cauchy",
                    transform=TX),
         S.Ring(1.0, 0.3, segments=10, surface="convolution", kernel="wyvill", weight=-1.0, width=0.4),
-        S.TriangleMesh(verts, [[0, 1, 2], [2, 3, 4], [4, 5, 6]], radius=0.4, surface="convolution",
-                       kernel="cauchy"),
-        S.Triangle([[0, 0, 0], [1, 0, 0.1], [0.2, 1, 0]], radius=0.4, surface="convolution",
+        S.TriangleMesh(verts, [[0, 1, 2], [2, 3, 4], [4, 5, 6]], radius=RNG.uniform(0.3, 0.5, 8),
+                       surface="convolution", kernel="cauchy"),
+        S.Triangle([[0, 0, 0], [1, 0, 0.1], [0.2, 1, 0]], radius=[0.4, 0.25, 0.3], surface="convolution",
                    kernel="blender", transform=TX),
     ]
 
@@ -321,9 +321,6 @@ BAD = [
       "faces": [[0, 1, 2], [0, 1, 3]]}, "root.children[3].faces[1]: degenerate triangle (zero area)"),
     ({"type": "triangle_mesh", "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "faces": [[0, 1, 3]]},
      "root.children[3].faces[0][2]: must be a vertex index in 0..2"),
-    ({"type": "triangle_mesh", "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "faces": [[0, 1, 2]],
-      "radii": [1, 2, 3], "surface": "convolution"},
-     "root.children[3].radii: convolution triangles need a uniform radius"),
     ({"type": "rectangle", "half_size": [1, -1]}, "root.children[3].half_size[1]: must be >= 0"),
     ({"type": "box", "half_size": [1, 1]}, "root.children[3].half_size: must be an array of shape [3]"),
     ({"type": "box", "half_size": [1, 1, 1], "surface": "convolution"},
