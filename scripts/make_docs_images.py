@@ -225,6 +225,14 @@ FEATURES = {
                            {"root": {"type": "r_intersection", "children": _csg_pair()}}),
     "csg_r_difference": ("R-function difference", {"r_difference"},
                          {"root": {"type": "r_difference", "children": _csg_pair()}}),
+    "offset": ("Offset +0.2 of the three-ball sum (compare the sum blend)", {"offset", "sum", "ball"}, {
+        "root": {"type": "offset", "distance": 0.2, "children": [
+            {"type": "sum", "children": _three_balls()}]}}),
+    "shell": ("Shell of thickness 0.12 around a sphere, cut open by a half-space", {
+        "shell", "smooth_intersection", "halfspace", "sphere"}, {
+        "root": {"type": "smooth_intersection", "radius": 0.06, "children": [
+            {"type": "shell", "thickness": 0.12, "children": [{"type": "sphere", "radius": 1.0}]},
+            {"type": "halfspace", "normal": [0.35, -0.6, 1.0], "offset": 0.25}]}}),
     # -- morph
     "morph_linear": ("Morph, linear, factor 0.35 (ball to ring)", {"morph", "ball", "ring"}, {
         "root": {"type": "morph", "factor": 0.35, "mode": "linear", "children": [
