@@ -749,26 +749,40 @@ def _bernstein(s, n):
 class FreeFormDeformation(FramedWarp):
     """Sederberg-Parry free-form deformation by a Bernstein lattice.
 
-    The lattice spans the world box ``[lo, hi]``; a point with lattice
-    coordinates ``(s, t, u) in [0, 1]^3`` moves to
+    The lattice spans the box ``[lo, hi]`` of its frame; a point with
+    lattice coordinates ``s = (s, t, u) in [0, 1]^3`` moves to
 
     ``X(s, t, u) = sum_ijk B_i^l(s) B_j^m(t) B_k^n(u) P_ijk``
 
     (Sederberg & Parry 1986), ``P`` the ``(l+1) x (m+1) x (n+1)`` control
     points. An undisplaced lattice (``P`` on the regular grid) is the
     identity (linear precision of the Bernstein basis). Points outside the
-    lattice are not moved.
+    lattice box are not moved.
 
-    **Inverse (approximate).** ``W^-1(p)`` solves ``X(s) = p`` by damped
-    Newton iteration from the undeformed coordinates, to ``1e-10`` of the
-    lattice size; the child is evaluated at the undeformed position of the
-    solution. A point whose solution falls outside ``[0, 1]^3`` (or that does
-    not converge) lies outside the deformed lattice and is left in place. A
-    folded (non-injective) lattice has several pre-images; Newton picks the
-    one nearest the start. Keep the outer layer of control points in place
-    (or the shape well inside the lattice): displacing it tears the field at
-    the lattice boundary, as in the original FFD. The gradient is exact for
-    the solved pre-image, ``J = diag(hi - lo) (dX/ds)^-1``.
+    **The deformed solid.** The warped shape is the image of the child's
+    solid: a point ``p`` is inside when one of its pre-images is. ``p`` has
+    the pre-image ``X^-1(p)`` inside the lattice (when the deformed lattice
+    covers it) and, outside the rest box only, itself; the field is the
+    child's value at the pre-image, the larger of the two where both exist,
+    so material pushed out of the rest box is kept. A point of the rest box
+    that the deformed lattice no longer covers has no pre-image (the
+    material moved away): it takes the child's value on the rest box's
+    boundary (at the nearest lattice-boundary pre-image), which is outside
+    when the shape lies inside the lattice - keep it there, as in the
+    original FFD, or displace only interior control points.
+
+    **Inverse (numerical).** ``X(s) = p`` is solved by projected, damped
+    Newton iteration in ``[0, 1]^3`` to ``1e-10`` of the lattice size,
+    started from the centre of the best of ``CELLS^3`` parameter cells
+    whose image box (a Lipschitz bound from the derivative control points
+    ``l (P_i+1 - P_i)``) holds ``p``. A folded (non-injective) lattice has
+    several pre-images; the one nearest the best cell's centre is taken.
+    The gradient is exact for a solved pre-image,
+    ``J = diag(hi - lo) (dX/ds)^-1`` (chain rule through the implicit
+    function theorem); where there is no pre-image it is taken as 0.
+
+    **Culling.** The cell image boxes give tight, conservative pre-image
+    boxes for ``interval`` and image boxes for ``bounds``.
 
     Parameters
     ----------
@@ -786,7 +800,9 @@ class FreeFormDeformation(FramedWarp):
 
     type_name = "ffd"
     MAX_POINTS_PER_AXIS = 16
-    NEWTON_ITERATIONS = 40
+    NEWTON_ITERATIONS = 30
+    #: Parameter-space cells per axis used to seed Newton and bound images.
+    CELLS = 8
 
     def __init__(self, child, lo, hi, points=None, shape=None, transform=None, name=""):
         super().__init__(child, None, transform, False, name)
@@ -815,6 +831,8 @@ class FreeFormDeformation(FramedWarp):
         flat = points.reshape(-1, 3)
         self.hull = Box(flat.min(axis=0), flat.max(axis=0))
         self.lattice_box = Box(lo, hi)
+        self._build_cells()
+        self._boundary_cache = None
 
     def params(self):
         d = {"lo": self.lo.tolist(), "hi": self.hi.tolist(), "points": self.points.tolist()}
@@ -825,6 +843,7 @@ class FreeFormDeformation(FramedWarp):
         shape = "x".join(str(n) for n in self.points.shape[:3])
         return f"{self.type_name}({shape} lattice, lo={self.lo.tolist()}, hi={self.hi.tolist()})"
 
+    # -- the polynomial ----------------------------------------------------
     def forward_lattice(self, s, jacobian=False):
         """``X(s)`` (N, 3) for lattice coordinates ``s`` (N, 3), and ``dX/ds`` (N, 3, 3)."""
         (bs, ds), (bt, dt), (bu, du) = (_bernstein(s[:, i], n) for i, n in enumerate(self.degrees))
@@ -842,78 +861,255 @@ class FreeFormDeformation(FramedWarp):
         xu = np.einsum("ni,nid->nd", bs, np.einsum("nj,nijd->nid", bt, cu))
         return X, np.stack([xs, xt, xu], axis=2)
 
-    def forward(self, points):
-        """The deformation itself, for world points (outside the lattice: identity)."""
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        q = p @ self.frame_inv[:3, :3].T + self.frame_inv[:3, 3]
-        return self.local_forward(q) @ self.frame[:3, :3].T + self.frame[:3, 3]
+    def _build_cells(self):
+        """Parameter cells with conservative image boxes.
+
+        Each cell's sub-patch has its own Bernstein control points (the
+        polynomial restricted to the cell, re-expanded in its local
+        parameters); by the convex hull property the cell's image lies in
+        their bounding box, which tightens quadratically with the cell size.
+        """
+        n = self.CELLS
+        mats = [_restriction_matrices(d, n) for d in self.degrees]
+        q = np.einsum("pai,ijkd->pajkd", mats[0], self.points)
+        q = np.einsum("qbj,pajkd->pqabkd", mats[1], q)
+        q = np.einsum("rck,pqabkd->pqrabcd", mats[2], q)
+        q = q.reshape(n ** 3, -1, 3)
+        t = (np.arange(n) + 0.5) / n
+        cs = np.stack(np.meshgrid(t, t, t, indexing="ij"), axis=-1).reshape(-1, 3)
+        h = 0.5 / n
+        self._cell_s = cs
+        self._cell_x = self.forward_lattice(cs)[0]
+        self._cell_img_lo, self._cell_img_hi = q.min(axis=1), q.max(axis=1)
+        self._cell_rest_lo = self.lo + (cs - h) * self.size
+        self._cell_rest_hi = self.lo + (cs + h) * self.size
+        self._reach = Box(self._cell_img_lo.min(axis=0), self._cell_img_hi.max(axis=0))
 
     def local_forward(self, p):
-        """The deformation in the lattice frame."""
+        """The deformation in the lattice frame (outside the lattice: identity)."""
         out = p.copy()
         inside = self.lattice_box.contains(p)
         if inside.any():
             out[inside] = self.forward_lattice((p[inside] - self.lo) / self.size)[0]
         return out
 
+    def forward(self, points):
+        """The deformation itself, for world points (outside the lattice: identity)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        q = p @ self.frame_inv[:3, :3].T + self.frame_inv[:3, 3]
+        return self.local_forward(q) @ self.frame[:3, :3].T + self.frame[:3, 3]
+
+    # -- inversion -----------------------------------------------------------
+    def _start(self, p):
+        """Newton restart per point: centre of the nearest cell whose image holds it."""
+        from .spatial import candidate_pairs
+
+        s0 = np.clip((p - self.lo) / self.size, 0.0, 1.0)
+        pi, ci = candidate_pairs(p, self._cell_img_lo, self._cell_img_hi)
+        if len(pi):
+            d2 = np.sum((self._cell_x[ci] - p[pi]) ** 2, axis=1)
+            order = np.lexsort((d2, pi))
+            pi, ci = pi[order], ci[order]
+            first = np.ones(len(pi), dtype=bool)
+            first[1:] = pi[1:] != pi[:-1]
+            s0[pi[first]] = self._cell_s[ci[first]]
+        return s0
+
     def _solve(self, p):
-        """Lattice coordinates with ``X(s) = p`` and a converged mask."""
-        s = np.clip((p - self.lo) / self.size, -0.5, 1.5)
+        """Lattice coordinates ``s`` in ``[0, 1]^3`` with ``X(s) = p``, and a converged mask.
+
+        First from the undeformed coordinates (enough for moderate lattices),
+        then, for the points that did not converge, from the best cell.
+        """
+        s = np.clip((p - self.lo) / self.size, 0.0, 1.0)
+        conv = self._newton(p, s, np.arange(len(p)))
+        again = np.nonzero(~conv)[0]
+        if len(again):
+            s[again] = self._start(p[again])
+            conv |= self._newton(p, s, again)
+        return s, conv
+
+    def _newton(self, p, s, todo):
+        """Projected damped Newton on rows ``todo`` of ``s`` (in place); converged mask."""
         tol = 1e-10 * float(self.size.max())
         conv = np.zeros(len(p), dtype=bool)
         for _ in range(self.NEWTON_ITERATIONS):
-            todo = ~conv
-            if not todo.any():
+            if len(todo) == 0:
                 break
             X, J = self.forward_lattice(s[todo], jacobian=True)
             r = X - p[todo]
-            err = np.linalg.norm(r, axis=1)
-            good = err < tol
-            idx = np.nonzero(todo)[0]
-            conv[idx[good]] = True
-            bad = ~good
-            if not bad.any():
+            good = np.linalg.norm(r, axis=1) < tol
+            conv[todo[good]] = True
+            todo, J, r = todo[~good], J[~good], r[~good]
+            if len(todo) == 0:
                 break
-            Jb, rb = J[bad], r[bad]
-            det = np.linalg.det(Jb)
-            regular = np.abs(det) > 1e-300
-            step = np.zeros_like(rb)
+            regular = np.abs(np.linalg.det(J)) > 1e-300
+            step = np.zeros_like(r)
             if regular.any():
-                step[regular] = np.linalg.solve(Jb[regular], rb[regular][:, :, None])[:, :, 0]
-            # Damped Newton: at most a quarter lattice per step.
+                step[regular] = np.linalg.solve(J[regular], r[regular][:, :, None])[:, :, 0]
+            # Damped (at most a quarter lattice per step) and projected on the cube.
             n = np.linalg.norm(step, axis=1, keepdims=True)
             step *= np.minimum(1.0, 0.25 / np.maximum(n, 1e-300))
-            s[idx[bad]] -= step
-            s[idx[bad]] = np.clip(s[idx[bad]], -1.0, 2.0)
-        return s, conv
+            new = np.clip(s[todo] - step, 0.0, 1.0)
+            # A point pinned against the cube (its solution lies outside the
+            # lattice) stops moving: it has no pre-image, stop iterating it.
+            moving = np.abs(new - s[todo]).max(axis=1) > 1e-13
+            s[todo] = new
+            todo = todo[moving]
+        return conv
 
-    def local_inverse(self, points, jacobian=False):
-        p = points
-        out = p.copy()
-        J = np.broadcast_to(np.eye(3), (len(p), 3, 3)).copy() if jacobian else None
-        near = self.hull.contains(p)
-        if near.any():
-            s, conv = self._solve(p[near])
-            eps = 1e-9
-            inside = conv & np.all((s >= -eps) & (s <= 1.0 + eps), axis=1)
-            idx = np.nonzero(near)[0][inside]
-            out[idx] = self.lo + s[inside] * self.size
-            if jacobian and inside.any():
-                _, Jx = self.forward_lattice(s[inside], jacobian=True)
-                J[idx] = self.size[None, :, None] * np.linalg.inv(Jx)
-        return out, J
+    def _local_maps(self, q, jacobian):
+        """Pre-images in the lattice frame.
 
-    def local_preimage(self, lo, hi):
-        hit = np.all((hi >= self.hull.lo) & (lo <= self.hull.hi), axis=1)
-        lo0, hi0 = lo.copy(), hi.copy()
-        lo0[hit] = np.minimum(lo[hit], self.lo)
-        hi0[hit] = np.maximum(hi[hit], self.hi)
-        return lo0, hi0, np.ones(len(lo), dtype=bool)
+        Returns ``(q0, J0, alt, q1, J1)``: the main pre-image of every point,
+        and for the rows ``alt`` (outside the rest box, with a lattice
+        pre-image) the second one (the lattice pre-image; the main one is
+        the point itself).
+        """
+        n = len(q)
+        inbox = self.lattice_box.contains(q)
+        near = self._reach.contains(q) | inbox
+        q0 = q.copy()
+        J0 = np.broadcast_to(np.eye(3), (n, 3, 3)).copy() if jacobian else None
+        alt = np.zeros(0, dtype=np.int64)
+        q1 = np.zeros((0, 3))
+        J1 = np.zeros((0, 3, 3)) if jacobian else None
+        if not near.any():
+            return q0, J0, alt, q1, J1
+        idx = np.nonzero(near)[0]
+        s, conv = self._solve(q[idx])
+        rest = self.lo + s * self.size
+        Jl = None
+        if jacobian and conv.any():
+            _, Jx = self.forward_lattice(s[conv], jacobian=True)
+            Jl = self.size[None, :, None] * np.linalg.inv(Jx)
+        box_rows = inbox[idx]
+        # Inside the rest box: the lattice pre-image, or the boundary one.
+        main = box_rows & conv
+        q0[idx[main]] = rest[main]
+        if jacobian:
+            J0[idx[main]] = Jl[box_rows[conv]]
+        lost = box_rows & ~conv
+        if lost.any():
+            q0[idx[lost]] = self.lo + _to_cube_boundary(s[lost]) * self.size
+            if jacobian:
+                J0[idx[lost]] = 0.0
+        # Outside the rest box: itself, and the lattice pre-image if any.
+        extra = ~box_rows & conv
+        alt = idx[extra]
+        q1 = rest[extra]
+        if jacobian:
+            J1 = Jl[~box_rows[conv]]
+        return q0, J0, alt, q1, J1
+
+    def _world_maps(self, points, jacobian):
+        a, ai = self.frame[:3, :3], self.frame_inv[:3, :3]
+        q = points @ ai.T + self.frame_inv[:3, 3]
+        q0, J0, alt, q1, J1 = self._local_maps(q, jacobian)
+        t = self.frame[:3, 3]
+        if jacobian:
+            J0 = np.einsum("ab,nbc,cd->nad", a, J0, ai)
+            J1 = np.einsum("ab,nbc,cd->nad", a, J1, ai)
+        return q0 @ a.T + t, J0, alt, q1 @ a.T + t, J1
+
+    def inverse_map(self, points, jacobian=False):
+        """Main pre-image ``(p0, J)`` (see the class notes; attributes use it)."""
+        p0, J0, alt, p1, J1 = self._world_maps(points, jacobian)
+        if len(alt):
+            # Where both exist, the lattice pre-image is the one inside the child.
+            v0, v1 = self.child.values(p0[alt]), self.child.values(p1)
+            take = v1 > v0
+            p0[alt[take]] = p1[take]
+            if jacobian:
+                J0[alt[take]] = J1[take]
+        return p0, J0
+
+    def values(self, points):
+        p0, _, alt, p1, _ = self._world_maps(np.asarray(points, dtype=np.float64).reshape(-1, 3), False)
+        v = self.child.values(p0)
+        if len(alt):
+            v[alt] = np.maximum(v[alt], self.child.values(p1))
+        return v
+
+    def evaluate(self, points):
+        p0, J0, alt, p1, J1 = self._world_maps(np.asarray(points, dtype=np.float64).reshape(-1, 3), True)
+        v, g = self.child.evaluate(p0)
+        g = np.einsum("nji,nj->ni", J0, g)
+        if len(alt):
+            v1, g1 = self.child.evaluate(p1)
+            g1 = np.einsum("nji,nj->ni", J1, g1)
+            take = v1 > v[alt]
+            v[alt[take]], g[alt[take]] = v1[take], g1[take]
+        return v, g
+
+    # -- culling ---------------------------------------------------------------
+    def _boundary_interval(self):
+        """Child's value range on the rest box's faces (where lost points look)."""
+        if self._boundary_cache is not None and self._boundary_cache[0] == self.iso:
+            return self._boundary_cache[1]
+        lo, hi = self.lo, self.hi
+        flo, fhi = [], []
+        for axis in range(3):
+            for end in (lo[axis], hi[axis]):
+                a, b = lo.copy(), hi.copy()
+                a[axis] = b[axis] = end
+                flo.append(a)
+                fhi.append(b)
+        wlo, whi = boxes_affine(np.array(flo), np.array(fhi), self.frame)
+        a, b = self.child.interval(wlo, whi)
+        out = (float(a.min()), float(b.max()))
+        self._boundary_cache = (self.iso, out)
+        return out
+
+    def interval(self, lo, hi):
+        from .spatial import box_pairs
+
+        lo = np.asarray(lo, dtype=np.float64)
+        hi = np.asarray(hi, dtype=np.float64)
+        nb = len(lo)
+        llo, lhi = boxes_affine(lo, hi, self.frame_inv)
+        # Pre-image box: the box itself where it leaves the rest box (identity),
+        # plus the rest boxes of every cell whose image meets it.
+        inside = np.all((llo >= self.lo) & (lhi <= self.hi), axis=1)
+        plo = np.where(inside[:, None], np.inf, llo)
+        phi = np.where(inside[:, None], -np.inf, lhi)
+        bi, ci = box_pairs(llo, lhi, self._cell_img_lo, self._cell_img_hi)
+        if len(bi):
+            np.minimum.at(plo, bi, self._cell_rest_lo[ci])
+            np.maximum.at(phi, bi, self._cell_rest_hi[ci])
+        have = np.all(plo <= phi, axis=1)
+        fmin, fmax = np.full(nb, np.inf), np.full(nb, -np.inf)
+        if have.any():
+            wlo, whi = boxes_affine(plo[have], phi[have], self.frame)
+            fmin[have], fmax[have] = self.child.interval(wlo, whi)
+        # Rest-box points the lattice no longer covers read the boundary faces.
+        meets = np.all((lhi >= self.lo) & (llo <= self.hi), axis=1)
+        if meets.any():
+            a, b = self._boundary_interval()
+            fmin[meets] = np.minimum(fmin[meets], a)
+            fmax[meets] = np.maximum(fmax[meets], b)
+        return fmin, fmax
+
+    def local_preimage(self, lo, hi):  # pragma: no cover - interval() is overridden
+        raise NotImplementedError
 
     def local_forward_box(self, lo, hi):
+        parts_lo, parts_hi = [], []
+        if not (np.all(lo >= self.lo) and np.all(hi <= self.hi)):
+            parts_lo.append(lo)
+            parts_hi.append(hi)  # the part outside the rest box stays put
+        hit = np.all((self._cell_rest_hi >= lo) & (self._cell_rest_lo <= hi), axis=1)
+        if hit.any():
+            parts_lo.append(self._cell_img_lo[hit].min(axis=0))
+            parts_hi.append(self._cell_img_hi[hit].max(axis=0))
         if np.all(hi >= self.lo) and np.all(lo <= self.hi):
-            return np.minimum(lo, self.hull.lo), np.maximum(hi, self.hull.hi)
-        return lo.copy(), hi.copy()
+            on_face = np.any((lo <= self.lo) | (hi >= self.hi))
+            if on_face:  # boundary values can show anywhere the lattice vacated
+                parts_lo.append(self.lo)
+                parts_hi.append(self.hi)
+        if not parts_lo:
+            return np.full(3, np.inf), np.full(3, -np.inf)
+        return np.min(parts_lo, axis=0), np.max(parts_hi, axis=0)
 
     def local_lipschitz(self, lo, hi):
         return np.inf  # never normalized
@@ -946,6 +1142,25 @@ class FreeFormDeformation(FramedWarp):
             shape = [int(n) for n in np.asarray(sv).tolist()]
         transform = get_matrix4(d, "transform", path, None)
         return cls(child, lo, hi, points, shape, transform, name=d.get("name", ""))
+
+
+def _restriction_matrices(degree, cells):
+    """Matrices mapping Bernstein coefficients on [0, 1] to those of each of
+    ``cells`` equal sub-intervals (re-expanded on the sub-interval), (cells, n+1, n+1)."""
+    tau = np.linspace(0.0, 1.0, degree + 1)
+    inv = np.linalg.inv(_bernstein(tau, degree)[0])
+    edges = np.linspace(0.0, 1.0, cells + 1)
+    return np.stack([inv @ _bernstein(a + (b - a) * tau, degree)[0] for a, b in zip(edges[:-1], edges[1:])])
+
+
+def _to_cube_boundary(s):
+    """Push lattice coordinates in ``[0, 1]^3`` to the nearest face of the cube."""
+    s = s.copy()
+    gap = np.minimum(s, 1.0 - s)
+    axis = np.argmin(gap, axis=1)
+    rows = np.arange(len(s))
+    s[rows, axis] = np.where(s[rows, axis] < 0.5, 0.0, 1.0)
+    return s
 
 
 # -- composable API ------------------------------------------------------------

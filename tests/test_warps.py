@@ -335,3 +335,52 @@ def test_bend_inverse_is_exact_in_its_faithful_region(k, region, rng):
     node = bind(Bend(BoxSDF(), k, "x", "z", range=region))
     back = node.local_inverse(node.local_forward(q), False)[0]
     np.testing.assert_allclose(back, q, atol=1e-12)
+
+
+def test_ffd_keeps_material_pushed_out_of_the_rest_box():
+    """Interior top control points raised by 1: the ball's top leaves the rest box
+    [-1.4, 1.4]^3 and must still be there (the image of the solid, not clipped)."""
+    lat = FreeFormDeformation(SphereSDF(), (-1.4, -1.4, -1.4), (1.4, 1.4, 1.4), shape=(5, 5, 5))
+    pts = lat.points.copy()
+    pts[1:4, 1:4, 3:, 2] += 1.0
+    node = bind(FreeFormDeformation(SphereSDF((0, 0, 0), 1.0), (-1.4,) * 3, (1.4,) * 3, points=pts))
+    d = np.random.default_rng(2).normal(size=(400, 3))
+    q = d / np.linalg.norm(d, axis=1, keepdims=True)  # the child's surface
+    p = node.forward(q)
+    out = p[:, 2] > 1.45
+    assert out.sum() > 10
+    np.testing.assert_allclose(node.values(p), T, atol=1e-9)
+    assert np.all(node.classify(node.forward(0.97 * q)) == 1)
+    assert np.all(node.classify(node.forward(1.03 * q)[~out]) == -1)
+    top = node.forward(np.array([[0.0, 0.0, 1.0]]))[0]
+    assert top[2] > 1.6 and node.classify(top[None] - [0, 0, 0.05])[0] == 1
+
+
+def test_ffd_leaves_no_ghost_where_the_lattice_contracted():
+    """Lattice scaled by 1/2: a ball of radius 0.9 becomes 0.45; the rest box
+    points the lattice vacated (|p| = 0.7) are outside, not the old ball."""
+    lat = FreeFormDeformation(SphereSDF(), (-1, -1, -1), (1, 1, 1), shape=(3, 3, 3))
+    small = 0.5 * lat.points
+    node = bind(FreeFormDeformation(SphereSDF((0, 0, 0), 0.9), (-1, -1, -1), (1, 1, 1), points=small))
+    d = np.random.default_rng(3).normal(size=(200, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    np.testing.assert_allclose(node.values(0.45 * d), T, atol=1e-9)
+    assert np.all(node.classify(0.7 * d) == -1) and np.all(node.classify(0.95 * d) == -1)
+    assert np.all(node.classify(0.4 * d) == 1)
+    rng = np.random.default_rng(4)
+    assert_interval_conservative(node, rng, lo_range=(-1.2, 1.0), n_boxes=40, samples=150, max_size=0.6)
+    assert assert_bounds_conservative(node, T, rng, extent=1.5) is not None
+
+
+def test_ffd_cell_image_boxes_hold_the_cell_images(rng):
+    """Sub-patch control points bound each parameter cell's image (convex hull)."""
+    node = bind(displaced_ffd())
+    n = node.CELLS
+    s = rng.random((20000, 3))
+    x = node.forward_lattice(s)[0]
+    cell = np.minimum((s * n).astype(int), n - 1)
+    ci = (cell[:, 0] * n + cell[:, 1]) * n + cell[:, 2]
+    assert np.all(x >= node._cell_img_lo[ci] - 1e-12) and np.all(x <= node._cell_img_hi[ci] + 1e-12)
+    # ...and they are tight: no wider than the cell's rest size plus the displacement spread.
+    widths = node._cell_img_hi - node._cell_img_lo
+    assert widths.max() < 2.0 / n + 0.2
