@@ -357,6 +357,10 @@ class SkeletalPrimitive(Primitive):
         """Length (area) of each element."""
         raise NotImplementedError
 
+    def _ball_measure(self, r):
+        """Largest length (area) of one element inside a ball of radius ``r``."""
+        return 2.0 * r if self._dim == 1 else np.pi * r * r
+
     def _norm(self):
         return self._width ** self._dim * (self._profile.line_norm if self._dim == 1
                                            else self._profile.plane_norm)
@@ -494,7 +498,39 @@ class SkeletalPrimitive(Primitive):
         if grow is None:
             return _Box.empty()
         lo, hi = self._elem_box
-        return _Box((lo - grow[:, None]).min(axis=0), (hi + grow[:, None]).max(axis=0))
+        box = _Box((lo - grow[:, None]).min(axis=0), (hi + grow[:, None]).max(axis=0))
+        if self.surface == "convolution":
+            box = self._refine_bounds(box, level)
+        return box
+
+    def _refine_bounds(self, box, level, rounds=2, start=8, max_cells=50000):
+        """Shrink ``box`` to the cells whose conservative interval can exceed ``level``.
+
+        The a-priori bound of a many-element convolution skeleton is loose
+        (it must allow every element to add up at one point). Cells of a
+        grid over ``box``, refined ``rounds`` times, are kept when
+        ``local_interval``'s ``fmax > level``; every point with ``F > level``
+        lies in a kept cell, so the kept cells' box stays conservative.
+        """
+        if box.is_empty:
+            return box
+        ticks = [np.linspace(box.lo[a], box.hi[a], start + 1) for a in range(3)]
+        g = np.stack(np.meshgrid(np.arange(start), np.arange(start), np.arange(start), indexing="ij"),
+                     -1).reshape(-1, 3)
+        lo = np.stack([ticks[a][g[:, a]] for a in range(3)], axis=1)
+        hi = np.stack([ticks[a][g[:, a] + 1] for a in range(3)], axis=1)
+        for r in range(rounds + 1):
+            keep = self.local_interval(lo, hi)[1] > level
+            lo, hi = lo[keep], hi[keep]
+            if len(lo) == 0:
+                return _Box.empty()
+            if r == rounds or 8 * len(lo) > max_cells:
+                break
+            half = 0.5 * (hi - lo)
+            octs = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.float64)
+            lo = (lo[:, None, :] + octs[None] * half[:, None, :]).reshape(-1, 3)
+            hi = lo + np.repeat(half, 8, axis=0)
+        return _Box(lo.min(axis=0), hi.max(axis=0))
 
     def local_interval(self, lo, hi):
         lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
@@ -537,13 +573,18 @@ class SkeletalPrimitive(Primitive):
         lam = self._density_max()
         norm = self._norm()
         meas = self._measure()[ei]
+        SR = prof.support * R
+        # Only the part of an element within S R of a point counts: at most a chord of
+        # 2 S R (a disc of area pi (S R)^2); within S R + delta of the box center.
+        near = np.minimum(meas, self._ball_measure(SR))
         sig = np.maximum(d - delta, 0.0) / R
         up = lam * np.minimum(table_upper(decay_table(prof, self._dim), sig),
-                              meas * self.kernel.value(sig) / norm)
+                              near * self.kernel.value(sig) / norm)
         upper = np.abs(w) * np.bincount(bi, up, minlength=nb)
-        # |F(p) - F(c)| <= sum_e lam |e| (max_slope delta / R + k(S)) / norm (the
+        # |F(p) - F(c)| <= sum_e lam |e near| (max_slope delta / R + k(S)) / norm (the
         # k(S) term covers the jump of a truncated kernel).
-        lip = lam * meas * (self.kernel.max_slope * delta / R + prof.edge_value) / norm
+        near = np.minimum(meas, self._ball_measure(SR + delta))
+        lip = lam * near * (self.kernel.max_slope * delta / R + prof.edge_value) / norm
         spread = np.abs(w) * np.bincount(bi, lip, minlength=nb)
         fc = self.local_values(c)
         if w >= 0:
