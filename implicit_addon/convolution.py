@@ -98,8 +98,9 @@ class LineProfile:
     edge_value = 0.0  # k(support): 0 for compact kernels
 
     # -- along a line: tau is the coordinate from the foot point ------------
-    def line_moments(self, rho2, ta, tb, R):
-        """``M_k = int tau^k f`` (k = 0, 1) and ``N_k = int tau^k f'`` (k = 0..2)."""
+    def line_moments(self, rho2, ta, tb, R, derivative=True):
+        """``M_k = int tau^k f`` (k = 0, 1) and ``N_k = int tau^k f'`` (k = 0..2; ``None``
+        without ``derivative``)."""
         raise NotImplementedError
 
     # -- over a plane, fan decomposition ------------------------------------
@@ -139,13 +140,15 @@ class PolynomialProfile(LineProfile):
         self.c = np.asarray(POLYNOMIALS[name], dtype=np.float64)
         self.dc = -self.c[1:] * np.arange(1, len(self.c))  # dk/du = -dQ/dv
 
-    def line_moments(self, rho2, ta, tb, R):
+    def line_moments(self, rho2, ta, tb, R, derivative=True):
         mid = 0.5 * (ta + tb)[:, None]
         half = 0.5 * (tb - ta)[:, None]
         tau = mid + half * _GL_X
         v = ((R * R - rho2)[:, None] - tau * tau) / (R * R)
         w = half * _GL_W
         f = _poly(self.c, v) * w
+        if not derivative:
+            return f.sum(1), (f * tau).sum(1), None, None, None
         fp = _poly(self.dc, v) * w / (R * R)
         return (f.sum(1), (f * tau).sum(1), fp.sum(1), (fp * tau).sum(1), (fp * tau * tau).sum(1))
 
@@ -210,7 +213,7 @@ class CauchyProfile(LineProfile):
     support = CauchyKernel.support
     edge_value = 1.0 / (1.0 + CauchyKernel.support ** 2) ** 2  # = CUTOFF
 
-    def line_moments(self, rho2, ta, tb, R):
+    def line_moments(self, rho2, ta, tb, R, derivative=True):
         q2 = rho2 + R * R
         q = np.sqrt(q2)
         R4 = R ** 4
@@ -317,7 +320,7 @@ def segment_integral(prof, p, a, b, la, lb, R, gradient=True):
     rho2k, tak, tbk = rho2[k], ta[k], tb[k]
     beta = (lb[k] - la[k]) / L[k]
     lh = la[k] + beta * h[k]
-    M0, M1, N0, N1, N2 = prof.line_moments(rho2k, tak, tbk, R)
+    M0, M1, N0, N1, N2 = prof.line_moments(rho2k, tak, tbk, R, gradient)
     val[k] = lh * M0 + beta * M1
     if not gradient:
         return val, grad

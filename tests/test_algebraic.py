@@ -156,6 +156,7 @@ PRIMS = [
     A.Torus(0.5, 0.7),  # spindle torus
     A.Superellipsoid([1.0, 0.7, 0.5], 0.4, 1.5, transform=general_transform()),
     A.Superellipsoid([1.0, 0.7, 0.5], 1.8, 0.7),
+    A.Superellipsoid([1.0, 0.7, 0.5], 0.5, 0.8, transform=general_transform()),  # convex: 1-Lipschitz
     A.Quadric(coefficients=QUADRICS["tilted"][0], transform=general_transform()),
     A.Quadric(coefficients=QUADRICS["hyperboloid_one_sheet"][0]),
     A.HalfSpace([0.3, -1, 0.5], 0.2, transform=general_transform()),
