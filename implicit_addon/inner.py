@@ -60,7 +60,7 @@ class InnerNode(Node):
     def describe(self):
         args = ", ".join(f"{k}={_short(v)}" for k, v in self.params().items())
         label = f" {self.name!r}" if self.name else ""
-        return f"{self.type_name}{label}({args})" if args else f"{self.type_name}{label}"
+        return f"{self.type_name}{label} ({args})" if args else f"{self.type_name}{label}"
 
     def lipschitz(self):
         """Upper bound of ``|grad F|`` everywhere, or ``None`` if unknown."""

@@ -841,7 +841,8 @@ class FreeFormDeformation(FramedWarp):
 
     def describe(self):
         shape = "x".join(str(n) for n in self.points.shape[:3])
-        return f"{self.type_name}({shape} lattice, lo={self.lo.tolist()}, hi={self.hi.tolist()})"
+        label = f" {self.name!r}" if self.name else ""
+        return f"{self.type_name}{label} ({shape} lattice, lo={self.lo.tolist()}, hi={self.hi.tolist()})"
 
     # -- the polynomial ----------------------------------------------------
     def forward_lattice(self, s, jacobian=False):
