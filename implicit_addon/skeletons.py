@@ -322,6 +322,7 @@ class SkeletalPrimitive(Primitive):
         else:
             grow = self._rmax * self.kernel.support
         self._slo, self._shi = lo - grow[:, None], hi + grow[:, None]
+        self._bounds_cache = {}
 
     def bind(self, iso):
         self.iso = float(iso)
@@ -500,7 +501,9 @@ class SkeletalPrimitive(Primitive):
         lo, hi = self._elem_box
         box = _Box((lo - grow[:, None]).min(axis=0), (hi + grow[:, None]).max(axis=0))
         if self.surface == "convolution":
-            box = self._refine_bounds(box, level)
+            if level not in self._bounds_cache:
+                self._bounds_cache[level] = self._refine_bounds(box, level)
+            box = self._bounds_cache[level]
         return box
 
     def _refine_bounds(self, box, level, rounds=2, start=8, max_cells=50000):
