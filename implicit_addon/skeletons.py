@@ -503,7 +503,8 @@ class SkeletalPrimitive(Primitive):
         if self.surface == "convolution":
             if level not in self._bounds_cache:
                 self._bounds_cache[level] = self._refine_bounds(box, level)
-            box = self._bounds_cache[level]
+            cached = self._bounds_cache[level]
+            box = _Box(cached.lo.copy(), cached.hi.copy())
         return box
 
     def _refine_bounds(self, box, level, rounds=2, start=8, max_cells=50000):

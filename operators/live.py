@@ -154,7 +154,7 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
 def fallback_bounds(engine_model, ms):
     """Meshing region for a model whose field is unbounded (planes, quadrics).
 
-    The model's box (``bounds_size``) grown to hold every bounded leaf's
+    The model's box (``bounds_min``..``bounds_max``) grown to hold every bounded leaf's
     support, so compact sources are never cut by it.
     """
     lo, hi = (np.asarray(v, dtype=np.float64) for v in sfb.bounds_box(ms))

@@ -33,6 +33,7 @@ SOURCE_KINDS = [
     ("TORUS", "Torus", "Algebraic torus about the empty's Z axis", "MESH_TORUS", 10),
     ("QUADRIC", "Quadric", "General quadric surface", "SURFACE_NSPHERE", 11),
     ("SUPERQUADRIC", "Superquadric", "Barr superellipsoid", "META_CUBE", 12),
+    ("SPHERE", "Sphere", "Exact signed-distance sphere (for CSG)", "MESH_UVSPHERE", 13),
 ]
 
 
@@ -100,7 +101,7 @@ def _update_after_edit(model):
 def new_source_object(context, kind, name=None):
     """Create (unlinked-from-tree) Blender data for a source of ``kind``."""
     name = name or _unique(kind.title().replace("_", ""))
-    if kind in {"POINT", "ELLIPSOID", "BOX", "PLANE", "TORUS", "QUADRIC", "SUPERQUADRIC"}:
+    if kind in {"POINT", "ELLIPSOID", "BOX", "PLANE", "TORUS", "QUADRIC", "SUPERQUADRIC", "SPHERE"}:
         obj = bpy.data.objects.new(name, None)
         obj.empty_display_type = {"BOX": "CUBE", "PLANE": "PLAIN_AXES", "TORUS": "CIRCLE"}.get(kind, "SPHERE")
         obj.empty_display_size = 0.5

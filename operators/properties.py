@@ -76,6 +76,7 @@ SHAPE_ITEMS = [
     ("TORUS", "Torus", "Torus about the empty's local Z axis (signed distance: joins sums by union)", 3),
     ("QUADRIC", "Quadric", "General quadric from the coefficients (signed distance estimate)", 4),
     ("SUPERQUADRIC", "Superquadric", "Barr superellipsoid with exponents e1, e2 (signed distance)", 5),
+    ("SPHERE", "Sphere", "Exact signed-distance sphere of Radius (for CSG with other shapes)", 6),
 ]
 
 MESH_ELEMENT_ITEMS = [
@@ -106,6 +107,8 @@ BLEND_ITEMS = [
     ("R_UNION", "R-Union", "Rvachev R-function union (smooth field, sharp surface edges)", 11),
     ("R_INTERSECTION", "R-Intersection", "Rvachev R-function intersection", 12),
     ("R_DIFFERENCE", "R-Difference", "Rvachev R-function difference", 13),
+    ("OFFSET", "Offset", "Grow (or shrink, negative) the child's surface by Offset Distance", 14),
+    ("SHELL", "Shell", "Hollow shell of Shell Thickness around the child's surface", 15),
 ]
 
 RICCI_MODE_ITEMS = [
@@ -174,9 +177,13 @@ class ImplicitModelSettings(bpy.types.PropertyGroup):
         name="Limit to Box", default=False, update=_tag_update,
         description="Mesh only inside the Bounds box (always used for unbounded fields: planes, quadrics)",
     )
-    bounds_size: FloatVectorProperty(
-        name="Bounds", size=3, min=1e-3, default=(2.0, 2.0, 2.0), subtype="XYZ", unit="LENGTH",
-        update=_tag_update, description="Half size of the meshing box around the model's origin",
+    bounds_min: FloatVectorProperty(
+        name="Bounds Min", size=3, default=(-2.0, -2.0, -2.0), subtype="XYZ", unit="LENGTH",
+        update=_tag_update, description="Lower corner of the meshing box (model space)",
+    )
+    bounds_max: FloatVectorProperty(
+        name="Bounds Max", size=3, default=(2.0, 2.0, 2.0), subtype="XYZ", unit="LENGTH",
+        update=_tag_update, description="Upper corner of the meshing box (model space)",
     )
     show_overlay: BoolProperty(
         name="Show Skeletons", default=True,
@@ -313,9 +320,13 @@ class ImplicitGroupSettings(bpy.types.PropertyGroup):
     )
     morph_curve: EnumProperty(name="Interpolation", items=MORPH_CURVE_ITEMS, default="LINEAR",
                               update=_tag_update)
-    weight: FloatProperty(
-        name="Weight", default=1.0, soft_min=-5.0, soft_max=5.0, update=_tag_update,
-        description="Scale of this group's field inside its parent's sum; negative subtracts",
+    offset_distance: FloatProperty(
+        name="Offset Distance", default=0.1, soft_min=-1.0, soft_max=1.0, subtype="DISTANCE",
+        update=_tag_update, description="Offset: how far the surface moves out (negative: in)",
+    )
+    shell_thickness: FloatProperty(
+        name="Shell Thickness", default=0.1, min=1e-4, soft_max=1.0, subtype="DISTANCE",
+        update=_tag_update, description="Shell: wall thickness (centered on the child's surface)",
     )
     enabled: BoolProperty(name="Enabled", default=True, update=_tag_update)
 
@@ -332,6 +343,18 @@ class ImplicitWarpSettings(bpy.types.PropertyGroup):
     amount: FloatProperty(
         name="Amount", default=0.5, soft_min=-10.0, soft_max=10.0, update=_tag_update,
         description="Twist: radians per unit; Bend: curvature (1/radius); Taper: scale change per unit",
+    )
+    use_range: BoolProperty(
+        name="Limit Bend", default=False, update=_tag_update,
+        description="Bend: only bend between Range min and max along the axis (straight beyond)",
+    )
+    bend_range: FloatVectorProperty(
+        name="Range", size=2, default=(-1.0, 1.0), update=_tag_update,
+        description="Bend: the part of the axis that bends",
+    )
+    normalize: BoolProperty(
+        name="Normalize", default=False, update=_tag_update,
+        description="Divide the warped field by its stretch so distances (CSG blend radii) stay honest",
     )
     lattice: PointerProperty(
         name="Lattice", type=bpy.types.Object, update=_tag_update,

@@ -218,6 +218,8 @@ def empty_source(obj, obj_eval, to_model, src):
     d = {"name": obj.name, "color": d["color"], "material": d["material"], "transform": _rows(rigid)}
     if shape == "PLANE":
         d.update(type="halfspace", normal=[0.0, 0.0, 1.0], offset=0.0)
+    elif shape == "SPHERE":
+        d.update(type="sphere", radius=float(src.radius) * float(np.cbrt(size.prod())))
     elif shape == "TORUS":
         s = float(np.cbrt(size.prod()))
         d.update(type="torus", major_radius=float(src.radius) * s, minor_radius=float(src.minor_radius) * s)
@@ -629,6 +631,8 @@ BLENDS = {
     "R_UNION": ("r_union", lambda g: {}),
     "R_INTERSECTION": ("r_intersection", lambda g: {}),
     "R_DIFFERENCE": ("r_difference", lambda g: {}),
+    "OFFSET": ("offset", lambda g: {"distance": float(g.offset_distance)}),
+    "SHELL": ("shell", lambda g: {"thickness": float(g.shell_thickness)}),
     "SUPER_ELLIPTIC": ("super_elliptic", lambda g: {
         "radius": float(g.blend_radius), "thumbweight": float(g.thumbweight), "improved": bool(g.improved)}),
 }
@@ -636,6 +640,8 @@ BLENDS = {
 
 #: Engine node types whose field is signed-distance style (F = T - d).
 SDF_TYPES = {"sphere", "torus", "superellipsoid", "halfspace", "quadric"}
+#: Blends that take exactly one child (a group of several wraps them in a sum).
+SINGLE_CHILD = {"offset", "shell"}
 #: Blends that add or compare raw densities: a signed-distance child would
 #: swamp them (T - d is hugely negative far away), so such children join by
 #: hard union instead (see :func:`group_node`).
@@ -673,9 +679,15 @@ def group_node(group_settings, children, name):
                 inner.update(extra(group_settings))
                 parts.insert(0, inner)
             return parts[0] if len(parts) == 1 else {"type": "union", "name": name, "children": parts}
+    if type_name in SINGLE_CHILD and len(children) > 1:
+        children = [group_node(_SumSettings, children, name + " (sum)")]
     d = {"type": type_name, "name": name, "children": children}
     d.update(extra(group_settings))
     return d
+
+
+class _SumSettings:
+    blend = "SUM"
 
 
 def warp_node(obj, obj_eval, to_model, children, depsgraph):
@@ -700,6 +712,10 @@ def warp_node(obj, obj_eval, to_model, children, depsgraph):
         if toward == d["axis"]:
             raise ValueError(f"{obj.name}: bend 'Toward' axis must differ from its axis")
         d["toward"] = toward
+        if w.use_range:
+            d["range"] = [float(w.bend_range[0]), float(w.bend_range[1])]
+    if w.normalize:
+        d["normalize"] = True
     return d
 
 
@@ -786,9 +802,15 @@ def polygonize_settings(model, render=False, depsgraph=None):
 
 
 def bounds_box(ms):
-    """The model's meshing box (model local space) as ``(lo, hi)`` lists."""
-    h = np.abs(np.array(ms.bounds_size[:], dtype=np.float64))
-    return (-h).tolist(), h.tolist()
+    """The model's meshing box (model local space) as ``(lo, hi)`` lists.
+
+    Raises ValueError when the box is empty (a max below its min).
+    """
+    lo = np.minimum(ms.bounds_min[:], ms.bounds_max[:])
+    hi = np.maximum(ms.bounds_min[:], ms.bounds_max[:])
+    if np.any(hi - lo <= 0):
+        raise ValueError("Bounds: the meshing box is empty (min and max are equal on an axis)")
+    return lo.tolist(), hi.tolist()
 
 
 def scene_dict_for(model, depsgraph, render=False):

@@ -1,37 +1,52 @@
 """Engine scene file -> an editable Implicit Model (Blender objects).
 
-The inverse of :mod:`.scene_from_blender`: every node type that module
-writes becomes the same kind of Blender object again (balls -> empties,
-point clouds -> a vertex mesh, curves -> poly curves, segment and triangle
-skeletons -> meshes, blends -> group empties), so a scene exported from
-Blender comes back editable. A node type with no Blender counterpart is
-refused with its path, before anything is created.
+The inverse of :mod:`.scene_from_blender`. The file is first loaded by the
+engine (validated, ``include`` nodes expanded) and written back inline
+(``scene_to_dict``), so every node arrives in its canonical form; each node
+then becomes the Blender object that :mod:`.scene_from_blender` turns back
+into the same node:
+
+- ball, ellipsoid -> point empty (location, rotation, scale), rectangle /
+  box -> point empty with an extent, a few balls -> point empties in a Sum
+  group, a point cloud of balls -> a vertex mesh with a ``radius`` attribute;
+- curve, polyline, ring -> poly curve (point radii); segment -> capsule empty
+  or a one-edge mesh; triangle(s) -> face mesh with per-vertex radii;
+- sphere, torus, superellipsoid, half space, quadric -> shaped empties;
+- blends, CSG, morph, offset, shell -> group empties; twist, bend, taper ->
+  warp empties at the warp's frame; ffd -> a Lattice object.
+
+A node type with no Blender counterpart is refused with its path before
+anything is created.
 """
 
 import bpy
 import numpy as np
-from mathutils import Matrix
+from mathutils import Matrix, Quaternion, Vector
 
 from ..implicit_addon.errors import ModelError
 from . import scene_from_blender as sfb
 
 _KERNELS = {v: k for k, v in sfb.KERNEL_NAMES.items()}
 _BLENDS = {v[0]: k for k, v in sfb.BLENDS.items()}
-_WARPS = {"twist", "bend", "taper"}
-_LEAVES = {"ball", "balls", "curve", "polyline", "segment", "triangle_mesh", "rectangle", "box"}
+_WARPS = {"twist", "bend", "taper", "ffd"}
+_LEAVES = {"ball", "ellipsoid", "balls", "curve", "polyline", "ring", "segment", "triangle", "triangle_mesh",
+           "rectangle", "box", "sphere", "torus", "superellipsoid", "halfspace", "quadric"}
+#: Up to this many balls of a ``balls`` node become separate empties.
+MAX_BALL_EMPTIES = 64
 
 
 def check_importable(d, path="root"):
     """Raise ModelError at the first node that cannot become Blender objects."""
     t = d.get("type")
-    if t in _BLENDS:
-        for i, c in enumerate(d.get("children", [])):
-            check_importable(c, f"{path}.children[{i}]")
-    elif t in _WARPS:
+    if t in _BLENDS or t in _WARPS:
         for i, c in enumerate(d.get("children", [])):
             check_importable(c, f"{path}.children[{i}]")
     elif t not in _LEAVES:
-        raise ModelError(f"{path}.type", f"node type {t!r} cannot be imported as Blender objects yet")
+        raise ModelError(f"{path}.type", f"node type {t!r} cannot be imported as Blender objects")
+
+
+def _m(d, key="transform"):
+    return Matrix(d[key]) if key in d else Matrix.Identity(4)
 
 
 def _common(obj, d):
@@ -45,12 +60,19 @@ def _common(obj, d):
         src.exponent = params["exponent"]
     w = d.get("weight", d.get("weights", 1.0))
     src.weight = float(w if np.isscalar(w) else np.mean(w))
-    col = d.get("color", (d.get("colors") or [[0.8, 0.8, 0.8, 1.0]])[0])
+    col = list(d.get("color", (d.get("colors") or [[0.8, 0.8, 0.8, 1.0]])[0]))
     src.color = tuple(col) + (1.0,) * (4 - len(col))
     mat = d.get("material", (d.get("materials") or [0])[0])
     src.material_slot = int(mat)
     src.surface = "CONVOLUTION" if d.get("surface") == "convolution" else "DISTANCE"
     return src
+
+
+def _empty(name, display="SPHERE", size=0.5):
+    obj = bpy.data.objects.new(name, None)
+    obj.empty_display_type = display
+    obj.empty_display_size = size
+    return obj
 
 
 def _mesh_object(name, points, edges=(), faces=()):
@@ -71,145 +93,288 @@ def _radius_attribute(obj, radii):
     src.radius = 1.0
 
 
-def _leaf(d, name):
+def _radii(d, n):
+    return np.broadcast_to(np.asarray(d.get("radii", d.get("radius", 1.0)), dtype=np.float64), (n,))
+
+
+def _poly_curve(name, points, radii, closed):
+    cu = bpy.data.curves.new(name, "CURVE")
+    cu.dimensions = "3D"
+    sp = cu.splines.new("POLY")
+    sp.points.add(len(points) - 1)
+    for p, r, q in zip(sp.points, radii, points):
+        p.co = (*q, 1.0)
+        p.radius = r
+    sp.use_cyclic_u = bool(closed)
+    return bpy.data.objects.new(name, cu)
+
+
+def _rotation_to(normal):
+    """Rotation taking local +Z to ``normal``."""
+    return Vector((0.0, 0.0, 1.0)).rotation_difference(Vector(normal).normalized()).to_matrix().to_4x4()
+
+
+def leaf(d, name):
+    """``(object, model-space matrix)`` for a leaf node dict."""
     t = d["type"]
-    if t in {"ball", "rectangle", "box"} or (t == "segment" and _is_capsule(d)):
-        obj = bpy.data.objects.new(name, None)
-        obj.empty_display_type = "SPHERE"
+    m = _m(d)
+    if t in {"ball", "ellipsoid", "rectangle", "box", "segment"} and not (
+            t == "segment" and not _is_capsule(d)):
+        obj = _empty(name)
         src = _common(obj, d)
         src.shape = "POINT"
-        src.radius = float(d.get("radius", 1.0))
-        m = np.asarray(d.get("transform", np.eye(4)), dtype=np.float64)
+        src.radius = float(d.get("radius", d.get("radii", [1.0])[0] if t == "segment" else 1.0))
         if "center" in d:
-            m = m.copy()
-            m[:3, 3] += d["center"]
-        obj.matrix_basis = Matrix(m.tolist())
+            m = m @ Matrix.Translation(Vector(d["center"]))
+        if t == "ellipsoid":
+            q = Quaternion(d.get("rotation", (1, 0, 0, 0))).to_matrix().to_4x4()
+            m = m @ q @ Matrix.Diagonal((*d.get("scale", (1, 1, 1)), 1.0))
         if t == "segment":
             src.extent = (abs(d["end"][0]), 0.0, 0.0)
         elif t in {"rectangle", "box"}:
-            hs = list(d["half_size"]) + [0.0]
-            src.extent = hs[:3]
-        return obj
-    if t == "balls":
-        obj = _mesh_object(name, d["centers"])
-        src = _common(obj, d)
-        src.mesh_elements = "VERTICES"
-        radii = np.broadcast_to(np.asarray(d["radii"], dtype=np.float64), (len(d["centers"]),))
-        _radius_attribute(obj, radii)
-        return obj
+            src.extent = (list(d["half_size"]) + [0.0])[:3]
+        return obj, m
     if t in {"curve", "polyline"}:
-        cu = bpy.data.curves.new(name, "CURVE")
-        cu.dimensions = "3D"
-        sp = cu.splines.new("POLY")
         pts = d["points"]
-        sp.points.add(len(pts) - 1)
-        radii = np.broadcast_to(np.asarray(d.get("radii", d.get("radius", 1.0)), dtype=float), (len(pts),))
-        for p, r, q in zip(sp.points, radii, pts):
-            p.co = (*q, 1.0)
-            p.radius = r
-        sp.use_cyclic_u = bool(d.get("closed", False))
-        obj = bpy.data.objects.new(name, cu)
-        src = _common(obj, d)
-        src.radius = 1.0
-        return obj
+        obj = _poly_curve(name, pts, _radii(d, len(pts)), d.get("closed", False))
+        _common(obj, d).radius = 1.0
+        return obj, m
+    if t == "ring":
+        n, rr = int(d.get("segments", 48)), float(d.get("ring_radius", 1.0))
+        a = 2 * np.pi * np.arange(n) / n
+        pts = np.stack([rr * np.cos(a), rr * np.sin(a), np.zeros(n)], axis=1)
+        obj = _poly_curve(name, pts, np.full(n, float(d.get("radius", 0.25))), True)
+        _common(obj, d).radius = 1.0
+        return obj, m
     if t == "segment":
         obj = _mesh_object(name, [d["start"], d["end"]], edges=[(0, 1)])
-        src = _common(obj, d)
-        src.mesh_elements = "EDGES"
-        _radius_attribute(obj, np.broadcast_to(d.get("radii", d.get("radius", 1.0)), (2,)))
-    else:
-        obj = _mesh_object(name, d["vertices"], faces=d["faces"])
-        src = _common(obj, d)
-        src.mesh_elements = "FACES"
-        _radius_attribute(obj, np.broadcast_to(d.get("radii", d.get("radius", 1.0)), (len(d["vertices"]),)))
-    if "transform" in d:
-        obj.matrix_basis = Matrix(d["transform"])
-    return obj
+        _common(obj, d).mesh_elements = "EDGES"
+        _radius_attribute(obj, _radii(d, 2))
+        return obj, m
+    if t in {"triangle", "triangle_mesh"}:
+        faces = d.get("faces", [[0, 1, 2]])
+        obj = _mesh_object(name, d["vertices"], faces=faces)
+        _common(obj, d).mesh_elements = "FACES"
+        _radius_attribute(obj, _radii(d, len(d["vertices"])))
+        return obj, m
+    # algebraic (signed-distance) shapes: no kernel, weight 1
+    obj = _empty(name, "PLAIN_AXES" if t == "halfspace" else "SPHERE")
+    obj.implicit.role = "SOURCE"
+    src = obj.implicit.source
+    col = list(d.get("color", (0.8, 0.8, 0.8, 1.0)))
+    src.color = tuple(col) + (1.0,) * (4 - len(col))
+    src.material_slot = int(d.get("material", 0))
+    src.shape = {"sphere": "SPHERE", "torus": "TORUS", "superellipsoid": "SUPERQUADRIC",
+                 "halfspace": "PLANE", "quadric": "QUADRIC"}[t]
+    if t == "sphere":
+        src.radius = float(d["radius"])
+        m = m @ Matrix.Translation(Vector(d.get("center", (0, 0, 0))))
+    elif t == "torus":
+        src.radius, src.minor_radius = float(d["major_radius"]), float(d["minor_radius"])
+    elif t == "superellipsoid":
+        src.radius = 1.0
+        src.exponent_1, src.exponent_2 = float(d.get("e1", 1.0)), float(d.get("e2", 1.0))
+        m = m @ Matrix.Diagonal((*d.get("radii", (1, 1, 1)), 1.0))
+    elif t == "halfspace":
+        n = Vector(d.get("normal", (0, 0, 1))).normalized()
+        m = m @ Matrix.Translation(n * float(d.get("offset", 0.0))) @ _rotation_to(n)
+    elif t == "quadric":
+        a, b, c, dd, e, f, g, h, j, k = d["coefficients"]
+        src.quadric_diagonal = (a, b, c)
+        src.quadric_cross = (2 * dd, 2 * f, 2 * e)  # xy, yz, zx
+        src.quadric_linear = (2 * g, 2 * h, 2 * j)
+        src.quadric_constant = k
+    return obj, m
 
 
 def _is_capsule(d):
-    """A segment written by an empty with an X extent (Blender capsule)."""
+    """A segment along local X, symmetric about the origin (Blender capsule)."""
     a, b = d.get("start"), d.get("end")
-    return ("transform" in d and a is not None and b is not None
-            and a[1:] == [0.0, 0.0] and b[1:] == [0.0, 0.0] and a[0] == -b[0])
-
-
-def _build(context, d, parent, index, coll):
-    t = d["type"]
-    name = f"{index:03d} {d.get('name') or t}"
-    if t in _BLENDS or t in _WARPS:
-        obj = bpy.data.objects.new(name, None)
-        if t in _WARPS:
-            obj.implicit.role = "WARP"
-            w = obj.implicit.warp
-            w.warp = t.upper()
-            w.axis = d.get("axis", "z").upper()
-            w.amount = d.get("amount", 0.0)
-            obj.matrix_basis = Matrix(d.get("transform", np.eye(4).tolist()))
-            kids = d["children"]
-        else:
-            obj.implicit.role = "GROUP"
-            _set_group(obj.implicit.group, d)
-            kids = d["children"]
-        obj.empty_display_type = "CUBE"
-        obj.empty_display_size = 0.2
-    else:
-        obj = _leaf(d, name)
-        kids = []
-    coll.objects.link(obj)
-    world = obj.matrix_basis.copy()
-    obj.parent = parent
-    obj.matrix_parent_inverse = Matrix.Identity(4)
-    obj.matrix_basis = world if parent.implicit.role == "MODEL" else parent.matrix_basis.inverted() @ world
-    for i, c in enumerate(kids):
-        _build(context, c, obj, i, coll)
-    return obj
+    return (a is not None and b is not None and a[1:] == [0.0, 0.0] and b[1:] == [0.0, 0.0]
+            and a[0] == -b[0] and np.isscalar(d.get("radius", 1.0)) and "radii" not in d)
 
 
 def _set_group(g, d):
     g.blend = _BLENDS[d["type"]]
     if "radius" in d and np.isscalar(d["radius"]):
         g.blend_radius = d["radius"]
-    if "exponent" in d:
-        g.ricci_exponent = d["exponent"]
-    if "mode" in d and d["type"] == "ricci":
-        g.ricci_mode = d["mode"].upper()
-    if "mode" in d and d["type"] == "morph":
-        g.morph_curve = d["mode"].upper()
-    if "factor" in d:
-        g.morph_factor = d["factor"]
-    if "thumbweight" in d:
-        g.thumbweight = d["thumbweight"]
-    if "improved" in d:
-        g.improved = d["improved"]
+    if d["type"] == "ricci":
+        g.ricci_exponent = d.get("exponent", 2.0)
+        g.ricci_mode = d.get("mode", "union").upper()
+    if d["type"] == "morph":
+        g.morph_factor = d.get("factor", 0.0)
+        g.morph_curve = d.get("mode", "linear").upper()
+    if d["type"] == "super_elliptic":
+        g.thumbweight = d.get("thumbweight", 2.0)
+        g.improved = d.get("improved", False)
+    if d["type"] == "offset":
+        g.offset_distance = d["distance"]
+    if d["type"] == "shell":
+        g.shell_thickness = d["thickness"]
 
 
-def import_scene_dict(context, d, name="Imported Model"):
-    """Create a model from a scene dict; returns the model object."""
-    sfb.model_from_scene_dict(d)  # validate first: a bad file creates nothing
-    root = d["root"]
+def _warp(d, name):
+    """``(object, model-space matrix)`` of a warp node."""
+    t = d["type"]
+    if t == "ffd":
+        pts = np.asarray(d["points"], dtype=np.float64)
+        u, v, w = pts.shape[:3]
+        lat = bpy.data.lattices.new(name)
+        lat.points_u, lat.points_v, lat.points_w = u, v, w
+        obj = bpy.data.objects.new(name, lat)
+        obj.implicit.role = "WARP"
+        obj.implicit.warp.warp = "FFD"
+        lo, hi = np.asarray(d["lo"]), np.asarray(d["hi"])
+        # Blender lays the rest grid out itself (its span depends on the
+        # point counts): map the engine's box [lo, hi] onto that grid.
+        rest = np.array([p.co[:] for p in lat.points], dtype=np.float64)
+        r_lo, r_hi = rest.min(axis=0), rest.max(axis=0)
+        r_center = (r_lo + r_hi) / 2
+        scale = (hi - lo) / (r_hi - r_lo)
+        center = (lo + hi) / 2
+        m = (_m(d) @ Matrix.Translation(Vector(center)) @ Matrix.Diagonal((*scale, 1.0))
+             @ Matrix.Translation(Vector(-r_center)))
+        local = r_center + (pts - center) / scale
+        flat = local.transpose(2, 1, 0, 3).reshape(-1, 3)  # Blender: u fastest, then v, then w
+        for p, q in zip(lat.points, flat):
+            p.co_deform = tuple(q)
+        return obj, m
+    obj = _empty(name, "SINGLE_ARROW", 0.5)
+    obj.implicit.role = "WARP"
+    wp = obj.implicit.warp
+    wp.warp = t.upper()
+    wp.axis = d.get("axis", "x" if t == "bend" else "z").upper()
+    wp.amount = d.get("amount", 0.0)
+    wp.normalize = d.get("normalize", False)
+    if t == "bend":
+        wp.bend_toward = d.get("toward", "z").upper()
+        if "range" in d:
+            wp.use_range = True
+            wp.bend_range = d["range"]
+    m = _m(d) if "transform" in d else Matrix.Translation(Vector(d.get("center", (0, 0, 0))))
+    return obj, m
+
+
+def _build(d, parent, parent_matrix, index, coll):
+    """Create the objects of node ``d`` below ``parent`` (model-space ``parent_matrix``)."""
+    t = d["type"]
+    name = f"{index:03d} {d.get('name') or t}"
+    kids = []
+    if t == "balls" and len(d["centers"]) <= MAX_BALL_EMPTIES or t == "balls" and _varied(d):
+        obj, m = _empty(name, "CUBE", 0.2), parent_matrix
+        obj.implicit.role = "GROUP"
+        obj.implicit.group.blend = "SUM"
+        kids = _split_balls(d)
+    elif t == "balls":
+        obj, m = _mesh_object(name, d["centers"]), _m(d)
+        _common(obj, d).mesh_elements = "VERTICES"
+        _radius_attribute(obj, _radii(d, len(d["centers"])))
+    elif t in _WARPS:
+        obj, m = _warp(d, name)
+        kids = d["children"]
+    elif t in _BLENDS:
+        obj, m = _empty(name, "CUBE", 0.2), parent_matrix
+        obj.implicit.role = "GROUP"
+        _set_group(obj.implicit.group, d)
+        kids = d["children"]
+    else:
+        obj, m = leaf(d, name)
+    coll.objects.link(obj)
+    obj.parent = parent
+    obj.matrix_parent_inverse = Matrix.Identity(4)
+    obj.matrix_basis = parent_matrix.inverted_safe() @ m
+    for i, c in enumerate(kids):
+        _build(c, obj, m, i, coll)
+    return obj
+
+
+def _varied(d):
+    """Per-ball matrices, weights, colors or materials that one mesh source cannot hold."""
+    if "matrices" in d:
+        return True
+    for key in ("weights", "materials", "colors"):
+        v = d.get(key)
+        if isinstance(v, list) and len(v) and np.ptp(np.asarray(v, dtype=np.float64), axis=0).max() > 0:
+            return True
+    return False
+
+
+def _split_balls(d):
+    """One ``ball`` dict per row of a ``balls`` node."""
+    n = len(d["centers"])
+    out = []
+    names = d.get("names") or [f"ball {i}" for i in range(n)]
+    for i in range(n):
+        b = {"type": "ball", "center": d["centers"][i], "radius": float(_radii(d, n)[i]),
+             "name": names[i], "kernel": d.get("kernel", "blender")}
+        if "kernel_params" in d:
+            b["kernel_params"] = d["kernel_params"]
+        for key, one in (("weights", "weight"), ("colors", "color"), ("materials", "material")):
+            v = d.get(key)
+            if v is not None:
+                b[one] = v[i] if isinstance(v, list) else v
+        m = np.asarray(d.get("transform", np.eye(4)), dtype=np.float64)
+        if "matrices" in d:
+            mi = np.asarray(d["matrices"][i], dtype=np.float64)
+            if mi.shape == (3, 3):
+                full = np.eye(4)
+                full[:3, :3] = mi
+                mi = full
+            # ball frame: transform @ translate(center) @ matrix
+            t = np.eye(4)
+            t[:3, 3] = b.pop("center")
+            b["transform"] = (m @ t @ mi).tolist()
+        elif "transform" in d:
+            b["transform"] = m.tolist()
+        out.append(b)
+    return out
+
+
+def import_scene_dict(context, d, name="Imported Model", base_dir=None):
+    """Create a model from a scene dict; returns the model object.
+
+    The dict is validated (and its includes expanded) by the engine first:
+    a bad file creates nothing.
+    """
+    from ..implicit_addon import scene as engine_scene
+
+    engine_scene.register_node_types()
+    scene = engine_scene.scene_from_dict(d, base_dir=base_dir)
+    canon = engine_scene.scene_to_dict(scene)
+    root = canon["root"]
     check_importable(root)
-    me = bpy.data.meshes.new(d.get("name", name))
-    model = bpy.data.objects.new(d.get("name", name), me)
+    model_name = canon.get("name") or name
+    me = bpy.data.meshes.new(model_name)
+    model = bpy.data.objects.new(model_name, me)
     model.implicit.role = "MODEL"
     ms = model.implicit.model
-    ms.threshold = d.get("threshold", 0.5)
-    if d.get("voxel_size"):
-        ms.voxel_size = d["voxel_size"]
-    ms.mesher = d.get("mesher", "auto").upper()
-    ms.adaptivity = d.get("adaptivity", 0.0)
+    ms.threshold = canon.get("threshold", 0.5)
+    if canon.get("voxel_size"):
+        ms.voxel_size = canon["voxel_size"]
+        ms.render_voxel_size = min(ms.render_voxel_size, canon["voxel_size"])
+    ms.mesher = canon.get("mesher", "auto").upper()
+    ms.adaptivity = canon.get("adaptivity", 0.0)
+    if canon.get("bounds"):  # the author chose the region: keep it
+        ms.bounds_min, ms.bounds_max = canon["bounds"]
+        ms.use_bounds = True
+    for mat_name in canon.get("materials") or []:
+        me.materials.append(bpy.data.materials.get(mat_name) or bpy.data.materials.new(mat_name))
     coll = context.collection or context.scene.collection
     coll.objects.link(model)
+    identity = Matrix.Identity(4)
     if root["type"] in _BLENDS:
         _set_group(model.implicit.group, root)
         for i, c in enumerate(root["children"]):
-            _build(context, c, model, i, coll)
+            _build(c, model, identity, i, coll)
     else:
-        _build(context, root, model, 0, coll)
+        _build(root, model, identity, 0, coll)
     return model
 
 
 def import_scene_file(context, path):
+    """Import a scene file (relative ``include`` files resolve next to it)."""
+    import os
+
     from ..implicit_addon import scene as engine_scene
 
     try:
@@ -218,6 +383,5 @@ def import_scene_file(context, path):
     except OSError as e:
         raise ModelError("", f"{path}: cannot read ({e.strerror})") from None
     d = engine_scene.parse_json(text)
-    if not isinstance(d, dict):
-        raise ModelError("", f"{path}: not a scene file (expected a JSON object)")
-    return import_scene_dict(context, d, name=bpy.path.display_name_from_filepath(path))
+    return import_scene_dict(context, d, name=bpy.path.display_name_from_filepath(path),
+                             base_dir=os.path.dirname(os.path.abspath(path)))

@@ -66,7 +66,9 @@ def draw_model_settings(layout, model):
     col.prop(ms, "smooth_shading")
     col.prop(ms, "memory_limit")
     col.prop(ms, "use_bounds")
-    col.prop(ms, "bounds_size")
+    sub = col.column()
+    sub.prop(ms, "bounds_min")
+    sub.prop(ms, "bounds_max")
     col.prop(ms, "show_overlay")
     col.prop(model.implicit.group, "blend", text="Root Blend")
     draw_group_params(col, model.implicit.group)
@@ -84,6 +86,10 @@ def draw_group_params(col, g):
     if g.blend == "MORPH":
         col.prop(g, "morph_factor")
         col.prop(g, "morph_curve")
+    if g.blend == "OFFSET":
+        col.prop(g, "offset_distance")
+    if g.blend == "SHELL":
+        col.prop(g, "shell_thickness")
 
 
 def draw_stats(layout, model):
@@ -131,7 +137,7 @@ def draw_object_settings(layout, obj):
             col.prop(src, "deform_bones_only")
         if obj.type == "CURVE":
             col.prop(src, "curve_resolution")
-        is_kernel = not (obj.type == "EMPTY" and src.shape != "POINT")
+        is_kernel = not (obj.type == "EMPTY" and src.shape not in {"POINT", "BOX"})
         if is_kernel:
             col.prop(src, "kernel")
             if src.kernel == "GAUSSIAN":
@@ -174,6 +180,11 @@ def draw_object_settings(layout, obj):
                 col.prop(w, "amount")
                 if w.warp == "BEND":
                     col.prop(w, "bend_toward")
+                    col.prop(w, "use_range")
+                    sub = col.column()
+                    sub.active = w.use_range
+                    sub.prop(w, "bend_range")
+                col.prop(w, "normalize")
 
 
 class _ImplicitPanel:

@@ -3,6 +3,7 @@ updates, each source type against an analytic size / topology, blends,
 native metaball import against Blender's own tessellation, save/reopen."""
 
 import math
+import os
 
 import bpy
 import numpy as np
@@ -551,7 +552,7 @@ def test_box_torus_superquadric_plane_quadric(scene):
     q = (v[:, 0] / 0.5) ** 2 + (v[:, 1] / 0.5) ** 2 + (v[:, 2] / 1.0) ** 2
     assert np.abs(np.sqrt(q) - 1).max() < 0.1 * VOXEL / 0.5
     box.implicit.source.shape = "PLANE"  # half space z < 0, meshed inside the model's box
-    model.implicit.model.bounds_size = (1.0, 1.0, 1.0)
+    model.implicit.model.bounds_min, model.implicit.model.bounds_max = (-1, -1, -1), (1, 1, 1)
     update(model)
     v = verts(model)
     assert model.implicit.model.last_error == ""
@@ -559,7 +560,7 @@ def test_box_torus_superquadric_plane_quadric(scene):
     assert len(top) > 100 and v[:, 2].max() < 1e-6 and v[:, 2].min() > -1.0 - 1e-6
     box.implicit.source.shape = "QUADRIC"  # default coefficients: x^2 + y^2 + z^2 - 1 (unit sphere)
     box.scale = (1, 1, 1)
-    model.implicit.model.bounds_size = (2.0, 2.0, 2.0)
+    model.implicit.model.bounds_min, model.implicit.model.bounds_max = (-2, -2, -2), (2, 2, 2)
     update(model)
     r = np.linalg.norm(verts(model), axis=1)
     assert np.abs(r - 1.0).max() < 0.1 * VOXEL
@@ -959,3 +960,34 @@ def test_overlay_draw_callback_with_a_recording_gpu(scene, monkeypatch):
     model.implicit.model.show_overlay = False
     overlay.draw()
     assert drawn == []
+
+
+EXAMPLES = sorted(
+    os.path.join(os.path.dirname(__file__), "..", "..", "docs", "examples", f)
+    for f in os.listdir(os.path.join(os.path.dirname(__file__), "..", "..", "docs", "examples"))
+    if f.endswith(".json")
+)
+
+
+@pytest.mark.parametrize("path", EXAMPLES, ids=os.path.basename)
+def test_import_scene_examples_mesh_like_the_engine(scene, path):
+    """Every example scene imports as editable objects that mesh to the
+    same surface as the engine meshing the file directly."""
+    from implicit_modeling.implicit_addon import polygonize
+    from implicit_modeling.implicit_addon import scene as engine_scene
+    from implicit_modeling.operators import scene_to_blender
+
+    voxel = 0.15
+    model = scene_to_blender.import_scene_file(bpy.context, path)  # the operator also meshes at once
+    assert model.implicit.role == "MODEL" and len(model.children) > 0
+    model.implicit.model.voxel_size = voxel
+    update(model)
+    assert model.implicit.model.last_error == ""
+    ref_scene = engine_scene.read_scene(path)
+    kw = ref_scene.mesh_settings()
+    kw.update(voxel_size=voxel, resolution=None)
+    ref = polygonize.polygonize(ref_scene.model, **kw)
+    ours = verts(model)
+    assert abs(len(ours) - ref.vertex_count) <= 0.01 * ref.vertex_count + 10
+    lo, hi = ref.vertices.min(axis=0), ref.vertices.max(axis=0)
+    assert np.allclose(ours.min(axis=0), lo, atol=voxel) and np.allclose(ours.max(axis=0), hi, atol=voxel)
