@@ -15,6 +15,9 @@ modeling", 1990; seed 001 "Skeleton Surface", "Distance Surface",
     we take ``F = w k(min_e d_e / R_e)``: the element of smallest normalized
     distance (identical to the nearest skeleton point for a uniform radius,
     and continuous where radii differ). Every kernel of :mod:`.kernels` works.
+    A distance surface is the union of its elements' surfaces: no bulge at
+    joints, but a crease where a bent skeleton is concave (seed 001, "About
+    union of skeletons") -- the convolution surface removes it.
     The surface of a lone segment of weight ``w`` at threshold ``T`` is the
     capsule of radius ``R k^-1(T / w)``.
 
@@ -267,8 +270,10 @@ def _build(cls, path, *args, **kw):
 class SkeletalPrimitive(Primitive):
     """Common machinery of every skeletal primitive (see the module docstring).
 
-    Subclasses set ``self._kind`` (``"segments"``, ``"triangles"`` or
-    ``"custom"``) and the element arrays, and call :meth:`_finish`.
+    Subclasses set ``_elem_box`` (per-element skeleton boxes) and
+    ``_elem_radii`` (radii at each element's vertices), implement
+    ``_distance``, ``_convolve`` and ``_measure`` for (point, element)
+    pairs, and call :meth:`_finish`.
 
     Parameters
     ----------
