@@ -475,12 +475,34 @@ class SuperElliptic(InnerNode):
         return box_union(self._influence_boxes()) if level >= g_min else None
 
     def interval(self, lo, hi):
+        """Conservative range of ``F`` over boxes.
+
+        Child ``i`` reaches a box (``u_i > 0``) only if the box meets its
+        influence box and ``max F_i > T - r_i L_i`` (``L_i`` its Lipschitz
+        bound, when known). Where ``min F_i > T`` the child is inside on the
+        whole box, so ``P_i < 0`` and ``u_i > 1``; with ``L_i`` known,
+        ``u_i >= 1 + (min F_i - T) / (L_i r_i)`` (the diminished ranges of the
+        improved variant only raise ``u_i`` there). ``G >= max_i u_i``.
+        """
         lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        T = self.iso
         hit = np.zeros(len(lo), dtype=bool)
-        for box in self._influence_boxes():
-            hit |= boxes_overlap(lo, hi, box)
+        g_lo = np.zeros(len(lo))
+        for c, r, box in zip(self.children, self.radii, self._influence_boxes()):
+            near = boxes_overlap(lo, hi, box)
+            if not near.any():
+                continue
+            a, b = c.interval(lo, hi)
+            lip = child_lipschitz(c)
+            if lip is not None and lip > 0:
+                near &= b > T - r * lip
+                u_lo = np.where(a > T, 1.0 + (a - T) / (lip * r), 0.0)
+            else:
+                u_lo = np.where(a > T, 1.0, 0.0)
+            hit |= near
+            g_lo = np.maximum(g_lo, u_lo)
         floor = self._out(0.0)[0]
-        return np.full(len(lo), floor), np.where(hit, np.inf, floor)
+        return self._out(g_lo)[0], np.where(hit, np.inf, floor)
 
     @classmethod
     def from_dict(cls, d, path):

@@ -369,3 +369,20 @@ def test_distance_form_turns_a_metaball_into_a_distance_estimate():
     for d in (-0.05, -0.01, 0.0, 0.01, 0.05):
         p = np.array([[r_surf + d, 0.0, 0.0]])
         assert node.values(p)[0] - T == pytest.approx(-d, abs=5 * d * d + 1e-12)
+
+
+def test_super_elliptic_interval_proves_inside_and_outside():
+    """Boxes deep inside a child are provably inside (fmin > T), boxes out of
+    every range provably empty (F = 0), so the polygonizer skips both."""
+    a, b = sphere_pair(1.0)
+    for node in (SuperElliptic([a, b], 0.3, 2.0), SuperElliptic([a, b], 0.3, 2.0, improved=True)):
+        bind(node)
+        lo = np.array([[-0.3, -0.3, -0.3], [-0.1, 2.5, 0.0], [1.5, 1.5, 1.5]])
+        fmin, fmax = node.interval(lo, lo + 0.2)
+        assert fmin[0] > T and fmax[0] == np.inf
+        assert fmin[1] == fmax[1] == 0.0 and fmin[2] == fmax[2] == 0.0
+    ka, kb = balls()
+    node = bind(SuperElliptic([ka, kb], 0.2, 2.0))
+    lo = np.array([[-0.55, -0.05, -0.05]])
+    fmin, _ = node.interval(lo, lo + 0.1)
+    assert fmin[0] > T
