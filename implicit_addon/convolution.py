@@ -223,12 +223,16 @@ class CauchyProfile(LineProfile):
             at = np.arctan(t / q)
             a20 = t / (2 * q2 * D) + at / (2 * q2 * q)
             a21 = -1.0 / (2 * D)
+            if not derivative:
+                return a20, a21
             a30 = t / (4 * q2 * D * D) + 3 * t / (8 * q2 * q2 * D) + 3 * at / (8 * q2 * q2 * q)
             a31 = -1.0 / (4 * D * D)
             a32 = t / (8 * q2 * D) - t / (4 * D * D) + at / (8 * q2 * q)
             return a20, a21, a30, a31, a32
 
         A, B = prim(tb), prim(ta)
+        if not derivative:
+            return R4 * (A[0] - B[0]), R4 * (A[1] - B[1]), None, None, None
         M0, M1, J0, J1, J2 = (x - y for x, y in zip(A, B))
         return R4 * M0, R4 * M1, -2 * R4 * J0, -2 * R4 * J1, -2 * R4 * J2
 
