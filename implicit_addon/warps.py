@@ -881,7 +881,9 @@ class FreeFormDeformation(FramedWarp):
         h = 0.5 / n
         self._cell_s = cs
         self._cell_x = self.forward_lattice(cs)[0]
-        self._cell_img_lo, self._cell_img_hi = q.min(axis=1), q.max(axis=1)
+        # Pad by the round-off of the re-expansion (1e-13 relative at degree 15).
+        pad = 1e-9 * float(np.abs(self.points).max() + self.size.max())
+        self._cell_img_lo, self._cell_img_hi = q.min(axis=1) - pad, q.max(axis=1) + pad
         self._cell_rest_lo = self.lo + (cs - h) * self.size
         self._cell_rest_hi = self.lo + (cs + h) * self.size
         self._reach = Box(self._cell_img_lo.min(axis=0), self._cell_img_hi.max(axis=0))
