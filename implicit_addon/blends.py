@@ -153,7 +153,7 @@ class Max(BlockValuesMixin, InnerNode):
 class Ricci(BlockValuesMixin, InnerNode):
     """Ricci's p-norm blend of non-negative densities.
 
-    Ricci, "An constructive geometry for computer graphics", The Computer
+    Ricci, "A constructive geometry for computer graphics", The Computer
     Journal 16(2), 1973 (seed 002, "Ricci [1973]"). Written for densities
     (inside ``F > T``), the union is the p-norm and the intersection its dual:
 
