@@ -113,6 +113,21 @@ def test_every_operator_runs(scene, tmp_path):
     assert group.implicit.role == "GROUP" and group.parent is model
     assert ops.add_source(kind="POINT") == {"FINISHED"}
     assert bpy.context.active_object.parent is group  # new sources go into the active group
+    # an existing object becomes a source of the active model
+    plain = bpy.data.objects.new("Plain", None)
+    bpy.context.scene.collection.objects.link(plain)
+    plain.location = (3, 0, 0)
+    bpy.context.view_layer.update()
+    for o in bpy.context.selected_objects:
+        o.select_set(False)
+    plain.select_set(True)
+    model.select_set(True)
+    bpy.context.view_layer.objects.active = model
+    assert ops.make_source() == {"FINISHED"}
+    assert plain.parent is model and plain.implicit.role == "SOURCE"
+    bpy.context.view_layer.update()
+    assert np.allclose(plain.matrix_world.translation, (3, 0, 0))  # it stays where it was
+    assert verts(model)[:, 0].max() > 3.2  # and now adds a blob there
     bpy.context.view_layer.objects.active = model
     assert ops.select_sources() == {"FINISHED"}
     assert len(bpy.context.selected_objects) >= 10
