@@ -454,9 +454,10 @@ class SkeletalPrimitive(Primitive):
         """Upper bound of ``|grad F|`` in world units (``None`` = unbounded).
 
         Distance: ``|grad s| <= 1 / R + d |grad R| / R^2`` with ``d <= S R_max``.
-        Convolution: ``|w| lambda max|k'| / R`` times the skeleton's total
-        length (area) over the normalization; the truncated Cauchy kernel's
-        jump makes its field non-Lipschitz at the support (``None``).
+        Convolution: ``|w| lambda max|k'| / R`` times the most skeleton length
+        (area) that can lie within the support of one point, over the
+        normalization; the truncated Cauchy kernel's jump makes its field
+        non-Lipschitz at the support (``None``).
         """
         w, slope = abs(self.weight), self.kernel.max_slope
         if self.surface == "distance":
@@ -465,7 +466,13 @@ class SkeletalPrimitive(Primitive):
         elif self._profile.edge_value:
             return None
         else:
-            total = float(self._measure().sum())
+            # Skeleton measure within S R of any point: the elements whose support holds
+            # the point all meet one of them, each contributing at most a ball's chord.
+            meas = self._measure()
+            capped = np.minimum(meas, self._ball_measure(self._profile.support * self._width))
+            a, b = box_pairs(self._slo, self._shi, self._slo, self._shi)
+            near = float(np.bincount(a, capped[b], minlength=len(meas)).max())
+            total = min(float(meas.sum()), near)
             local = w * self._density_max() * slope / self._width * total / self._norm()
         return local * self._inv_norm
 
