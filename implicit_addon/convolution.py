@@ -32,8 +32,19 @@ Everything here is evaluated exactly, in closed form:
   form (and avoids the cancellation of evaluating a degree-7 antiderivative
   at nearby ends). Over a triangle, the same fan decomposition reduces the
   area integral to a line integral of ``Psi(r^2) = Phi(r) / r^2``, a
-  polynomial (``Phi`` the radial antiderivative; derived here), again
-  integrated exactly by Gauss-Legendre.
+  polynomial (``Phi`` the radial antiderivative, in closed form; derived
+  here), again integrated exactly by Gauss-Legendre.
+
+Linear densities. Along a segment the density ``lambda = lambda_h + beta tau``
+only adds the first moment. Over a triangle, ``lambda(y) = lambda(p') +
+G . (y - p')`` and ``(y - p') f = grad_y Phi(|y - p'|)``, so the divergence
+theorem turns the first moment into ``sum_edges (G . n_out) int_edge Phi dl``
+(derived here): still closed form, still exactly superposable.
+
+Numerical note. Segment fields agree with their split versions to ~1e-12
+relative everywhere; the fan decomposition of a triangle sums signed pieces,
+so its error is ~1e-17 of the peak value (1e-9 relative wherever
+``F >= 1e-6`` of the peak, i.e. at every useful threshold).
 
 Truncation. Kernels in :mod:`.kernels` are zero beyond their ``support``
 ``S`` (the Cauchy kernel is cut where it falls to ``CUTOFF``). We integrate
@@ -48,7 +59,9 @@ Gradients. Along a segment: derivatives of the integral with respect to the
 foot-point coordinate ``h`` and the squared distance ``rho^2`` (moments of
 ``k'``). Over a triangle: the in-plane gradient by the divergence theorem,
 ``grad_p' \\int_T f = -\\oint_{dT} f n dl`` (the segment integrals of the three
-edges), and the normal derivative from the fan decomposition of ``f'``.
+edges), and the normal derivative from the fan decomposition of ``f'``
+(plus, for the truncated Cauchy kernel, the jump term ``-k(S) z`` times the
+angle of the support circle inside the triangle).
 
 Normalization. A segment's integral is divided by ``R C_1`` and a
 triangle's by ``R^2 C_2``, where ``C_1`` (``C_2``) is the integral of the
