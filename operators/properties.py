@@ -164,13 +164,13 @@ class ImplicitModelSettings(bpy.types.PropertyGroup):
         name="Adaptivity", default=0.0, min=0.0, max=1.0, update=_tag_update,
         description="Merge flat regions into larger faces (OpenVDB mesher only)",
     )
-    update_mode: EnumProperty(name="Update", items=UPDATE_MODE_ITEMS, default="LIVE")
+    update_mode: EnumProperty(name="Update", items=UPDATE_MODE_ITEMS, default="LIVE", update=_tag_update)
     smooth_shading: BoolProperty(
         name="Smooth Shading", default=True, update=_tag_update,
         description="Shade smooth with normals from the field gradient (else flat)",
     )
     memory_limit: IntProperty(
-        name="Memory Limit (MB)", default=1024, min=16, soft_max=8192,
+        name="Memory Limit (MB)", default=1024, min=16, soft_max=8192, update=_tag_update,
         description="Refuse (with a message) any update that would need more memory",
     )
     use_bounds: BoolProperty(

@@ -755,6 +755,11 @@ def _subtree(obj, depsgraph, to_model):
     for c in tree_children(obj):
         r = role(c)
         c_eval = c.evaluated_get(depsgraph)
+        if not c_eval.is_evaluated:
+            # not in this depsgraph: unlinked from the scene, in an excluded
+            # collection, or disabled for this kind of evaluation (viewport /
+            # render), exactly like Blender treats the object itself
+            continue
         if r == "SOURCE":
             out.extend(source_nodes(c, c_eval, to_model))
         elif r == "GROUP":
@@ -833,6 +838,10 @@ def scene_dict_for(model, depsgraph, render=False):
         "mesher": settings_["mesher"],
         "adaptivity": settings_["adaptivity"],
         "root": root_dict(model, depsgraph),
+        # Blender-side settings the mesh depends on (kept as is by the engine;
+        # part of the live updater's change signature)
+        "metadata": {"blender": {"object": model.name, "memory_limit_mb": int(ms.memory_limit),
+                                 "smooth_shading": bool(ms.smooth_shading)}},
     }
     if materials:
         d["materials"] = materials

@@ -1006,3 +1006,22 @@ def test_import_scene_examples_mesh_like_the_engine(scene, path):
     assert abs(len(ours) - ref.vertex_count) <= 0.01 * ref.vertex_count + 10
     lo, hi = ref.vertices.min(axis=0), ref.vertices.max(axis=0)
     assert np.allclose(ours.min(axis=0), lo, atol=voxel) and np.allclose(ours.max(axis=0), hi, atol=voxel)
+
+
+def test_sources_outside_the_scene_or_disabled_do_not_count(scene):
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "A")
+    far = add_empty(model, "Far", location=(2, 0, 0))
+    update(model)
+    assert verts(model)[:, 0].max() > 2.4
+    bpy.context.scene.collection.objects.unlink(far)  # still in bpy.data, parented, but not in the scene
+    update(model)
+    assert verts(model)[:, 0].max() < 0.6
+    bpy.context.scene.collection.objects.link(far)
+    far.hide_viewport = True  # "Disable in Viewports": the viewport model leaves it out
+    update(model)
+    assert verts(model)[:, 0].max() < 0.6
+    far.hide_viewport = False
+    far.hide_set(True)  # merely hidden (eye icon): still a source
+    update(model)
+    assert verts(model)[:, 0].max() > 2.4
