@@ -347,7 +347,7 @@ class RDifference(CSGNode):
         return None
 
 
-class _SignedUnary(InnerNode):
+class _SignedUnary(BlockValuesMixin, InnerNode):
     """A single child seen through its signed value ``phi = F - T``."""
 
     min_children = max_children = 1
@@ -355,6 +355,9 @@ class _SignedUnary(InnerNode):
     @property
     def child(self):
         return self.children[0]
+
+    def _combine_blocks(self, arrays):
+        return self._map_values(arrays[0])
 
     def lipschitz(self):
         return child_lipschitz(self.child)
@@ -387,8 +390,11 @@ class Offset(_SignedUnary):
     def params(self):
         return {"distance": self.distance}
 
+    def _map_values(self, v):
+        return v + np.asarray(self.distance, dtype=v.dtype)
+
     def values(self, points):
-        return self.child.values(points) + self.distance
+        return self._map_values(self.child.values(points))
 
     def evaluate(self, points):
         v, g = self.child.evaluate(points)
@@ -437,9 +443,12 @@ class Shell(_SignedUnary):
     def params(self):
         return {"thickness": self.thickness}
 
+    def _map_values(self, v):
+        T = np.asarray(self.iso, dtype=v.dtype)
+        return T + np.asarray(0.5 * self.thickness, dtype=v.dtype) - np.abs(v - T)
+
     def values(self, points):
-        T = self.iso
-        return T + 0.5 * self.thickness - np.abs(self.child.values(points) - T)
+        return self._map_values(self.child.values(points))
 
     def evaluate(self, points):
         T = self.iso

@@ -270,8 +270,11 @@ def test_block_values_fast_path_combines_children():
     ramp = np.arange(n) * step
     grid = np.stack(np.meshgrid(ramp, ramp, ramp, indexing="ij"), -1).reshape(-1, 3)
     pts = (origins[:, None, :] + grid[None]).reshape(-1, 3)
+    from implicit_addon.csg import Offset, Shell
+
     for node in (Sum([g1, g2]), Max([g1, g2]), Ricci([g1, g2], 3.0), Union([g1, g2]),
-                 SmoothUnion([Sum([g1, g2]), g2], 0.2), Morph(g1, g2, 0.3, "cosine")):
+                 SmoothUnion([Sum([g1, g2]), g2], 0.2), Morph(g1, g2, 0.3, "cosine"),
+                 Offset(Sum([g1, g2]), 0.1), Shell(g1, 0.2)):
         bind(node)
         fast = node.block_values
         assert fast is not None, node.describe()
