@@ -329,8 +329,8 @@ class SuperElliptic(InnerNode):
     ``F_i > T - r_i |grad F_i|``. Its influence box is the child's support
     when it has one (for ``T > 0``), else ``child.bounds(T - r_i L_i)`` with
     ``L_i`` the child's ``lipschitz()`` bound; without either the blend is
-    unbounded. ``interval`` returns ``(0, 0)`` on boxes outside every
-    influence box and ``(0, inf)`` elsewhere.
+    unbounded. ``interval`` (see :meth:`interval`) proves boxes empty where
+    no child reaches and inside where a child is inside on the whole box.
 
     Parameters
     ----------
