@@ -149,8 +149,7 @@ def new_source_object(context, kind, name=None):
         src = obj.implicit.source
         src.mesh_elements = kind[5:]
         src.radius = 0.3
-        obj.display_type = "WIRE"
-        obj.hide_render = True
+        hide_from_cameras(obj)
     elif kind == "ARMATURE":
         arm = bpy.data.armatures.new(name)
         obj = bpy.data.objects.new(name, arm)
@@ -158,6 +157,20 @@ def new_source_object(context, kind, name=None):
         raise ValueError(f"unknown source kind {kind!r}")
     obj.implicit.role = "SOURCE"
     return obj
+
+
+def hide_from_cameras(obj):
+    """Keep a skeleton mesh out of the picture but *in* the render depsgraph.
+
+    ``hide_render`` would drop the object from the render depsgraph, and with
+    it the source from final renders; ray visibility flags keep it evaluated
+    (Cycles and EEVEE skip it; vertex and edge meshes never render anyway).
+    """
+    obj.display_type = "WIRE"
+    for flag in ("visible_camera", "visible_diffuse", "visible_glossy", "visible_transmission",
+                 "visible_volume_scatter", "visible_shadow"):
+        if hasattr(obj, flag):
+            setattr(obj, flag, False)
 
 
 def _build_bones(context, obj):

@@ -79,8 +79,9 @@ def _mesh_object(name, points, edges=(), faces=()):
     me = bpy.data.meshes.new(name)
     me.from_pydata([tuple(p) for p in points], [tuple(e) for e in edges], [tuple(f) for f in faces])
     obj = bpy.data.objects.new(name, me)
-    obj.display_type = "WIRE"
-    obj.hide_render = True
+    from .ops import hide_from_cameras
+
+    hide_from_cameras(obj)
     return obj
 
 

@@ -1025,3 +1025,51 @@ def test_sources_outside_the_scene_or_disabled_do_not_count(scene):
     far.hide_set(True)  # merely hidden (eye icon): still a source
     update(model)
     assert verts(model)[:, 0].max() > 2.4
+
+
+def test_sources_added_by_operators_are_in_the_render_depsgraph(scene, tmp_path):
+    """A final render reads sources through its own depsgraph; objects with
+    hide_render are not in it, so skeleton meshes are hidden from cameras
+    with ray visibility instead and still shape the rendered model."""
+    from implicit_modeling.operators import scene_from_blender as sfb
+
+    bpy.ops.implicit.add_model()
+    model = bpy.context.active_object
+    model.implicit.model.voxel_size = model.implicit.model.render_voxel_size = 0.2
+    for kind in ("MESH_FACES", "MESH_EDGES", "CURVE", "ARMATURE"):
+        bpy.context.view_layer.objects.active = model
+        bpy.ops.implicit.add_source(kind=kind)
+        obj = bpy.context.active_object
+        assert not obj.hide_render
+    face_mesh = bpy.data.objects["MeshFaces.001"]
+    assert not face_mesh.visible_camera
+    sc = bpy.context.scene
+    sc.render.engine = "BLENDER_WORKBENCH"
+    sc.render.resolution_x = sc.render.resolution_y = 8
+    cam = bpy.data.objects.new("Cam", bpy.data.cameras.new("Cam"))
+    sc.collection.objects.link(cam)
+    sc.camera = cam
+    sc.frame_start = sc.frame_end = 1
+    sc.render.filepath = str(tmp_path / "f_####.png")
+    seen = []
+
+    def grab(scene_, depsgraph=None):
+        if depsgraph is not None and depsgraph.mode == "RENDER":
+            seen.append(sfb.scene_dict_for(model, depsgraph, render=True))
+
+    bpy.app.handlers.frame_change_post.append(grab)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.frame_change_post.remove(grab)
+    assert seen
+    names = set()
+
+    def collect(d):
+        names.add(d.get("name", ""))
+        for c in d.get("children", []):
+            collect(c)
+
+    collect(seen[0]["root"])
+    assert {"MeshFaces.001", "MeshEdges.001", "Curve.001", "Armature.001"} <= names
+    assert seen[0]["voxel_size"] == pytest.approx(0.2)
