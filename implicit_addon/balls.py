@@ -284,6 +284,7 @@ class Balls(Node):
             return out
         order = np.argsort(bi, kind="stable")  # per block, balls in ascending order
         bi, ei = bi[order], ei[order]
+        self._block_cache = (origins.copy(), float(step), int(n), bi, ei)
         blender = self.kernel.name == "blender"
         flat = out.reshape(nb, -1)
         # Chunk boundaries fall between blocks, so no block's sum is split.
@@ -328,6 +329,40 @@ class Balls(Node):
                 sel = by_rank[r0:r1]
                 flat[b[sel]] += v[sel]
         return out
+
+    def evaluate_in_blocks(self, points, point_block, origins, step, n):
+        """:meth:`evaluate` for points known to lie in lattice blocks.
+
+        ``point_block[k]`` is the block (row of ``origins``) holding
+        ``points[k]``. Reuses the (block, ball) pairs of the last
+        :meth:`block_values` call on the same blocks instead of a hash-grid
+        query; a ball that misses a point's block contributes exactly 0, so
+        the result equals :meth:`evaluate` (same summation order).
+        """
+        cache = getattr(self, "_block_cache", None)
+        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        if (cache is None or cache[1] != float(step) or cache[2] != int(n)
+                or cache[0].shape != origins.shape or not np.array_equal(cache[0], origins)
+                or self.kernel.name != "blender" or self.inv is not None):
+            return self.evaluate(points)
+        p = as_points(points)
+        bi, ei = cache[3], cache[4]
+        count = np.bincount(bi, minlength=len(origins))
+        start = np.cumsum(count) - count
+        pb = np.asarray(point_block, dtype=np.int64)
+        cnt = count[pb]
+        pi = np.repeat(np.arange(len(p)), cnt)
+        e = ei[np.arange(len(pi)) - np.repeat(np.cumsum(cnt) - cnt, cnt) + np.repeat(start[pb], cnt)]
+        inv_r2 = (1.0 / self.radii ** 2)[e]
+        d = [p[:, a][pi] - self.centers[:, a][e] for a in range(3)]
+        t = np.maximum(1.0 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * inv_r2, 0.0)
+        wt2 = self.weights[e] * t * t
+        v = np.bincount(pi, wt2 * t, minlength=len(p))
+        coef = -6.0 * wt2 * inv_r2
+        g = np.empty((len(p), 3))
+        for a in range(3):
+            g[:, a] = np.bincount(pi, d[a] * coef, minlength=len(p))
+        return v, g
 
     # -- culling ---------------------------------------------------------------
     def support(self):

@@ -138,7 +138,7 @@ ORIGIN_CROSS = np.array([[(c & 1) != ((c >> b) & 1) for b in (1, 2, 4)] for c in
 CASE_VALID = np.arange(CASE_TRIS.shape[1])[None, :] < CASE_NTRI[:, None]
 
 
-def extract_blocks(values, block_coords, cells):
+def extract_blocks(values, block_coords, cells, return_blocks=False):
     """Marching cubes over sparse blocks into one welded triangle mesh.
 
     Parameters
@@ -151,6 +151,8 @@ def extract_blocks(values, block_coords, cells):
         ``c * block_coords[b] + [0, c]^3``).
     cells : int
         ``c``, cells per block side.
+    return_blocks : bool
+        Also return, per vertex, the block whose samples made it.
 
     Returns
     -------
@@ -158,11 +160,15 @@ def extract_blocks(values, block_coords, cells):
         Positions in lattice units (relative to block (0, 0, 0)'s origin).
     faces : ndarray (F, 3) int64
         Triangles, counter-clockwise seen from outside (``F < T``).
+    vertex_blocks : ndarray (V,) int64
+        Only with ``return_blocks``.
     """
     c = int(cells)
     n = c + 1
     nb = len(values)
     empty = (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
+    if return_blocks:
+        empty += (np.zeros(0, np.int64),)
     if nb == 0:
         return empty
     inside = values > 0
@@ -252,6 +258,9 @@ def extract_blocks(values, block_coords, cells):
         extra = glat[first].astype(np.float64)
         extra[np.arange(len(first)), ma[first]] += _crossing(w0, w1)
         verts = np.concatenate([verts, extra])
+        vb = np.concatenate([vb, mb[first]])
+    if return_blocks:
+        return verts, faces, vb.astype(np.int64)
     return verts, faces
 
 

@@ -150,8 +150,9 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     stats["seconds_sample"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    vertex_blocks = None
     if backend == "numpy":
-        lat, faces = extract_blocks(values, blocks, BLOCK)
+        lat, faces, vertex_blocks = extract_blocks(values, blocks, BLOCK, return_blocks=True)
     elif backend == "skimage":
         lat, faces = _extract_skimage(values, blocks)
     else:
@@ -161,7 +162,15 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
 
     t0 = time.perf_counter()
     mesh = Mesh(vertices, faces.astype(np.int64))
-    _vertex_data(model, mesh, attributes, curvature)
+    evaluate = None
+    fast = getattr(model.root, "evaluate_in_blocks", None)
+    if fast is not None and vertex_blocks is not None:
+        # Reuse the (block, element) pairs of the sampling pass.
+        origins = grid.block_lo(blocks)
+
+        def evaluate(p, rows):
+            return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1)
+    _vertex_data(model, mesh, attributes, curvature, evaluate)
     stats["seconds_attributes"] = time.perf_counter() - t0
     return _finish(mesh, stats, backend, h, t_start)
 
@@ -467,17 +476,20 @@ def _extract_openvdb(values, blocks, inside_blocks, adaptivity):
 
 # -- per-vertex data ---------------------------------------------------------------
 
-def _vertex_data(model, mesh, attributes, curvature):
+def _vertex_data(model, mesh, attributes, curvature, evaluate=None):
     v = as_points(mesh.vertices) if len(mesh.vertices) else np.zeros((0, 3))
     if len(v) == 0:
         mesh.normals = np.zeros((0, 3))
         return
+    if evaluate is None:
+        def evaluate(p, rows):
+            return model.evaluate(p)
     # Chunks of spatially coherent vertices (they come out block by block)
     # keep the evaluator's working arrays in cache.
     step = 65536
     g = np.empty((len(v), 3))
     for s in range(0, len(v), step):
-        g[s:s + step] = model.evaluate(v[s:s + step])[1]
+        g[s:s + step] = evaluate(v[s:s + step], slice(s, s + step))[1]
     gn = np.linalg.norm(g, axis=1, keepdims=True)
     mesh.normals = -g / np.where(gn > 0, gn, 1.0)
     if attributes:

@@ -240,3 +240,19 @@ def test_node_name_round_trip_and_describe():
     assert "1 balls" not in Ball(radius=2.0).describe()
     with pytest.raises(ModelError, match="root.name"):
         build_node(dict(d, name=5), "root")
+
+
+def test_evaluate_in_blocks_equals_evaluate():
+    model = Model(random_balls(12, False), threshold=T)
+    h, c = 0.05, 8
+    g = np.array([[i, j, k] for i in range(-4, 4) for j in range(-4, 4) for k in range(-4, 4)])
+    origins = h * (g * c + 0.5)
+    model.root.block_values(origins, h, c + 1)
+    rng = np.random.default_rng(0)
+    pb = rng.integers(0, len(g), 3000)
+    p = origins[pb] + rng.uniform(0, c * h, (3000, 3))
+    v, grad = model.root.evaluate_in_blocks(p, pb, origins, h, c + 1)
+    v0, g0 = model.evaluate(p)
+    np.testing.assert_allclose(v, v0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(grad, g0, rtol=0, atol=1e-12)
+    assert np.abs(v).max() > 0.1
