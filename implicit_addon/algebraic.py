@@ -221,13 +221,23 @@ class Superellipsoid(AlgebraicPrimitive):
         f = ((|x|/a)^(2/e2) + (|y|/b)^(2/e2))^(e2/e1) + (|z|/c)^(2/e1)
 
     ``f < 1`` inside. ``g = f^(e1/2)`` is homogeneous of degree 1 (``g(t p) =
-    t g(p)``), so we use the *radial distance estimate*
-    ``d = r_min (g - 1)``, ``r_min = min(a, b, c)``: exact for a sphere
-    (``a = b = c``, ``e1 = e2 = 1``: ``d = |p| - r``), sign-exact always, and
-    ``g`` is evaluated on ``p / max_i(|p_i| / a_i)`` so no power overflows.
+    t g(p)``; evaluated on ``p / max_i(|p_i| / a_i)`` so no power overflows).
+    Distance estimate, sign-exact always:
+
+    * ``max(e1, e2) <= 2`` (ellipsoids, boxy shapes, cylinders, up to the
+      octahedron): the first-order (Taubin) distance ``d = (g - 1) / |grad g|``,
+      as for quadrics: unit gradient on the surface, so ``F - T`` is the
+      distance to first order whatever the radii (``|p| - r`` exactly for a
+      sphere). Its gradient uses the analytic Hessian of ``g``.
+    * ``max(e1, e2) > 2`` (pinched stars, cusps along the axes where
+      ``|grad g|`` is unbounded): the radial scale ``d = r_min (g - 1)``,
+      ``r_min = min(a, b, c)``.
+
     ``e1 = e2 = 1`` is the ellipsoid ``x^2/a^2 + y^2/b^2 + z^2/c^2 = 1``;
     exponents below 1 give boxy shapes, 2 a diamond (octahedron), above 2
-    pinched stars. Gradient analytic.
+    pinched stars. Bounds and intervals use ``|grad g| >= 1 / |(a, b, c)|``
+    (Euler: ``p . grad g = g``) and, for exponents <= 2,
+    ``|grad g| <= |(1/a, 1/b, 1/c)|`` (derived here from the exponents).
 
     Scene type ``"superellipsoid"``: ``radii`` ([a, b, c]), ``e1``
     (north-south exponent), ``e2`` (east-west exponent), each in [0.02, 10],
@@ -247,48 +257,82 @@ class Superellipsoid(AlgebraicPrimitive):
                 raise ValueError(f"{nm} must be in [0.02, 10]")
         self.radii, self.e1, self.e2 = r, float(e1), float(e2)
         self._rmin = float(r.min())
-        # For e1, e2 <= 1 the body is convex and holds the ball of radius r_min,
-        # so its gauge g has |grad g| <= 1 / r_min and d = r_min (g - 1) is 1-Lipschitz.
-        self.local_lipschitz = 1.0 if max(self.e1, self.e2) <= 1.0 else None
+        self.taubin = max(self.e1, self.e2) <= 2.0
+        self._gmin = 1.0 / float(np.linalg.norm(r))
+        self._gmax = float(np.linalg.norm(1.0 / r)) if self.taubin else np.inf
 
-    def gauge(self, u):
-        """``g`` and ``dg/du`` at normalized absolute coordinates ``u = |p_i| / a_i`` (K, 3)."""
+    def gauge(self, u, hessian=False):
+        """``g``, ``dg/du`` (and ``d2g/du2`` (K, 3, 3)) at ``u = |p_i| / a_i`` (K, 3)."""
         m = u.max(axis=1)
         ms = np.where(m > 0, m, 1.0)
-        x = u / ms[:, None]  # max component 1
+        x = u / ms[:, None]  # max component 1, so f >= 1 below
         e1, e2 = self.e1, self.e2
-        xp = x[:, 0] ** (2 / e2)
-        yp = x[:, 1] ** (2 / e2)
-        zp = x[:, 2] ** (2 / e1)
-        s = xp + yp
-        f = s ** (e2 / e1) + zp
-        g = m * f ** (e1 / 2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            fpow = f ** (e1 / 2 - 1)
-            spow = np.where(s > 0, s ** (e2 / e1 - 1), 0.0)
-            gx = np.where(x[:, 0] > 0, fpow * spow * x[:, 0] ** (2 / e2 - 1), 0.0)
-            gy = np.where(x[:, 1] > 0, fpow * spow * x[:, 1] ** (2 / e2 - 1), 0.0)
-            gz = np.where(x[:, 2] > 0, fpow * x[:, 2] ** (2 / e1 - 1), 0.0)
-        grad = np.stack([gx, gy, gz], axis=1)
-        grad[m == 0] = 0.0
-        return np.where(m > 0, g, 0.0), grad
+        n2, n1, me, h = 2 / e2, 2 / e1, e2 / e1, e1 / 2
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            P = np.stack([x[:, 0] ** n2, x[:, 1] ** n2, x[:, 2] ** n1], axis=1)
+            ex = np.array([n2, n2, n1])
+            pos = x > 0
+            dP = np.where(pos, ex * P / np.where(pos, x, 1.0), 0.0)
+            S = P[:, 0] + P[:, 1]
+            f = S ** me + P[:, 2]
+            Sm1 = np.where(S > 0, S ** (me - 1), 0.0)
+            fi = np.stack([me * Sm1 * dP[:, 0], me * Sm1 * dP[:, 1], dP[:, 2]], axis=1)
+            g = m * f ** h
+            gi = (h * f ** (h - 1))[:, None] * fi
+        gi[m == 0] = 0.0
+        g = np.where(m > 0, g, 0.0)
+        if not hessian:
+            return g, gi
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            ddP = np.where(pos, ex * (ex - 1) * P / np.where(pos, x, 1.0) ** 2, 0.0)
+            Sm2 = np.where(S > 0, S ** (me - 2), 0.0)
+            fij = np.zeros((len(u), 3, 3))
+            for i in range(2):
+                for j in range(2):
+                    fij[:, i, j] = me * (me - 1) * Sm2 * dP[:, i] * dP[:, j]
+                fij[:, i, i] += me * Sm1 * ddP[:, i]
+            fij[:, 2, 2] = ddP[:, 2]
+            H = (h * (h - 1) * f ** (h - 2))[:, None, None] * fi[:, :, None] * fi[:, None, :] \
+                + (h * f ** (h - 1))[:, None, None] * fij
+            H = H / ms[:, None, None]  # the Hessian is homogeneous of degree -1
+        H[~np.isfinite(H)] = 0.0  # curvature singularities on the coordinate planes (measure zero)
+        H[m == 0] = 0.0
+        return g, gi, H
 
     def distance(self, p):
         u = np.abs(p) / self.radii
-        g, dg = self.gauge(u)
-        grad = self._rmin * dg * np.sign(p) / self.radii
-        return self._rmin * (g - 1.0), grad
+        sa = np.sign(p) / self.radii
+        if not self.taubin:
+            g, dg = self.gauge(u)
+            return self._rmin * (g - 1.0), self._rmin * dg * sa
+        g, dg, H = self.gauge(u, hessian=True)
+        G = dg * sa  # grad_p g
+        Hp = H * sa[:, :, None] * sa[:, None, :]
+        n = np.maximum(np.linalg.norm(G, axis=1), self._gmin)
+        d = (g - 1.0) / n
+        hg = np.einsum("kij,kj->ki", Hp, G)
+        grad = G / n[:, None] - ((g - 1.0) / n ** 3)[:, None] * hg
+        return d, grad
 
     def distance_range(self, lo, hi):
         # g increases with every |p_i|: its range over a box is exact at two corners.
         near, far = _abs_range(lo, hi)
-        gl = self.gauge(near / self.radii)[0]
-        gh = self.gauge(far / self.radii)[0]
-        return self._rmin * (gl - 1.0), self._rmin * (gh - 1.0)
+        gl = self.gauge(near / self.radii)[0] - 1.0
+        gh = self.gauge(far / self.radii)[0] - 1.0
+        if not self.taubin:
+            return self._rmin * gl, self._rmin * gh
+        # d = (g - 1) / |grad g| with gmin <= |grad g| <= gmax.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dlo = np.where(gl >= 0, gl / self._gmax, gl / self._gmin)
+            dhi = np.where(gh >= 0, gh / self._gmin, gh / self._gmax)
+        return dlo, dhi
 
     def local_box(self, delta):
-        # g >= |p_i| / a_i, so d < delta implies |p_i| < a_i (1 + delta / r_min).
-        t = 1.0 + delta / self._rmin
+        # g >= |p_i| / a_i; d < delta gives g < 1 + delta * (r_min, or the |grad g| bound).
+        if self.taubin:
+            t = 1.0 + delta * (self._gmax if delta > 0 else self._gmin)
+        else:
+            t = 1.0 + delta / self._rmin
         if t <= 0:
             return Box.empty()
         return Box(-t * self.radii, t * self.radii)

@@ -119,9 +119,10 @@ def test_superellipsoid_with_unit_exponents_is_the_ellipsoid():
     u = RNG.normal(size=(300, 3))
     surf = u / np.linalg.norm(u, axis=1, keepdims=True) * [a, b, c]
     assert np.allclose(se.values(surf), T, atol=1e-12)
-    # gauge g = sqrt(x^2/a^2 + ...): d = min(a, b, c) (g - 1)
+    # gauge g = sqrt(x^2/a^2 + ...), grad g = (x/a^2, y/b^2, z/c^2) / g: d = (g - 1) / |grad g|
     g = np.sqrt(((P / [a, b, c]) ** 2).sum(axis=1))
-    assert np.allclose(T - se.values(P), c * (g - 1), atol=1e-12)
+    grad = P / np.array([a, b, c]) ** 2 / g[:, None]
+    assert np.allclose(T - se.values(P), (g - 1) / np.linalg.norm(grad, axis=1), atol=1e-12)
     sphere = bound(A.Superellipsoid([1.1, 1.1, 1.1], 1.0, 1.0))
     assert np.allclose(sphere.values(P), T - (np.linalg.norm(P, axis=1) - 1.1), atol=1e-12)
 
@@ -251,3 +252,19 @@ def test_ellipsoid_quadric_has_tight_conservative_bounds():
     assert np.allclose(b.hi, np.sqrt(5 / np.array([2, 3, 4])), rtol=1e-12)
     assert bound(A.Quadric(coefficients=[1, 1, 1, 0, 0, 0, 0, 0, 0, 1])).bounds(T).is_empty  # imaginary
     assert bound(A.Quadric(coefficients=QUADRICS["cylinder"][0])).bounds(T) is None
+
+
+@pytest.mark.parametrize("e1,e2", [(1.0, 1.0), (0.5, 0.5), (0.3, 1.0), (1.5, 0.8)])
+def test_superellipsoid_distance_is_first_order_exact(e1, e2):
+    # Elongated radii: F - T must still be the distance near the surface (unit gradient there).
+    se = bound(A.Superellipsoid([3.0, 1.0, 0.5], e1, e2))
+    u = RNG.normal(size=(300, 3))
+    # Points on the surface: scale each direction by 1 / g.
+    g = se.gauge(np.abs(u) / se.radii)[0]
+    surf = u / g[:, None]
+    assert np.allclose(se.values(surf), T, atol=1e-12)
+    n = -se.normals(surf)  # inward normal
+    ok = np.all(np.abs(surf) > 1e-3, axis=1)  # away from the coordinate planes (curvature singular)
+    for eps in (1e-3, -1e-3):
+        d = T - se.values(surf[ok] - eps * n[ok])
+        assert np.allclose(d, eps, atol=50 * eps * eps)
