@@ -42,6 +42,10 @@ def parse_args(argv):
     p.add_argument("--samples", type=int, default=12, help="Cycles samples per pixel (default 12)")
     p.add_argument("--voxel", type=float, default=0.045, help="render voxel size in scene units")
     p.add_argument("--fps", type=int, default=12, help="GIF frame rate")
+    p.add_argument("--render", default="animation", choices=["animation", "frames"],
+                   help="animation: one render(animation=True), the add-on re-meshes each frame in its "
+                        "frame handler (as on a render farm); frames: the demo re-meshes and renders "
+                        "frame by frame")
     p.add_argument("--fallback", action="store_true",
                    help="mesh with the built-in dense-grid fallback instead of the add-on")
     args = p.parse_args(argv)
@@ -120,18 +124,14 @@ def main(argv=None):
     driver = demo_scene.build_parts(scene, args, extension)
     print(f"demo: scene built with {driver.describe()} ({time.perf_counter() - t0:.1f} s)")
 
-    paths = []
-    for frame in range(1, args.frames + 1):
-        tf = time.perf_counter()
-        scene.frame_set(frame)
-        stats = driver.update(scene, frame)
-        scene.render.filepath = os.path.join(frames_dir, f"frame_{frame:04d}.png")
-        bpy.ops.render.render(write_still=True)
-        paths.append(scene.render.filepath)
-        print(f"demo: frame {frame}/{args.frames}: {stats}, {time.perf_counter() - tf:.1f} s", flush=True)
+    if args.render == "animation" and driver.can_render_animation():
+        paths = render_animation(scene, driver, frames_dir, args.frames)
+    else:
+        paths = render_frames(scene, driver, frames_dir, args.frames)
 
     scene.frame_set(1)
     driver.update(scene, 1)
+    driver.finish()
     blend = os.path.join(args.out, "demo.blend")
     bpy.ops.wm.save_as_mainfile(filepath=blend, compress=True)
     gif = os.path.join(args.out, "demo.gif")
@@ -139,6 +139,47 @@ def main(argv=None):
     print(f"demo: wrote {len(paths)} frames to {frames_dir}, {gif}, {blend} "
           f"in {time.perf_counter() - t0:.1f} s")
     return 0
+
+
+def render_frames(scene, driver, frames_dir, frames):
+    """Re-mesh (through the driver) and render one still per frame."""
+    paths = []
+    for frame in range(1, frames + 1):
+        tf = time.perf_counter()
+        scene.frame_set(frame)
+        stats = driver.update(scene, frame)
+        scene.render.filepath = os.path.join(frames_dir, f"frame_{frame:04d}.png")
+        bpy.ops.render.render(write_still=True)
+        paths.append(scene.render.filepath)
+        print(f"demo: frame {frame}/{frames}: {stats}, {time.perf_counter() - tf:.1f} s", flush=True)
+    return paths
+
+
+def render_animation(scene, driver, frames_dir, frames):
+    """One ``render(animation=True)``: the add-on's frame handler re-meshes every frame."""
+    tf = time.perf_counter()
+    driver.finish()  # live models, as a user's file would have them
+    scene.render.filepath = os.path.join(frames_dir, "frame_")
+    scene.render.use_file_extension = True
+    t_frame = [time.perf_counter()]
+
+    def report(scene_, *_args):
+        now = time.perf_counter()
+        print(f"demo: frame {scene_.frame_current}/{frames}: {driver.stats()}, {now - t_frame[0]:.1f} s",
+              flush=True)
+        t_frame[0] = now
+
+    bpy.app.handlers.render_post.append(report)
+    try:
+        bpy.ops.render.render(animation=True)
+    finally:
+        bpy.app.handlers.render_post.remove(report)
+    paths = [os.path.join(frames_dir, f"frame_{f:04d}.png") for f in range(1, frames + 1)]
+    missing = [p for p in paths if not os.path.isfile(p)]
+    if missing:
+        raise RuntimeError(f"demo: the animation render did not write {missing[0]}")
+    print(f"demo: rendered {frames} frames as one animation, {time.perf_counter() - tf:.1f} s", flush=True)
+    return paths
 
 
 def write_gif(paths, gif, fps):

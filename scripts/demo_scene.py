@@ -220,6 +220,12 @@ class FallbackDriver:
     def describe(self):
         return "the fallback dense-grid mesher (the add-on operators are not available)"
 
+    def finish(self):
+        pass
+
+    def can_render_animation(self):
+        return False
+
     def update(self, scene, frame):
         counts = []
         for name, obj in self.objects.items():
@@ -342,7 +348,6 @@ def _twist_sources(scene, model, frames):
         bar = bpy.data.objects.new(f"Bar{i}", me)
         scene.collection.objects.link(bar)
         bar.display_type = "WIRE"
-        bar.hide_render = True
         _source(bar, warp, r)
         bar.implicit.source.mesh_elements = "EDGES"
         bars.append(bar)
@@ -369,6 +374,25 @@ class AddonDriver:
 
     def describe(self):
         return "the Implicit Modeling add-on (armature, morph group, twist warp)"
+
+    def finish(self):
+        """Hand the saved file to the user with live updating on (the demo meshed frames itself)."""
+        for model in self.models:
+            model.implicit.model.update_mode = "LIVE"
+
+    def can_render_animation(self):
+        """The add-on re-meshes on frame change (its frame_change_post handler is registered)."""
+        return any(getattr(h, "__module__", "").endswith("operators.animation")
+                   for h in bpy.app.handlers.frame_change_post)
+
+    def stats(self):
+        out = []
+        for model in self.models:
+            ms = model.implicit.model
+            if ms.last_error:
+                raise RuntimeError(f"demo: model {model.name!r} failed to mesh: {ms.last_error}")
+            out.append(f"{model.name} {len(model.data.polygons)} faces ({ms.last_seconds:.2f} s)")
+        return ", ".join(out)
 
     def update(self, scene, frame):
         depsgraph = bpy.context.evaluated_depsgraph_get()

@@ -56,14 +56,16 @@ for o in bpy.data.objects:
                 for bag in strip.channelbags:
                     for fc in bag.fcurves:
                         anim.setdefault(o.name, []).append(fc.data_path)
-morph = models["Metamorphosis"]
-center = morph.matrix_world @ Vector((0.0, 0.0, 1.1))
-uv = world_to_camera_view(scene, scene.camera, center)
+def uv_of(name, local):
+    uv = world_to_camera_view(scene, scene.camera, models[name].matrix_world @ Vector(local))
+    return [uv.x, uv.y]
 print("REPORT " + json.dumps({
     "models": {n: len(o.data.polygons) for n, o in models.items()},
     "blend": {n: o.implicit.group.blend for n, o in models.items()},
     "animated": anim,
-    "morph_center_uv": [uv.x, uv.y],
+    "morph_center_uv": uv_of("Metamorphosis", (0.0, 0.0, 1.1)),
+    "twist_center_uv": uv_of("Twist", (0.0, 0.0, 1.15)),
+    "figure_torso_uv": uv_of("Figure", (0.0, 0.0, 1.25)),
     "frames": [scene.frame_start, scene.frame_end],
 }))
 """
@@ -103,14 +105,28 @@ def test_parameters_are_keyframed(blend_report):
     assert any("Forearm.R" in p and "rotation_euler" in p for p in anim["FigureRig"])
 
 
-def _morph_colored(img, uv):
-    """Is the pixel at normalized camera coords ``uv`` the metamorphosis' (blue) material?"""
+def _rgb_at(img, uv):
+    """Mean color of the 3x3 pixels at normalized camera coordinates ``uv``."""
     a = np.asarray(img.convert("RGB")).astype(int)
     h, w = a.shape[:2]
     x, y = int(round(uv[0] * w)), int(round((1.0 - uv[1]) * h))
-    patch = a[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2].reshape(-1, 3)
-    r, g, b = patch.mean(axis=0)
+    return a[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2].reshape(-1, 3).mean(axis=0)
+
+
+def _morph_colored(img, uv):
+    """Is the pixel at ``uv`` the metamorphosis' (blue) material?"""
+    r, g, b = _rgb_at(img, uv)
     return b > r + 40
+
+
+def test_every_part_is_rendered_in_every_frame(demo_out, blend_report):
+    """The figure (orange) and the twisted column (purple) are in every rendered frame."""
+    for i in range(1, FRAMES + 1):
+        img = Image.open(demo_out / "frames" / f"frame_{i:04d}.png")
+        r, g, b = _rgb_at(img, blend_report["figure_torso_uv"])
+        assert r > b + 40, f"frame {i}: no figure at its torso ({r:.0f}, {g:.0f}, {b:.0f})"
+        r, g, b = _rgb_at(img, blend_report["twist_center_uv"])
+        assert b > g + 25 and r > g + 8, f"frame {i}: no twisted column ({r:.0f}, {g:.0f}, {b:.0f})"
 
 
 def test_metamorphosis_goes_from_ball_to_ring(demo_out, blend_report):
