@@ -151,7 +151,9 @@ def installed(built_zip, tmp_path_factory):
 def test_install_registers_and_disable_unregisters(installed):
     assert installed["install"] == ["FINISHED"]
     assert installed["enabled"]
-    # The RNA settings every model/source object carries (operators/properties.py).
+    # The operators of the Shift+A menu and the RNA settings every model/source carries.
+    for op in ("add_model", "add_source", "add_group", "add_warp", "update", "convert_to_mesh"):
+        assert op in installed["operators"], (op, installed["operators"])
     assert installed["object_settings"]
     assert not installed["object_settings_after_disable"]
     assert installed["operators_after_disable"] == []
