@@ -34,8 +34,51 @@ def _ring_lines(matrix, radius):
     return np.concatenate(out)
 
 
+#: At most this many radius circles are drawn along one curve or segment set.
+MAX_RINGS = 48
+
+
+def _tube_rings(points, radii, closed=False):
+    """Circles of each point's radius, perpendicular to the skeleton there."""
+    p = np.asarray(points, dtype=np.float64)
+    r = np.broadcast_to(np.asarray(radii, dtype=np.float64), (len(p),))
+    if len(p) < 2:
+        return np.zeros((0, 3))
+    step = max(1, len(p) // MAX_RINGS)
+    out = []
+    for i in range(0, len(p), step):
+        a, b = p[max(i - 1, 0)], p[min(i + 1, len(p) - 1)]
+        t = b - a
+        n = np.linalg.norm(t)
+        if n == 0:
+            continue
+        t /= n
+        u = np.cross(t, [0.0, 0.0, 1.0] if abs(t[2]) < 0.9 else [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        out.append(_circle(p[i], (u, np.cross(t, u)), r[i]))
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def _apply_transform(d, lines):
+    m = d.get("transform")
+    if m is None or not len(lines):
+        return lines
+    m = np.asarray(m, dtype=np.float64)
+    return lines @ m[:3, :3].T + m[:3, 3]
+
+
+def source_name(node_name):
+    """Object name of a node (curves add ``[i]`` per spline, bones ``:bone``)."""
+    return node_name.split("[")[0].split(":")[0]
+
+
 def node_lines(d):
-    """Line segments (K*2, 3) in model space for one node dict (recursive)."""
+    """Line segments (K*2, 3) in model space for one node dict (recursive).
+
+    Skeletons (curve polylines, mesh edges and triangles) plus their radius
+    of influence (three great circles for a ball, circles along curves and
+    segments).
+    """
     out = []
     t = d.get("type")
     if "children" in d:
@@ -56,23 +99,31 @@ def node_lines(d):
             segs.append(_ring_lines(eye, ri))
         if segs:
             out.append((d.get("name", ""), np.concatenate(segs)))
-    elif t == "curve":
+    elif t in {"curve", "polyline"}:
         p = np.asarray(d["points"], dtype=np.float64)
         if len(p) > 1:
             idx = np.arange(len(p))
             pairs = np.stack([idx[:-1], idx[1:]], 1)
             if d.get("closed"):
                 pairs = np.vstack([pairs, [[len(p) - 1, 0]]])
-            out.append((d.get("name", ""), p[pairs.ravel()]))
-    elif t in {"segments", "triangles"}:
-        p = np.asarray(d["points"], dtype=np.float64)
-        if t == "segments":
-            e = np.asarray(d["edges"], dtype=np.int64)
-        else:
-            tri = np.asarray(d["triangles"], dtype=np.int64)
-            e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+            radii = d.get("radii", d.get("radius", 1.0))
+            lines = np.concatenate([p[pairs.ravel()], _tube_rings(p, radii, d.get("closed"))])
+            out.append((d.get("name", ""), _apply_transform(d, lines)))
+    elif t == "segment":
+        p = np.array([d["start"], d["end"]], dtype=np.float64)
+        lines = np.concatenate([p, _tube_rings(p, d.get("radii", d.get("radius", 1.0)))])
+        out.append((d.get("name", ""), _apply_transform(d, lines)))
+    elif t in {"triangle_mesh", "triangle"}:
+        p = np.asarray(d["vertices"], dtype=np.float64)
+        tri = np.asarray(d.get("faces", [[0, 1, 2]]), dtype=np.int64)
+        e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
         if len(e):
-            out.append((d.get("name", ""), p[e.ravel()]))
+            out.append((d.get("name", ""), _apply_transform(d, p[e.ravel()])))
+    elif t in {"box", "rectangle"}:
+        h = np.array((list(d["half_size"]) + [0.0])[:3]) + d.get("radius", 0.0)
+        c = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64) * h
+        e = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
+        out.append((d.get("name", ""), _apply_transform(d, c[np.array(e).ravel()])))
     return out
 
 
@@ -95,7 +146,7 @@ def draw():
                 continue
             world = lines @ mw[:3, :3].T + mw[:3, 3]
             batch = batch_for_shader(shader, "LINES", {"pos": world.astype(np.float32).tolist()})
-            shader.uniform_float("color", SELECTED if name in selected else COLOR)
+            shader.uniform_float("color", SELECTED if source_name(name) in selected else COLOR)
             batch.draw(shader)
     gpu.state.blend_set("NONE")
 

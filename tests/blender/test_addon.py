@@ -671,6 +671,11 @@ def test_color_and_material_attributes(scene):
     assert not model.data.has_custom_normals
 
 
+def verts_of_ring(n, radius=1.0):
+    a = 2 * np.pi * np.arange(n) / n
+    return np.stack([radius * np.cos(a), radius * np.sin(a), np.zeros(n)], axis=1)
+
+
 def test_overlay_lines_follow_the_skeletons(scene):
     from implicit_modeling.operators import live, overlay
 
@@ -681,7 +686,12 @@ def test_overlay_lines_follow_the_skeletons(scene):
     lines = dict(overlay.node_lines(live.last_scene[model.name]["root"]))
     ring = lines["Ball"]
     assert np.allclose(np.linalg.norm(ring - (0.5, 0, 0), axis=1), 0.7)
-    assert len(lines["Ring"]) == 24  # 12 closed segments, two ends each
+    ring_lines = lines["Ring"]
+    assert np.allclose(ring_lines[:24:2], verts_of_ring(12), atol=1e-6)  # 12 closed segments first
+    # then circles of the tube radius around the skeleton
+    rings = ring_lines[24:]
+    d = np.abs(np.linalg.norm(rings[:, :2], axis=1) - 1.0)
+    assert len(rings) > 0 and np.all(np.hypot(d, rings[:, 2]) < 0.2 + 1e-6)
     assert overlay._handle is None  # nothing is drawn (or registered) in background mode
 
 
