@@ -193,15 +193,27 @@ class _ImplicitPanel:
         return context.object is not None and sfb.find_model(context.object) is not None
 
 
-class IMPLICIT_PT_model(_ImplicitPanel, bpy.types.Panel):
+class IMPLICIT_PT_model(bpy.types.Panel):
+    """Always shown in the "Implicit" tab: the active model, or how to start one."""
+
     bl_label = "Implicit Model"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Implicit"
 
+    @classmethod
+    def poll(cls, context):
+        return context.mode == "OBJECT"
+
     def draw(self, context):
-        model = sfb.find_model(context.object)
+        model = sfb.find_model(context.object) if context.object is not None else None
         layout = self.layout
+        if model is None:
+            layout.label(text="Select a model or one of its sources", icon="INFO")
+            layout.operator("implicit.add_model", icon="META_BALL")
+            layout.operator("implicit.import_metaballs", icon="OUTLINER_OB_META")
+            layout.operator("implicit.import_scene", icon="IMPORT")
+            return
         row = layout.row(align=True)
         row.operator("implicit.update", icon="FILE_REFRESH")
         row.operator("implicit.select_sources", text="", icon="RESTRICT_SELECT_OFF")

@@ -834,6 +834,11 @@ def test_panels_and_menus_draw_with_real_properties(scene, addon):
     layout = Layout()
     ui.IMPLICIT_PT_model.draw(type("P", (), {"layout": layout})(), bpy.context)
     assert ("operator", "implicit.update") in layout.calls
+    bpy.context.view_layer.objects.active = None  # no model: the tab offers to start one
+    layout = Layout()
+    assert ui.IMPLICIT_PT_model.poll(bpy.context)
+    ui.IMPLICIT_PT_model.draw(type("P", (), {"layout": layout})(), bpy.context)
+    assert ("operator", "implicit.add_model") in layout.calls
     layout = Layout()
     ui.VIEW3D_MT_implicit_add.draw(type("M", (), {"layout": layout})(), bpy.context)
     ops = {c[1] for c in layout.calls if c[0] == "operator"}
