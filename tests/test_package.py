@@ -123,6 +123,18 @@ report["install"] = sorted(bpy.ops.extensions.package_install_files(
 report["enabled"] = "bl_ext.user_default.implicit_modeling" in bpy.context.preferences.addons
 report["operators"] = sorted(dir(bpy.ops.implicit))
 report["object_settings"] = hasattr(bpy.types.Object, "implicit")
+# Use it as a user would: a model with its default point source, meshed now.
+bpy.ops.implicit.add_model()
+model = bpy.context.view_layer.objects.active
+bpy.ops.implicit.update()
+src = [c for c in model.children if c.implicit.role == "SOURCE"][0]
+co = [model.matrix_world @ v.co - src.matrix_world.translation for v in model.data.vertices]
+report["model"] = {
+    "faces": len(model.data.polygons), "error": model.implicit.model.last_error,
+    "kernel": src.implicit.source.kernel, "radius": src.implicit.source.radius,
+    "threshold": model.implicit.model.threshold, "voxel": model.implicit.model.voxel_size,
+    "r_min": min(v.length for v in co) if co else 0.0, "r_max": max(v.length for v in co) if co else 0.0,
+}
 site = os.path.join(os.environ["BLENDER_USER_RESOURCES"], "extensions", ".local", "lib",
                     "python%d.%d" % sys.version_info[:2], "site-packages")
 report["site_contents"] = sorted(os.listdir(site)) if os.path.isdir(site) else []
@@ -157,6 +169,18 @@ def test_install_registers_and_disable_unregisters(installed):
     assert installed["object_settings"]
     assert not installed["object_settings_after_disable"]
     assert installed["operators_after_disable"] == []
+
+
+def test_installed_extension_meshes_a_model(installed):
+    """The zip alone (no tests/, scripts/) meshes the default model: a ball at its analytic radius."""
+    from implicit_addon.kernels import KERNELS
+
+    m = installed["model"]
+    assert m["error"] == "" and m["faces"] > 100, m
+    kernel = KERNELS[m["kernel"].lower()]().bind(m["threshold"])
+    expected = m["radius"] * kernel.inverse(m["threshold"])
+    assert abs(m["r_min"] - expected) < 0.25 * m["voxel"], (m, expected)
+    assert abs(m["r_max"] - expected) < 0.25 * m["voxel"], (m, expected)
 
 
 def test_bundled_wheels_alone_give_marching_cubes(installed, tmp_path):
