@@ -1088,3 +1088,25 @@ def test_sources_added_by_operators_are_in_the_render_depsgraph(scene, tmp_path)
     collect(seen[0]["root"])
     assert {"MeshFaces.001", "MeshEdges.001", "Curve.001", "Armature.001"} <= names
     assert seen[0]["voxel_size"] == pytest.approx(0.2)
+
+
+def test_bad_scene_files_are_refused_and_create_nothing(scene, tmp_path):
+    n = len(bpy.data.objects)
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text('{"format": "implicit-modeling-scene", "version": 1, "root": {')
+    with pytest.raises(RuntimeError, match="invalid JSON at line 1"):
+        bpy.ops.implicit.import_scene(filepath=str(bad_json))
+    bad_radius = tmp_path / "radius.json"
+    bad_radius.write_text('{"format": "implicit-modeling-scene", "version": 1, "root": {"type": "sum", '
+                          '"children": [{"type": "ball", "radius": -1}]}}')
+    with pytest.raises(RuntimeError, match=r"root.children\[0\].radius: must be > 0"):
+        bpy.ops.implicit.import_scene(filepath=str(bad_radius))
+    with pytest.raises(RuntimeError, match="no such file|cannot read"):
+        bpy.ops.implicit.import_scene(filepath=str(tmp_path / "missing.json"))
+    assert len(bpy.data.objects) == n
+    # exporting a model without sources refuses too, and writes no file
+    model = new_model()
+    bpy.context.view_layer.objects.active = model
+    with pytest.raises(RuntimeError, match="no sources"):
+        bpy.ops.implicit.export_scene(filepath=str(tmp_path / "empty.json"))
+    assert not (tmp_path / "empty.json").exists()
