@@ -239,6 +239,7 @@ class IMPLICIT_PT_sources(_ImplicitPanel, bpy.types.Panel):
         row.operator_menu_enum("implicit.add_source", "kind", text="Add Source", icon="ADD")
         row.operator_menu_enum("implicit.add_group", "blend", text="Group", icon="GROUP")
         row.operator_menu_enum("implicit.add_warp", "warp", text="Warp", icon="MOD_SIMPLEDEFORM")
+        layout.operator("implicit.make_source", text="Make Selected Sources", icon="LINKED")
         obj = context.object
         if obj is not model and sfb.role(obj) in sfb.ROLES_IN_TREE:
             box = layout.box()
