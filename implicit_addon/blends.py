@@ -81,8 +81,11 @@ class Sum(BlockValuesMixin, InnerNode):
 
     def bounds(self, level=None):
         level = self.iso if level is None else level
-        # Outside every child's support the sum is exactly 0 <= level.
-        return self.support() if level >= 0 else None
+        # Pigeonhole: if every F_i <= level / n then sum F_i <= level, so
+        # {F > level} lies in the union of the children's {F_i > level / n}.
+        # Much tighter than the union of supports for wide kernels (Cauchy).
+        share = level / len(self.children)
+        return box_union(c.bounds(share) for c in self.children)
 
     def interval(self, lo, hi):
         fmin, fmax = self.children[0].interval(lo, hi)

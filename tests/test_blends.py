@@ -389,3 +389,19 @@ def test_super_elliptic_interval_proves_inside_and_outside():
     lo = np.array([[-0.55, -0.05, -0.05]])
     fmin, _ = node.interval(lo, lo + 0.1)
     assert fmin[0] > T
+
+
+def test_sum_bounds_are_tight_for_wide_kernels(rng):
+    """Pigeonhole bound: a sum of Cauchy convolution segments is meshed in a box
+    far smaller than the kernels' ~10 R support, and still holds all of F > T."""
+    from implicit_addon import Model
+    from implicit_addon.skeletons import Segment
+
+    segs = [
+        Segment([0, 0, 0], [1, 0, 0], radius=0.2, kernel="cauchy", surface="convolution"),
+        Segment([1, 0, 0], [1, 1, 0], radius=0.2, kernel="cauchy", surface="convolution"),
+    ]
+    node = Model(Sum(segs), threshold=0.5).root
+    b, s = node.bounds(0.5), node.support()
+    assert np.all(b.size < 0.5 * s.size)
+    assert_bounds_conservative(node, 0.5, rng, extent=3.0, n=20000)
