@@ -1110,3 +1110,23 @@ def test_bad_scene_files_are_refused_and_create_nothing(scene, tmp_path):
     with pytest.raises(RuntimeError, match="no sources"):
         bpy.ops.implicit.export_scene(filepath=str(tmp_path / "empty.json"))
     assert not (tmp_path / "empty.json").exists()
+
+
+def test_zero_scale_and_missing_lattice_name_the_object(scene):
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=VOXEL)
+    flat = add_empty(model, "Flat")
+    update(model)
+    n = len(model.data.vertices)
+    flat.scale = (1, 0, 1)
+    assert not live.update_model(model)
+    err = model.implicit.model.last_error
+    assert err.startswith("Flat: ") and "invertible" in err, err
+    assert len(model.data.vertices) == n
+    flat.scale = (1, 1, 1)
+    warp = add_empty(model, "Warp", role="WARP")
+    warp.implicit.warp.warp = "FFD"  # an FFD warp empty without a lattice
+    flat.parent = warp
+    assert not live.update_model(model)
+    assert "Warp: lattice warp has no Lattice object" in model.implicit.model.last_error
