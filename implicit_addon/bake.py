@@ -42,7 +42,11 @@ A directory holding:
 
 Frames are written atomically (temporary file, then rename) and the index
 is updated under a lock after each frame, so an interrupted bake leaves a
-valid cache of the frames it finished.
+valid cache of the frames it finished. Bad input is refused before anything
+is written: every frame's scene is validated first (a track that drives a
+radius below zero names the frame), and a refused first frame (memory
+budget) removes the directory the bake created. ``include`` nodes are
+expanded relative to the scene file before baking.
 """
 
 import argparse
@@ -546,6 +550,12 @@ def _bake_one(scene, frame, settings):
     return mesh, scene_hash(scene_at(scene, frame))
 
 
+def _at_frame(message, frame):
+    """``message`` ending in ``(at frame N)`` exactly once (the scene loader may have said it)."""
+    suffix = f"(at frame {float(frame):g})"
+    return message if message.endswith(suffix) else f"{message} {suffix}"
+
+
 def _worker(args):
     """Bake one frame into its file; returns its index entry or ``("error", path, message)``.
 
@@ -556,7 +566,7 @@ def _worker(args):
     try:
         mesh, h = _bake_one(scene, frame, settings)
     except ModelError as e:
-        return ("error", e.path, f"{e.message} (at frame {frame})")
+        return ("error", e.path, _at_frame(e.message, frame))
     meta = frame_meta(frame, h, settings, fps, mesh)
     data = encode_frame(mesh, meta)
     _atomic_write(Path(directory) / frame_file(frame), data)
@@ -589,23 +599,64 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
     -------
     Cache
     """
+    from .scene import check_json_values, scene_from_dict
+
+    base_dir = None
     if not isinstance(scene, dict):
         from .scene import _read_source, parse_json
 
-        text, _ = _read_source(scene)
+        text, name = _read_source(scene)
         scene = parse_json(text)
-    from .scene import check_json_values, scene_from_dict
-
+        if name != "<string>":
+            base_dir = Path(name).resolve().parent
     check_json_values(scene)
+    # Include nodes name files relative to the scene file: expand them here, so
+    # workers (and the frame hashes) see one self-contained tree whatever the
+    # current directory.
+    scene = _expand_includes(scene, base_dir)
     scene_from_dict(scene)  # validates the scene and its animation before anything is written
     anim = Animation.of_scene(scene)
     frames = anim.frames if frames is None else parse_frames(frames)
     jobs = int(jobs)
     if jobs < 1:
         raise ModelError("jobs", "must be >= 1")
+    # Every frame's scene must be valid before the first file is written: a
+    # track that drives a radius below zero at frame 40 is bad input, not an
+    # interrupted bake (building a frame's model is cheap next to meshing it).
+    if "animation" in scene:
+        for f in frames:
+            scene_from_dict(scene, f)
+    fresh = not Path(out).exists()
     writer = CacheWriter(out, settings, anim.fps, source_hash=scene_hash(scene), overwrite=overwrite,
                          scene=scene)
-    tasks = [(scene, f, settings, str(writer.directory), anim.fps) for f in frames]
+    try:
+        _run_bake(scene, frames, jobs, settings, writer, anim.fps, progress)
+    except ModelError:
+        # A refusal (memory budget) before any frame landed leaves nothing behind
+        # in a directory this bake created.
+        if fresh and not Cache(writer.directory).frames:
+            clear_cache(writer.directory)
+        raise
+    return Cache(writer.directory)
+
+
+def _expand_includes(scene, base_dir):
+    """``scene`` with its ``include`` nodes replaced by their files' trees."""
+    from . import scene as scene_mod
+
+    root = scene.get("root")
+    if not scene_mod._has_include(root):
+        return scene
+    base = Path.cwd() if base_dir is None else Path(base_dir)
+    out = dict(scene)
+    out["root"] = scene_mod._expand_includes(root, "root", base, (), scene.get("threshold",
+                                                                           scene_mod.DEFAULT_THRESHOLD))
+    return out
+
+
+def _run_bake(scene, frames, jobs, settings, writer, fps, progress):
+    """Mesh ``frames`` (in ``jobs`` processes) into ``writer``'s directory."""
+    tasks = [(scene, f, settings, str(writer.directory), fps) for f in frames]
 
     def done(entry):
         if isinstance(entry, tuple):
@@ -625,7 +676,6 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
             except BaseException:
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
-    return Cache(writer.directory)
 
 
 # ----------------------------------------------------------------------

@@ -159,7 +159,12 @@ def test_a_frame_that_breaks_the_model_names_the_frame(tmp_path):
     with pytest.raises(ModelError) as e:
         bake(s, tmp_path / "c", frames="1-3", settings=SETTINGS)
     assert "frame 3" in str(e.value) and "radius" in str(e.value)
-    assert Cache(tmp_path / "c").frames == [1, 2]  # finished frames stay valid
+    assert str(e.value).count("at frame") == 1, str(e.value)
+    # Bad input is refused before frames 1-2 are meshed: nothing is half-written.
+    assert not (tmp_path / "c").exists()
+    p = write_scene(tmp_path, s)
+    assert main([str(p), "--out", str(tmp_path / "d"), "--frames", "1-3", "-q"]) == 2
+    assert not (tmp_path / "d").exists()
 
 
 def test_budget_refusal_names_the_frame_and_corrupt_caches_are_reported(tmp_path):
@@ -167,8 +172,13 @@ def test_budget_refusal_names_the_frame_and_corrupt_caches_are_reported(tmp_path
         bake(moving_scene(), tmp_path / "c", frames="2",
              settings=BakeSettings(voxel_size=0.12, budget_bytes=1000))
     assert "at frame 2" in str(e.value)
-    assert Cache(tmp_path / "c").frames == []  # a valid, empty cache; no partial frame file
-    assert not list((tmp_path / "c").glob("frame_*"))
+    assert not (tmp_path / "c").exists()  # the refused bake leaves no directory behind
+    # ... but keeps a cache that was already there
+    bake(moving_scene(), tmp_path / "c", frames="1", settings=SETTINGS)
+    with pytest.raises(ModelError):
+        bake(moving_scene(), tmp_path / "c", frames="2",
+             settings=BakeSettings(voxel_size=0.12, budget_bytes=1000), overwrite=True)
+    assert (tmp_path / "c").is_dir()
     (tmp_path / "c" / "index.json").write_text("{not json")
     with pytest.raises(ModelError, match="unreadable cache index"):
         Cache(tmp_path / "c")
@@ -192,3 +202,22 @@ def test_cli_usage_errors_are_one_line(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("error:") and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_included_parts_are_found_next_to_the_scene_file(tmp_path, monkeypatch):
+    """An include resolves against the scene file's folder, not the current directory."""
+    (tmp_path / "parts").mkdir()
+    (tmp_path / "parts" / "ball.json").write_text(json.dumps(
+        {"threshold": 0.5, "root": {"type": "ball", "center": [0, 0, 0], "radius": 1.0}}))
+    s = moving_scene()
+    s["root"]["children"][0] = {"type": "include", "file": "parts/ball.json"}
+    s["animation"]["tracks"] = s["animation"]["tracks"][1:]
+    p = write_scene(tmp_path, s)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    cache = bake(p, tmp_path / "c", frames="1", settings=SETTINGS)
+    mesh = cache.load(1)
+    v = np.asarray(mesh.vertices)
+    near = v[np.linalg.norm(v, axis=1) < 1.5]  # the included unit ball, alone near the origin
+    np.testing.assert_allclose(np.linalg.norm(near, axis=1), K, atol=0.02)
