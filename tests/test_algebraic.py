@@ -268,3 +268,34 @@ def test_superellipsoid_distance_is_first_order_exact(e1, e2):
     for eps in (1e-3, -1e-3):
         d = T - se.values(surf[ok] - eps * n[ok])
         assert np.allclose(d, eps, atol=50 * eps * eps)
+
+
+def test_point_classification_and_surface_normals_of_known_shapes():
+    """``classify`` says inside / on / outside and ``normals`` is the outward unit normal.
+
+    Sphere: ``n = (p - c) / |p - c|``; torus: the direction from the tube's
+    core circle; a density ball (kernel primitive) has the same outward
+    radial normal although its field *decreases* outward.
+    """
+    from implicit_addon.balls import Ball
+
+    c = np.array([0.3, -0.2, 0.1])
+    dirs = RNG.normal(size=(200, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    for node, radius in ((A.Sphere(1.2, center=c), 1.2),
+                         (Ball(center=c, radius=2.0), 2.0 * np.sqrt(1 - 0.5 ** (1 / 3)))):
+        m = Model(node, T)
+        on = c + radius * dirs
+        assert np.all(m.classify(on, tol=1e-9) == 0)
+        assert np.all(m.classify(c + 0.9 * radius * dirs) == 1)
+        assert np.all(m.classify(c + 1.1 * radius * dirs) == -1)
+        np.testing.assert_allclose(m.normals(c + 0.8 * radius * dirs), dirs, atol=1e-12)
+    R, r = 1.5, 0.4
+    tor = Model(A.Torus(R, r), T)
+    phi = RNG.uniform(0, 2 * np.pi, 300)
+    theta = RNG.uniform(0, 2 * np.pi, 300)
+    ring = np.stack([np.cos(phi), np.sin(phi), 0 * phi], 1)
+    out = np.cos(theta)[:, None] * ring + np.sin(theta)[:, None] * [0, 0, 1]
+    surf = R * ring + r * out
+    assert np.all(tor.classify(surf, tol=1e-12) == 0)
+    np.testing.assert_allclose(tor.normals(surf), out, atol=1e-12)
