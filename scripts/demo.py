@@ -7,14 +7,20 @@ with ``.venv/bin/python scripts/demo.py [options]``. Writes into ``out/``:
 - ``out/demo.gif`` the animation,
 - ``out/demo.blend`` the scene.
 
-The scene has three parts, side by side:
+The scene has three Implicit Models, side by side, built with the add-on's
+operators and RNA properties and animated with ordinary keyframes:
 
-1. a skeleton figure: a blobby character whose limbs are segment skeletons,
-   waving its arm;
-2. a metamorphosis: a ball flowing into a ring (torus) and back, by a
-   keyframed morph factor;
-3. a twisted part: a cross-shaped column under a twist warp whose angle is
-   keyframed.
+1. a skeleton figure: an armature source whose bones (with head and tail
+   radii) are the limbs; the right forearm's pose is keyframed to wave;
+2. a metamorphosis: a model whose blend is Morph (cosine) between a point
+   source (a ball) and a ring curve, its factor keyframed 0 -> 1 -> 0;
+3. a twisted part: three bar sources (mesh edges) under a Twist warp whose
+   amount is keyframed.
+
+By default the animation is rendered with one ``render(animation=True)``:
+the add-on's frame handler re-meshes every model at its render voxel size,
+as it would on a render farm. Without the add-on (``--fallback``) a small
+dense-grid mesher in :mod:`demo_scene` meshes the same skeletons.
 """
 
 import argparse
@@ -57,6 +63,10 @@ def parse_args(argv):
         p.error("--size: each side must be in 16..4096")
     if not 1 <= args.frames <= 500:
         p.error("--frames must be in 1..500")
+    if not 1 <= args.samples <= 4096:
+        p.error("--samples must be in 1..4096")
+    if not 1 <= args.fps <= 60:
+        p.error("--fps must be in 1..60")
     if not 0.005 <= args.voxel <= 1.0:
         p.error("--voxel must be in 0.005..1")
     args.width, args.height = w, h
