@@ -273,3 +273,16 @@ def test_algebraic_torus_and_ring_skeleton_genus_one():
     ring = polygonize(Model(Ring(ring_radius=1.0, radius=0.5), T), voxel_size=0.05)
     rep = A.analyze(ring)
     assert rep["watertight"] and rep["components"] == 1 and rep["genus"] == 1
+
+
+def test_sum_of_ball_groups_is_watertight_and_matches_one_group():
+    from implicit_addon.blends import Sum
+
+    rng = np.random.default_rng(21)
+    c, r = rng.uniform(-1, 1, (16, 3)), rng.uniform(0.4, 0.7, 16)
+    one = polygonize(Model(Balls(c, r, 1.0), T), resolution=48)
+    two = polygonize(Model(Sum([Balls(c[:8], r[:8], 1.0), Balls(c[8:], r[8:], 1.0)]), T),
+                     voxel_size=one.stats["voxel_size"])
+    assert A.is_watertight(two.faces) and A.is_consistently_oriented(two.faces)
+    assert abs(len(two.vertices) - len(one.vertices)) <= 0.001 * len(one.vertices)
+    assert nearest_distance(two.vertices, one.vertices, 1.0).max() < 1e-3 * one.stats["voxel_size"]
