@@ -354,3 +354,102 @@ def test_bake_survives_sources_switched_off_by_keys(scene, addon, tmp_path):
     cache = anim(addon).open_cache(bpy.data.objects["Model"])
     counts = [len(cache.load(f).vertices) for f in (1, 2, 3)]
     assert counts[1] == 0 and counts[0] == counts[2] > 100
+
+
+# --------------------------------------------------------------------------
+# Every kind of parameter animates in a render (values read through the
+# render depsgraph): weight, curve point positions and radii, warp amount,
+# armature pose.
+
+
+def extent(path):
+    """(max |x|, max |y|) of the alpha mask in world units (pixel edges, not centers)."""
+    mask = alpha(path) > 0.5
+    rows, cols = np.nonzero(mask)
+    half = SIZE / 2
+    return (max(cols.max() + 1 - half, half - cols.min()) * PX,
+            max(rows.max() + 1 - half, half - rows.min()) * PX)
+
+
+def _keyed_weight(model):
+    src = add_empty(model, "Blob", radius=1.5, kernel="WYVILL")
+    for f, w in ((1, 1.0), (2, 2.0)):
+        src.implicit.source.weight = w
+        src.keyframe_insert("implicit.source.weight", frame=f)
+
+
+def _keyed_curve(model):
+    cu = bpy.data.curves.new("Ring", "CURVE")
+    cu.dimensions = "3D"
+    sp = cu.splines.new("POLY")
+    sp.points.add(23)
+    sp.use_cyclic_u = True
+    obj = bpy.data.objects.new("Ring", cu)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.parent = model
+    obj.implicit.role = "SOURCE"
+    obj.implicit.source.radius = 0.2
+    for f, (ring, pr) in ((1, (1.5, 1.0)), (2, (1.0, 2.0))):  # the ring shrinks, the tube doubles
+        for i, p in enumerate(sp.points):
+            a = 2 * math.pi * i / 24
+            p.co = (ring * math.cos(a), ring * math.sin(a), 0.0, 1.0)
+            p.radius = pr
+            p.keyframe_insert("co", frame=f)
+            p.keyframe_insert("radius", frame=f)
+
+
+def _keyed_taper(model):
+    warp = add_empty(model, "Warp", role="WARP")
+    warp.implicit.warp.warp, warp.implicit.warp.axis = "TAPER", "Z"
+    box = add_empty(model, "Box", radius=1.0)
+    box.scale = (0.3, 0.3, 1.0)
+    box.implicit.source.shape = "BOX"
+    box.implicit.source.rounding = 0.05
+    box.parent = warp
+    for f, amount in ((1, 0.0), (2, 0.5)):
+        warp.implicit.warp.amount = amount
+        warp.keyframe_insert("implicit.warp.amount", frame=f)
+
+
+def _keyed_pose(model):
+    bpy.context.view_layer.objects.active = model
+    bpy.ops.implicit.add_source(kind="ARMATURE")
+    arm = bpy.context.active_object
+    bone = arm.pose.bones["Lower"]
+    bone.rotation_mode = "XYZ"
+    for f, angle in ((1, 0.0), (2, math.pi / 2)):
+        bone.rotation_euler = (angle, 0.0, 0.0)
+        bone.keyframe_insert("rotation_euler", frame=f)
+
+
+WYVILL = KERNELS["wyvill"]()
+CASES = {
+    # name: (builder, expected (max |x|, max |y|) at frames 1 and 2, or None)
+    "weight": (_keyed_weight, [(1.5 * WYVILL.inverse(0.5),) * 2, (1.5 * WYVILL.inverse(0.25),) * 2]),
+    # polyline vertex at angle 0 lies on +x: x_max = ring radius + tube radius exactly
+    "curve_points": (_keyed_curve, [(1.5 + 0.2 * C, None), (1.0 + 0.4 * C, None)]),
+    # taper s(z) = 1 + 0.5 z: the top (z = 1) section is 1.5 times as wide
+    "warp_amount": (_keyed_taper, [(0.3, 0.3), (0.45, 0.45)]),
+    # Lower bone (length 0.8, tail radius 0.15) swings from +z (seen end-on: the upper
+    # bone's head, radius 0.35, is the widest) to lying along y: max |y| = 0.8 + 0.15 C.
+    "armature_pose": (_keyed_pose, [(0.35 * C, 0.35 * C), (0.35 * C, 0.8 + 0.15 * C)]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_render_follows_every_kind_of_keyed_parameter(case, scene, addon, tmp_path):
+    build, expect = CASES[case]
+    model = new_model(voxel=0.15, name="Model")
+    model.implicit.model.render_voxel_size = 0.04
+    build(model)
+    setup_render(scene, "BLENDER_WORKBENCH", tmp_path / "k_")
+    scene.frame_start, scene.frame_end = 1, 2
+    # A saved file opened fresh, as on a farm: only the render depsgraph is animated.
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "keys.blend"))
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "keys.blend"))
+    bpy.ops.render.render(animation=True)
+    got = [extent(tmp_path / f"k_{f:04d}.png") for f in (1, 2)]
+    for f in range(2):
+        for g, e in zip(got[f], expect[f]):
+            if e is not None:  # a pixel of quantization plus the mesh's error
+                assert g == pytest.approx(e, abs=PX + 0.03), (case, f, got)
