@@ -1,7 +1,8 @@
 """The README's main job: scripts/demo.py renders frames, a GIF and a .blend.
 
 Runs the demo small (3 frames, Workbench, coarse voxels) in a subprocess,
-then opens the saved .blend in another one and checks what it holds: three
+then opens the saved .blend in another one and checks what it holds (and
+that it renders again on its own, as on a render farm): three
 Implicit Models with meshes, keyframed morph factor / twist amount / arm
 pose, and that the rendered metamorphosis really changes shape: at frame 1
 it is a ball (the model's center is covered), at the middle frame a ring
@@ -135,3 +136,29 @@ def test_metamorphosis_goes_from_ball_to_ring(demo_out, blend_report):
     middle = Image.open(demo_out / "frames" / f"frame_{1 + FRAMES // 2:04d}.png")
     assert _morph_colored(first, uv), "frame 1: the ball should cover the morph's center"
     assert not _morph_colored(middle, uv), "middle frame: the ring's hole should show the background"
+
+
+RERENDER = r"""
+import sys
+sys.path[:0] = [sys.argv[-3], sys.argv[-3] + "/scripts"]
+import bpy
+import demo
+demo.load_extension()
+bpy.ops.wm.open_mainfile(filepath=sys.argv[-2])
+scene = bpy.context.scene
+scene.render.filepath = sys.argv[-1] + "/re_"
+bpy.ops.render.render(animation=True)
+"""
+
+
+def test_saved_blend_rerenders_on_its_own(demo_out, blend_report, tmp_path):
+    """A render-farm worker with the extension: open demo.blend, render the animation, same morph."""
+    result = subprocess.run([sys.executable, "-c", RERENDER, ROOT, str(demo_out / "demo.blend"),
+                             str(tmp_path)], capture_output=True, text=True, timeout=300, cwd=str(tmp_path))
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    uv = blend_report["morph_center_uv"]
+    first = Image.open(tmp_path / "re_0001.png")
+    middle = Image.open(tmp_path / f"re_{1 + FRAMES // 2:04d}.png")
+    assert _morph_colored(first, uv) and not _morph_colored(middle, uv)
+    r, g, b = _rgb_at(middle, blend_report["twist_center_uv"])
+    assert b > g + 25 and r > g + 8, "the twisted column is missing from the re-render"
