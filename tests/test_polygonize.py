@@ -195,7 +195,8 @@ def test_generic_sampling_path_matches_fast_path():
     fast = polygonize(Model(balls, T), resolution=40)
     slow = polygonize(Model(Opaque(balls), T), resolution=40)
     assert len(fast.vertices) == len(slow.vertices)
-    assert nearest_distance(fast.vertices, slow.vertices, 1.0).max() < 1e-4 * fast.stats["voxel_size"]
+    h = fast.stats["voxel_size"]
+    assert nearest_distance(fast.vertices, slow.vertices, h).max() < 1e-4 * h
     assert A.is_watertight(slow.faces)
 
 
@@ -285,4 +286,5 @@ def test_sum_of_ball_groups_is_watertight_and_matches_one_group():
                      voxel_size=one.stats["voxel_size"])
     assert A.is_watertight(two.faces) and A.is_consistently_oriented(two.faces)
     assert abs(len(two.vertices) - len(one.vertices)) <= 0.001 * len(one.vertices)
-    assert nearest_distance(two.vertices, one.vertices, 1.0).max() < 1e-3 * one.stats["voxel_size"]
+    h = one.stats["voxel_size"]
+    assert nearest_distance(two.vertices, one.vertices, h).max() < 1e-3 * h
