@@ -422,6 +422,23 @@ def _keyed_pose(model):
         bone.keyframe_insert("rotation_euler", frame=f)
 
 
+def _keyed_kernel_exponent(model):
+    model.implicit.model.threshold = 0.25
+    src = add_empty(model, "Blob", radius=0.8, kernel="INVERSE_POWER")
+    for f, k in ((1, 2.0), (2, 4.0)):
+        src.implicit.source.exponent = k
+        src.keyframe_insert("implicit.source.exponent", frame=f)
+
+
+def _keyed_ricci_exponent(model):
+    model.implicit.group.blend = "RICCI"
+    add_empty(model, "A", radius=1.5)
+    add_empty(model, "B", radius=1.5)  # coincident: (2 f^n)^(1/n) = 2^(1/n) f
+    for f, n in ((1, 1.0), (2, 2.0)):
+        model.implicit.group.ricci_exponent = n
+        model.keyframe_insert("implicit.group.ricci_exponent", frame=f)
+
+
 WYVILL = KERNELS["wyvill"]()
 CASES = {
     # name: (builder, expected (max |x|, max |y|) at frames 1 and 2, or None)
@@ -432,6 +449,11 @@ CASES = {
     "warp_amount": (_keyed_taper, [(0.3, 0.3), (0.45, 0.45)]),
     # Lower bone (length 0.8, tail radius 0.15) swings from +z (seen end-on: the upper
     # bone's head, radius 0.35, is the widest) to lying along y: max |y| = 0.8 + 0.15 C.
+    # 1 / (1 + s^k) = T = 1/4 at s = 3^(1/k)
+    "kernel_parameter": (_keyed_kernel_exponent, [(0.8 * 3 ** 0.5,) * 2, (0.8 * 3 ** 0.25,) * 2]),
+    # Ricci union of two coincident balls: surface where f = T / 2^(1/n)
+    "blend_parameter": (_keyed_ricci_exponent, [(1.5 * WYVILL.inverse(0.25),) * 2,
+                                                (1.5 * WYVILL.inverse(0.5 / 2 ** 0.5),) * 2]),
     "armature_pose": (_keyed_pose, [(0.35 * C, 0.35 * C), (0.35 * C, 0.8 + 0.15 * C)]),
 }
 
