@@ -438,11 +438,15 @@ def _openvdb():
         if spec is not None and spec.origin:
             for cand in Path(spec.origin).parent.glob("*/python/lib/python3*/site-packages"):
                 if list(cand.glob("openvdb*")):
+                    # Only for this import: Blender's other bundled packages
+                    # must not shadow or leak into this Python's imports.
                     sys.path.append(str(cand))
                     try:
                         import openvdb as mod
                     except ImportError:
                         mod = None
+                    finally:
+                        sys.path.remove(str(cand))
                     break
     _OPENVDB.append(mod)
     return mod
