@@ -218,3 +218,43 @@ def test_bundled_wheels_alone_give_marching_cubes(installed, tmp_path):
     voxel = 2.0 / 40
     assert abs(info["rmin"] - 0.6) < 0.1 * voxel * 4 and abs(info["rmax"] - 0.6) < 0.1 * voxel * 4
     assert info["heavy"] == []
+
+
+def test_stage_refuses_to_wipe_the_repository(monkeypatch):
+    def no_rmtree(path, *a, **k):
+        raise AssertionError(f"stage() tried to delete {path}")
+
+    monkeypatch.setattr(bx.shutil, "rmtree", no_rmtree)  # never risk the checkout, even if broken
+    with pytest.raises(bx.BuildError, match="contains the repository"):
+        bx.stage(["linux-x64"], [], ROOT)
+    with pytest.raises(bx.BuildError, match="contains the repository"):
+        bx.stage(["linux-x64"], [], os.path.dirname(ROOT))
+    assert os.path.isfile(os.path.join(ROOT, "blender_manifest.toml"))
+
+
+def test_manifest_out_of_date_is_a_clear_error(monkeypatch, blender_ext, tmp_path):
+    """When the downloads differ from the manifest's list, the build stops and says what to run."""
+    listed = bx.manifest_wheels_for(["linux-x64"], blender_ext)
+    stale = [w.replace("0.26.0", "0.99.0") for w in listed]
+    monkeypatch.setattr(bx, "download_wheels", lambda platforms, ext: stale)
+    with pytest.raises(bx.BuildError, match="--update-manifest"):
+        bx.build(["linux-x64"], str(tmp_path), blender_ext, str(tmp_path / "stage"))
+    assert not list(tmp_path.glob("*.zip"))
+
+
+def test_numpy_is_refused(monkeypatch, blender_ext, tmp_path):
+    listed = bx.manifest_wheels_for(["linux-x64"], blender_ext)
+    numpy_wheel = "./wheels/numpy-1.26.4-cp311-cp311-manylinux_2_17_x86_64.whl"
+    monkeypatch.setattr(bx, "download_wheels", lambda platforms, ext: listed + [numpy_wheel])
+    monkeypatch.setattr(bx, "manifest_wheels_for",
+                        lambda platforms, ext, manifest=None: listed + [numpy_wheel])
+    with pytest.raises(bx.BuildError, match="numpy must never be bundled"):
+        bx.build(["linux-x64"], str(tmp_path), blender_ext, str(tmp_path / "stage"))
+
+
+def test_manifest_wheels_block_round_trips():
+    with open(os.path.join(ROOT, "blender_manifest.toml"), encoding="utf-8") as fh:
+        text = fh.read()
+    wheels = tomllib.loads(text)["wheels"]
+    again = bx.replace_list(text, "wheels", bx.format_wheels_block(wheels))
+    assert tomllib.loads(again) == tomllib.loads(text)
