@@ -203,9 +203,9 @@ def available_meshers():
 def _pick_mesher(mesher):
     if mesher not in MESHERS:
         raise ModelError("mesher", f"must be one of {', '.join(MESHERS)}, got {mesher!r}")
+    if mesher == "auto" or mesher == "numpy":
+        return AUTO_ORDER[0] if mesher == "auto" else mesher  # numpy: always there, nothing to probe
     have = available_meshers()
-    if mesher == "auto":
-        return next(m for m in AUTO_ORDER if m in have)
     if mesher not in have:
         raise ModelError("mesher", f"{mesher!r} is not available here (available: {', '.join(have)})")
     return mesher
