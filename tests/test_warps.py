@@ -384,3 +384,81 @@ def test_ffd_cell_image_boxes_hold_the_cell_images(rng):
     # ...and they are tight: no wider than the cell's rest size plus the displacement spread.
     widths = node._cell_img_hi - node._cell_img_lo
     assert widths.max() < 2.0 / n + 0.2
+
+
+# -- transform (affine placement of a subtree) ------------------------------------
+def affine(linear, offset):
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = linear, offset
+    return m
+
+
+def test_rigid_transform_moves_a_distance_field_exactly(rng):
+    from implicit_addon.warps import Transform
+
+    R, t = rot([1, 2, -0.5], 0.9), np.array([0.4, -0.3, 1.1])
+    node = bind(Transform(SphereSDF((0.5, 0, 0), 0.8), affine(R, t)))
+    p = rng.uniform(-2, 3, (3000, 3))
+    center = R @ [0.5, 0, 0] + t  # where the child's center lands
+    np.testing.assert_allclose(node.values(p), T - (np.linalg.norm(p - center, axis=1) - 0.8), atol=1e-12)
+    v, g = node.evaluate(p)
+    n = (p - center) / np.linalg.norm(p - center, axis=1, keepdims=True)
+    np.testing.assert_allclose(g, -n, atol=1e-12)  # unit slope, radial: rigid maps keep distances
+
+
+def test_uniform_scale_rescales_distances_only_when_normalized(rng):
+    from implicit_addon.warps import Transform
+
+    s = 2.5
+    child = SphereSDF((0.2, 0, 0), 0.6)
+    m = affine(s * np.eye(3), [0, 0, 0])
+    raw, norm = bind(Transform(child, m)), bind(Transform(child, m, normalize=True))
+    p = rng.uniform(-3, 3, (3000, 3))
+    d = np.linalg.norm(p - [s * 0.2, 0, 0], axis=1) - s * 0.6  # exact distance to the scaled sphere
+    np.testing.assert_allclose(norm.values(p), T - d, atol=1e-12)
+    np.testing.assert_allclose(raw.values(p), T - d / s, atol=1e-12)  # same surface, slope 1/s
+    b = norm.bounds(T)
+    np.testing.assert_allclose([b.lo, b.hi], [[0.5 - 1.5, -1.5, -1.5], [0.5 + 1.5, 1.5, 1.5]], atol=1e-9)
+
+
+def test_sheared_kernel_ball_is_the_analytic_ellipsoid(rng):
+    from helpers_fields import kernel_ball_radius
+
+    from implicit_addon.warps import transform
+
+    ball = KernelBall((0, 0, 0), 1.0)
+    a = np.array([[1.5, 0.4, 0.0], [0.0, 0.7, 0.2], [0.3, 0.0, 1.1]])
+    node = bind(transform(ball, affine(a, [0.3, -0.2, 0.5])))
+    r = kernel_ball_radius(ball, T)
+    p = rng.uniform(-2.5, 2.5, (20000, 3))
+    q = np.linalg.solve(a, (p - [0.3, -0.2, 0.5]).T).T  # the ellipsoid |A^-1 (p - t)| < r
+    inside = np.linalg.norm(q, axis=1) < r
+    margin = np.abs(np.linalg.norm(q, axis=1) - r) > 1e-9
+    np.testing.assert_array_equal((node.values(p) > T)[margin], inside[margin])
+    sp = smooth_points(node, p[:3000])
+    assert_gradient_matches(node, sp, rtol=2e-5, atol=2e-6)
+    assert_interval_conservative(node, rng, n_boxes=40, samples=150, max_size=1.0)
+    assert assert_bounds_conservative(node, T, rng, extent=3.0, n=30000) is not None
+    assert_roundtrip(node, p[:300])
+    assert_roundtrip(bind(transform(ball, affine(a, [0, 0, 0]), normalize=True)), p[:300])
+
+
+def test_transform_validation_names_the_path():
+    ball = {"type": "test_kernel_ball", "center": [0, 0, 0], "radius": 1.0}
+    eye = np.eye(4).tolist()
+    flat = np.eye(4)
+    flat[2, 2] = 0.0
+    proj = np.eye(4)
+    proj[3, 0] = 0.5
+    cases = [
+        ({"type": "transform", "children": [ball]}, "root.matrix", "missing"),
+        ({"type": "transform", "matrix": flat.tolist(), "children": [ball]}, "root.matrix", "invertible"),
+        ({"type": "transform", "matrix": proj.tolist(), "children": [ball]}, "root.matrix", "affine"),
+        ({"type": "transform", "matrix": eye, "children": [ball, ball]}, "root.children", ""),
+        ({"type": "transform", "matrix": eye, "normalize": 1, "children": [ball]}, "root.normalize",
+         "true or false"),
+        ({"type": "transform", "matrix": eye, "scale": 2, "children": [ball]}, "root.scale", "unknown"),
+    ]
+    for d, path, words in cases:
+        msg = model_error(d)
+        assert msg.startswith(path) and words in msg, msg
