@@ -253,6 +253,19 @@ FEATURES = {
 }
 
 
+#: Sources as the add-on's Shift+A menu makes them (bpy.ops.implicit.add_source kinds):
+#: name -> (kind, title). Rendered through the add-on: Blender objects -> model -> mesh.
+ADDON_FEATURES = {
+    "blender_point": ("POINT", "Point: an empty"),
+    "blender_ellipsoid": ("ELLIPSOID", "Ellipsoid: an empty scaled 1 x 0.6 x 0.4"),
+    "blender_curve": ("CURVE", "Curve: a Bézier curve, control-point radius = thickness"),
+    "blender_ring": ("RING", "Ring: a closed Bézier circle"),
+    "blender_mesh_vertices": ("MESH_VERTICES", "Mesh Vertices: one blob per vertex"),
+    "blender_mesh_edges": ("MESH_EDGES", "Mesh Edges: one segment per edge"),
+    "blender_mesh_faces": ("MESH_FACES", "Mesh Faces: one triangle per face"),
+    "blender_armature": ("ARMATURE", "Armature: bones with head and tail radii"),
+}
+
 #: Coarser voxels where the engine is slow (the FFD inverts the lattice by Newton iteration).
 VOXEL_OVERRIDES = {"warp_ffd": 0.055}
 
@@ -350,6 +363,53 @@ def render_features(size=(360, 240), voxel=0.03, only=None):
     return written, missing
 
 
+def render_addon_sources(size=(360, 240), voxel=0.03, only=None):
+    """Render each Shift+A source kind through the add-on; return the written paths."""
+    import bpy
+    import demo
+
+    ext = None
+    written = []
+    for name, (kind, _title) in ADDON_FEATURES.items():
+        if only and name not in only:
+            continue
+        scene, cam, obj, Vector = _setup_feature_scene(size)
+        if ext is None:
+            ext = demo.load_extension()
+            live = __import__(f"{ext.__name__}.operators.live", fromlist=["update_model"])
+        bpy.data.objects.remove(obj)
+        bpy.ops.implicit.add_model(with_source=False)
+        model = bpy.context.view_layer.objects.active
+        model.implicit.model.voxel_size = voxel
+        bpy.ops.implicit.add_source(kind=kind)
+        bpy.context.view_layer.update()
+        live.update_model(model, bpy.context.evaluated_depsgraph_get(), force=True)
+        if model.implicit.model.last_error:
+            raise SystemExit(f"make_docs_images: {name}: {model.implicit.model.last_error}")
+        for o in scene.objects:
+            if o.name != model.name and o.type == "MESH":
+                # add_source hides mesh sources from renders, and the render then leaves them out
+                # of the model (reported in NOTES); their verts/edges/quad sit inside the surface.
+                o.hide_render = False
+        verts = np.array([model.matrix_world @ v.co for v in model.data.vertices])
+        lo, hi = verts.min(axis=0), verts.max(axis=0)
+        center = Vector(((lo + hi) / 2).tolist())
+        radius = float(np.linalg.norm(hi - lo)) / 2
+        cam.data.lens = 50
+        # frame the height too (the camera is wider than tall)
+        fit = max(radius, 1.5 * float(hi[2] - lo[2]) / 2)
+        cam.location = center + Vector((0.55, -1.0, 0.45)).normalized() * (fit * 3.3)
+        cam.rotation_euler = (center - cam.location).to_track_quat("-Z", "Y").to_euler()
+        path = os.path.join(IMAGES, "features", f"{name}.png")
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        scene.render.filepath = path
+        bpy.ops.render.render(write_still=True)
+        _optimize_png(path)
+        print(f"features: {name}: {len(model.data.polygons)} faces (add-on) -> {os.path.relpath(path, ROOT)}")
+        written.append(path)
+    return written
+
+
 def _optimize_png(path, colors=128):
     """Palette PNG: renders of smooth shapes lose nothing visible at 128 colors, half the bytes."""
     img = Image.open(path).convert("RGB")
@@ -398,10 +458,12 @@ def main(argv=None):
             print(f"kernels: {os.path.relpath(path, ROOT)}")
     if "features" in parts:
         only = {x.strip() for x in args.features.split(",") if x.strip()}
-        unknown = only - set(FEATURES)
+        unknown = only - set(FEATURES) - set(ADDON_FEATURES)
         if unknown:
-            p.error(f"--features: unknown {sorted(unknown)}; known: {', '.join(FEATURES)}")
+            known = ", ".join([*FEATURES, *ADDON_FEATURES])
+            p.error(f"--features: unknown {sorted(unknown)}; known: {known}")
         _, missing = render_features(only=only or None)
+        render_addon_sources(only=only or None)
         for m in missing:
             print(f"features: not rendered yet: {m}")
     if "demo" in parts:

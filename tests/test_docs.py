@@ -136,7 +136,7 @@ def test_user_guide_shows_every_rendered_feature():
         import make_docs_images
     finally:
         sys.path.pop(0)
-    assert shown == set(make_docs_images.FEATURES)
+    assert shown == set(make_docs_images.FEATURES) | set(make_docs_images.ADDON_FEATURES)
 
 
 def test_python_api_example_runs(tmp_path):
