@@ -30,7 +30,7 @@ import traceback
 import bpy
 import numpy as np
 
-from ..implicit_addon.errors import ModelError
+from ..implicit_addon.errors import BudgetError, ModelError
 from . import mesh_writer
 from . import scene_from_blender as sfb
 
@@ -190,7 +190,10 @@ def update_model(model, depsgraph=None, render=False, force=True):
             _members[o.name] = model.name
         mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
     except ModelError as e:
-        _record(ms, error=explain(e, d) if d is not None else str(e))
+        msg = explain(e, d) if d is not None else str(e)
+        if isinstance(e, BudgetError):  # say which Blender settings to change
+            msg += " (model settings: Viewport/Render Voxel Size, Memory Limit)"
+        _record(ms, error=msg)
         return False
     except (ValueError, MemoryError) as e:
         _record(ms, error=str(e))
@@ -200,9 +203,23 @@ def update_model(model, depsgraph=None, render=False, force=True):
         _record(ms, error=f"internal error: {type(e).__name__}: {e}")
         return False
     mesh_writer.write_mesh(model.data, mesh, smooth=ms.smooth_shading)
-    _record(ms, seconds=time.perf_counter() - t0, mesh=mesh, elements=elements,
-            error="" if d["root"] is not None else "no sources: add sources below the model")
+    _record(ms, seconds=time.perf_counter() - t0, mesh=mesh, elements=elements, error=_empty_note(d, mesh))
     return True
+
+
+def _empty_note(scene_dict, mesh):
+    """Why a mesh came out empty ("" when it did not).
+
+    An empty result is written (it is what the field says), but the panel
+    says why, so a vanished model is never a silent mystery.
+    """
+    if scene_dict["root"] is None:
+        return "no sources: add sources below the model (or enable them, or give them geometry)"
+    if mesh.vertex_count:
+        return ""
+    return (f"empty surface: the field never reaches the threshold {scene_dict['threshold']:g} at voxel size "
+            f"{scene_dict['voxel_size']:g} (radii too small for the voxel size, weights too low, "
+            "or negative sources cancel everything)")
 
 
 def update_all(depsgraph=None, force=True):

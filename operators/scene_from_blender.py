@@ -366,7 +366,7 @@ def _union(nodes, src, name):
     kernel of the minimum distance, since kernels decrease), so joints do
     not bulge; convolution surfaces superpose exactly (``sum``).
     """
-    if len(nodes) == 1:
+    if len(nodes) <= 1:  # an empty source (no edges, no bones) adds nothing
         return nodes
     kind = "sum" if src.surface == "CONVOLUTION" or src.weight < 0 else "max"
     return [{"type": kind, "name": name, "children": nodes}]
@@ -386,15 +386,24 @@ def _polyline(src, obj, name, pts, radii, closed):
 
 
 def curve_source(obj, obj_eval, to_model, src):
-    """Curve object -> one curve skeleton per spline."""
+    """Curve object -> one curve skeleton per spline.
+
+    A spline of a single point is a point skeleton (a ball of that point's
+    radius), the limit of a spline whose points all coincide; a curve
+    without splines adds nothing.
+    """
     m = _np_matrix(to_model.of(obj_eval))
     s = _mean_scale(m) * src.radius
     nodes = []
     for i, (co, rad, closed) in enumerate(curve_polylines(obj_eval, src.curve_resolution)):
         closed = closed and len(co) >= 3
-        if len(co) < 2:
-            continue
         name = obj.name if i == 0 else f"{obj.name}[{i}]"
+        if len(co) == 1:
+            d = _common(src, obj)
+            d.update(type="ball", name=name, center=_apply(m, co)[0].tolist(),
+                     radius=max(float(rad[0] * s), MIN_RADIUS))
+            nodes.append(d)
+            continue
         nodes.append(_polyline(src, obj, name, _apply(m, co), rad * s, closed))
     return _union(nodes, src, obj.name)
 

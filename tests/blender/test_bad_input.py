@@ -1,0 +1,275 @@
+"""Bad input coming from Blender, as an artist or a script would produce it.
+
+Every case goes through the live path (the depsgraph handler, as in the UI)
+or ``live.update_model``: the model's ``last_error`` names the object and the
+problem, the last good mesh stays, nothing escapes the handler, and a healthy
+model next to the broken one keeps updating.
+"""
+
+import math
+
+import bpy
+import numpy as np
+import pytest
+from bl_helpers import add_empty, new_model, verts
+
+VOXEL = 0.1
+
+
+def radius_of(kernel, R, weight=1.0, T=0.5):
+    from implicit_modeling.implicit_addon.kernels import make_kernel
+
+    return R * make_kernel(kernel).inverse(T / weight)
+
+
+def meshed_pair():
+    """A broken-to-be model with one ball, and a healthy neighbour model."""
+    bad = new_model(voxel=VOXEL, name="Bad")
+    ball = add_empty(bad, "Ball", radius=1.0)
+    good = new_model(voxel=VOXEL, name="Good")
+    other = add_empty(good, "Other", radius=1.0)
+    bpy.context.view_layer.update()  # background mode: the handler meshes at once
+    assert bad.implicit.model.last_error == "" and len(bad.data.vertices) > 100
+    return bad, ball, good, other
+
+
+def _nan_radius(ball, bad):
+    ball.implicit.source.radius = math.nan
+
+
+def _nan_weight(ball, bad):
+    ball.implicit.source.weight = math.nan
+
+
+def _nan_location(ball, bad):
+    ball.location.x = math.nan
+
+
+def _inf_scale(ball, bad):
+    ball.scale = (math.inf, 1.0, 1.0)
+
+
+def _zero_scale(ball, bad):
+    ball.scale = (1.0, 0.0, 1.0)
+
+
+def _nan_threshold(ball, bad):
+    bad.implicit.model.threshold = math.nan
+
+
+def _nan_voxel(ball, bad):
+    bad.implicit.model.voxel_size = math.nan
+
+
+def _tiny_voxel(ball, bad):
+    bad.implicit.model.voxel_size = 1e-4  # ~10^12 voxels: refused before allocating
+
+
+def _nan_bounds(ball, bad):
+    bad.implicit.model.use_bounds = True
+    bad.implicit.model.bounds_max = (math.nan, 2.0, 2.0)
+
+
+#: (edit, text the error must contain: the object and/or the setting).
+BAD_EDITS = {
+    "nan radius": (_nan_radius, "Ball: root.children[0].radius: must be a finite number"),
+    "nan weight": (_nan_weight, "Ball: root.children[0].weight: must be a finite number"),
+    "nan location": (_nan_location, "Ball: root.children[0].transform"),
+    "inf scale": (_inf_scale, "Ball: root.children[0].transform"),
+    "zero scale": (_zero_scale, "invertible"),
+    "nan threshold": (_nan_threshold, "threshold: must be a finite number"),
+    "nan voxel size": (_nan_voxel, "voxel_size: must be a finite number"),
+    "voxel too small for memory": (_tiny_voxel, "Memory Limit"),
+    "nan bounds": (_nan_bounds, "bounds"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_EDITS))
+def test_bad_value_names_it_keeps_the_mesh_and_spares_the_neighbour(scene, case):
+    edit, expected = BAD_EDITS[case]
+    bad, ball, good, other = meshed_pair()
+    before = verts(bad).copy()
+    edit(ball, bad)
+    other.location.x = 0.5  # the same depsgraph update also edits the healthy model
+    bpy.context.view_layer.update()  # must not raise: the handler swallows and records
+    err = bad.implicit.model.last_error
+    assert expected in err, err
+    if case == "zero scale":
+        assert err.startswith("Ball: "), err
+    assert np.array_equal(verts(bad), before)  # the last good mesh stays, untouched
+    assert good.implicit.model.last_error == ""
+    assert abs(verts(good).mean(axis=0)[0] - 0.5) < 0.01  # and the neighbour re-meshed
+
+
+def test_fixing_the_value_clears_the_error(scene):
+    bad, ball, _, _ = meshed_pair()
+    n = len(bad.data.vertices)
+    ball.implicit.source.radius = math.nan
+    bpy.context.view_layer.update()
+    assert bad.implicit.model.last_error
+    ball.implicit.source.radius = 1.2
+    bpy.context.view_layer.update()
+    assert bad.implicit.model.last_error == ""
+    r = np.linalg.norm(verts(bad), axis=1)
+    assert len(bad.data.vertices) > n  # a bigger ball now
+    assert np.abs(r - radius_of("wyvill", 1.2)).max() < 0.1 * VOXEL
+
+
+def test_radius_below_zero_is_clamped_and_a_vanished_surface_says_why(scene):
+    bad, ball, _, _ = meshed_pair()
+    ball.implicit.source.radius = -1.0  # RNA clamps to its minimum (1e-4)
+    assert ball.implicit.source.radius == pytest.approx(1e-4)
+    bpy.context.view_layer.update()
+    ms = bad.implicit.model
+    assert len(bad.data.vertices) == 0  # a ball far below one voxel: honestly nothing
+    assert ms.last_error.startswith("empty surface:") and "voxel size 0.1" in ms.last_error
+
+
+def test_zero_curve_point_radii_give_an_empty_surface_message(scene):
+    model = new_model(voxel=VOXEL)
+    cu = bpy.data.curves.new("Thin", "CURVE")
+    sp = cu.splines.new("POLY")
+    sp.points.add(1)
+    sp.points[1].co = (1, 0, 0, 1)
+    for p in sp.points:
+        p.radius = 0.0
+    obj = bpy.data.objects.new("Thin", cu)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.parent, obj.implicit.role = model, "SOURCE"
+    bpy.context.view_layer.update()
+    assert "empty surface" in model.implicit.model.last_error
+
+
+def _link_source(parent, name, data):
+    obj = bpy.data.objects.new(name, data)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.parent = parent
+    obj.implicit.role = "SOURCE"
+    return obj
+
+
+@pytest.mark.parametrize("spline_type", ["POLY", "BEZIER", "NURBS"])
+def test_single_point_curve_is_a_ball_of_that_points_radius(scene, spline_type):
+    model = new_model(voxel=0.05)
+    cu = bpy.data.curves.new("Dot", "CURVE")
+    cu.dimensions = "3D"
+    sp = cu.splines.new(spline_type)
+    p = sp.bezier_points[0] if spline_type == "BEZIER" else sp.points[0]
+    p.co = (0.5, -0.25, 0.3) if spline_type == "BEZIER" else (0.5, -0.25, 0.3, 1.0)
+    p.radius = 0.5
+    dot = _link_source(model, "Dot", cu)
+    dot.implicit.source.radius = 2.0  # radius scale x point radius = 1.0
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    r = np.linalg.norm(verts(model) - (0.5, -0.25, 0.3), axis=1)
+    assert len(r) > 100 and np.abs(r - radius_of("wyvill", 1.0)).max() < 0.1 * 0.05
+
+
+def _armature_without_bones():
+    return bpy.data.armatures.new("NoBones")
+
+
+@pytest.mark.parametrize("kind", ["curve without splines", "mesh vertices", "mesh edges", "mesh faces",
+                                  "edges of a point mesh", "armature without bones"])
+def test_empty_sources_add_nothing_and_break_nothing(scene, kind):
+    """An emptied source (all vertices deleted, a geometry-nodes count at 0)
+    is legal mid-edit or mid-animation: it contributes nothing."""
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "Ball", radius=1.0)
+    if kind == "curve without splines":
+        data = bpy.data.curves.new("C", "CURVE")
+    elif kind == "armature without bones":
+        data = _armature_without_bones()
+    else:
+        data = bpy.data.meshes.new("M")
+        if kind == "edges of a point mesh":
+            data.from_pydata([(0, 0, 3)], [], [])
+    obj = _link_source(model, "Empty Source", data)
+    if data.__class__.__name__ == "Mesh":
+        obj.implicit.source.mesh_elements = "VERTICES" if kind == "mesh vertices" else (
+            "FACES" if kind == "mesh faces" else "EDGES")
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    r = np.linalg.norm(verts(model), axis=1)
+    assert np.abs(r - radius_of("wyvill", 1.0)).max() < 0.1 * VOXEL  # just the ball
+    bpy.data.objects["Ball"].implicit.source.enabled = False  # only the empty source is left
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error.startswith("no sources")
+    assert len(model.data.vertices) == 0
+
+
+def test_model_with_no_sources_says_so(scene):
+    bpy.ops.implicit.add_model(with_source=False)
+    model = bpy.context.active_object
+    assert model.implicit.model.last_error.startswith("no sources")
+    assert len(model.data.vertices) == 0
+    assert not bpy.ops.implicit.select_sources.poll()
+
+
+def test_deleted_lattice_names_the_warp_and_keeps_the_mesh(scene):
+    model = new_model(voxel=VOXEL)
+    lat = bpy.data.objects.new("Cage", bpy.data.lattices.new("Cage"))
+    bpy.context.scene.collection.objects.link(lat)
+    lat.scale = (3, 3, 3)
+    warp = add_empty(model, "Warp", role="WARP")
+    warp.implicit.warp.warp = "FFD"
+    warp.implicit.warp.lattice = lat
+    add_empty(warp, "Ball", radius=1.0)
+    good = new_model(voxel=VOXEL, name="Good")
+    add_empty(good, "Other")
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    before = verts(model).copy()
+    bpy.data.objects.remove(lat, do_unlink=True)  # the pointer becomes None
+    good.children[0].location.z = 0.5
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == "Warp: lattice warp has no Lattice object"
+    assert np.array_equal(verts(model), before)
+    assert abs(verts(good).mean(axis=0)[2] - 0.5) < 0.01
+
+
+def test_an_engine_crash_is_recorded_and_does_not_escape_the_handler(scene, monkeypatch):
+    """An unexpected exception (an engine bug) in one model: recorded as an
+    internal error, the handler returns normally, other models update."""
+    from implicit_modeling.operators import live
+
+    bad, ball, good, other = meshed_pair()
+    n = len(bad.data.vertices)
+    real = live.mesh_model
+
+    def exploding(model, *a, **k):
+        if model.name == "Bad":
+            raise ZeroDivisionError("boom")
+        return real(model, *a, **k)
+
+    monkeypatch.setattr(live, "mesh_model", exploding)
+    ball.location.x = 0.3
+    other.location.x = 0.5
+    bpy.context.view_layer.update()
+    assert bad.implicit.model.last_error == "internal error: ZeroDivisionError: boom"
+    assert len(bad.data.vertices) == n
+    assert abs(verts(good).mean(axis=0)[0] - 0.5) < 0.01
+
+
+def test_many_empties_are_one_vectorized_update(scene, monkeypatch):
+    """200 empties: every one is an element, moving one re-meshes the model
+    once (not once per empty) and leaves other models alone."""
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=0.2)
+    rng = np.random.default_rng(7)
+    for i in range(200):
+        add_empty(model, f"E{i:03d}", location=tuple(rng.uniform(-3, 3, 3)), radius=0.6)
+    bystander = new_model(voxel=VOXEL, name="Bystander")
+    add_empty(bystander, "Alone")
+    bpy.context.view_layer.update()
+    ms = model.implicit.model
+    assert ms.last_error == "" and ms.last_elements == 200
+    calls = []
+    real = live.mesh_model
+    monkeypatch.setattr(live, "mesh_model", lambda m, *a, **k: calls.append(m.name) or real(m, *a, **k))
+    e = bpy.data.objects["E100"]
+    e.location = (10, 10, 10)  # far from everything: its own component
+    bpy.context.view_layer.update()
+    assert calls == [model.name]
+    assert verts(model).max(axis=0).min() > 10.0
