@@ -1,0 +1,174 @@
+"""Lifecycle of the extension: register / unregister leave nothing behind
+and never duplicate; undo, redo and file loading keep models live.
+
+Headless limits (see docs/blender-ui.md, "What the tests cannot cover"):
+background bpy has no undo stack (``bpy.ops.ed.undo.poll()`` is False) and
+no event loop (timers never fire), so the undo/redo/load handlers are called
+directly with the state a real undo leaves behind, and the timer callback is
+run by hand (tests/blender/test_addon.py::test_live_timer_throttles_and_waits_for_release).
+"""
+
+import bpy
+import numpy as np
+from bl_helpers import add_empty, new_model, verts
+
+PACKAGE = "implicit_modeling"
+
+HANDLER_LISTS = ("depsgraph_update_post", "load_post", "undo_post", "redo_post", "frame_change_post",
+                 "render_init", "render_complete", "render_cancel", "save_pre", "depsgraph_update_pre",
+                 "frame_change_pre", "load_pre")
+MENUS = ("VIEW3D_MT_add", "TOPBAR_MT_file_import", "TOPBAR_MT_file_export")
+
+
+def ours(fn):
+    return getattr(fn, "__module__", "").startswith(PACKAGE)
+
+
+def handler_counts():
+    """Our functions in every handler list: {list name: count}."""
+    return {name: sum(ours(h) for h in getattr(bpy.app.handlers, name)) for name in HANDLER_LISTS}
+
+
+def menu_counts():
+    return {m: sum(ours(f) for f in getattr(getattr(bpy.types, m).draw, "_draw_funcs", [])) for m in MENUS}
+
+
+def our_types():
+    return sorted(n for n in dir(bpy.types) if n.startswith(("IMPLICIT_", "VIEW3D_MT_implicit")))
+
+
+def test_register_unregister_register_duplicates_nothing(addon):
+    from implicit_modeling.operators import live, overlay
+
+    registered_handlers, registered_menus, registered_types = handler_counts(), menu_counts(), our_types()
+    # what a registered extension owns: one of each, nothing twice
+    assert registered_handlers["depsgraph_update_post"] == 1
+    assert registered_handlers["load_post"] == 2  # live + animation, one each
+    assert registered_handlers["undo_post"] == registered_handlers["redo_post"] == 1
+    assert registered_handlers["frame_change_post"] == 1
+    assert all(v == 1 for v in registered_menus.values()), registered_menus
+    assert len(registered_types) > 15
+    for _ in range(3):
+        addon.unregister()
+        assert sum(handler_counts().values()) == 0, handler_counts()
+        assert sum(menu_counts().values()) == 0, menu_counts()
+        assert our_types() == []
+        assert not bpy.app.timers.is_registered(live._timer)
+        assert overlay._handle is None
+        for prop in ("implicit", "implicit_cache"):
+            assert not hasattr(bpy.types.Object, prop)
+        assert not hasattr(bpy.types.WindowManager, "implicit_active_object")
+        addon.register()
+        assert handler_counts() == registered_handlers
+        assert menu_counts() == registered_menus
+        assert our_types() == registered_types
+
+
+def test_stale_handlers_from_a_reloaded_module_are_replaced(addon):
+    """"Reload Scripts" re-imports the modules: the old handler functions are
+    different objects with the same name; registering must not keep both."""
+    from implicit_modeling.operators import live
+
+    def on_depsgraph_update(scene, depsgraph):  # a stand-in for the old module's copy
+        raise AssertionError("a stale handler ran")
+
+    on_depsgraph_update.__module__ = live.on_depsgraph_update.__module__
+    bpy.app.handlers.depsgraph_update_post.append(on_depsgraph_update)
+    try:
+        live.register()
+        assert on_depsgraph_update not in bpy.app.handlers.depsgraph_update_post
+        assert handler_counts()["depsgraph_update_post"] == 1
+    finally:
+        if on_depsgraph_update in bpy.app.handlers.depsgraph_update_post:
+            bpy.app.handlers.depsgraph_update_post.remove(on_depsgraph_update)
+
+
+def test_undo_post_remeshes_a_model_whose_mesh_was_restored_stale(scene):
+    """After an undo Blender restores the model's mesh and its sources from
+    the undo step; the add-on's change signatures are then stale, so an
+    unchanged-looking source would never re-mesh. undo_post forgets them."""
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=0.1)
+    add_empty(model, "Ball")
+    bpy.context.view_layer.update()
+    n = len(model.data.vertices)
+    assert n > 100
+    model.data.clear_geometry()  # the state an undo step can restore: sources as meshed, mesh not
+    bpy.context.view_layer.update()
+    assert len(model.data.vertices) == 0  # the signature says "unchanged": no re-mesh on its own
+    for handler in (live.on_undo_redo,):
+        assert handler in bpy.app.handlers.undo_post and handler in bpy.app.handlers.redo_post
+    live.on_undo_redo(bpy.context.scene)
+    live.flush()  # what the timer does on its next tick in the UI
+    assert len(model.data.vertices) == n
+    assert model.implicit.model.last_error == ""
+
+
+def test_redo_of_a_source_edit_remeshes(scene):
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=0.1)
+    ball = add_empty(model, "Ball")
+    bpy.context.view_layer.update()
+    model.implicit.model.update_mode = "MANUAL"  # simulate "the edit was restored without an update"
+    ball.location.x = 1.0
+    bpy.context.view_layer.update()
+    assert abs(verts(model).mean(axis=0)[0]) < 0.01
+    model.implicit.model.update_mode = "LIVE"
+    live.on_undo_redo(bpy.context.scene)
+    live.flush()
+    assert abs(verts(model).mean(axis=0)[0] - 1.0) < 0.01
+    # manual models stay manual after undo/redo: queued only by Update Now
+    model.implicit.model.update_mode = "MANUAL"
+    live.on_undo_redo(bpy.context.scene)
+    assert model.name not in live._pending
+
+
+def test_load_post_remeshes_every_model_and_forgets_the_old_file(scene, tmp_path):
+    from implicit_modeling.operators import live
+
+    a = new_model(voxel=0.1, name="A")
+    add_empty(a, "A1")
+    b = new_model(voxel=0.1, name="B")
+    add_empty(b, "B1", location=(0, 0, 1))
+    bpy.context.view_layer.update()
+    counts = {m.name: len(m.data.vertices) for m in (a, b)}
+    for m in (a, b):
+        m.data.clear_geometry()
+    path = str(tmp_path / "two.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)  # load_post (persistent) re-meshes both
+    for name, n in counts.items():
+        assert len(bpy.data.objects[name].data.vertices) == n
+    assert set(live.last_scene) == {"A", "B"}
+    assert np.allclose(verts(bpy.data.objects["B"]).mean(axis=0), (0, 0, 1), atol=0.01)
+
+
+def test_an_edit_remeshes_only_the_models_it_belongs_to(scene, monkeypatch):
+    from implicit_modeling.operators import live
+
+    models = [new_model(voxel=0.1, name=n) for n in ("A", "B", "C")]
+    srcs = [add_empty(m, m.name + "1") for m in models]
+    group = add_empty(models[2], "Group", role="GROUP")
+    srcs[2].parent = group
+    bpy.context.view_layer.update()
+    calls = []
+    real = live.mesh_model
+    monkeypatch.setattr(live, "mesh_model", lambda m, *a, **k: calls.append(m.name) or real(m, *a, **k))
+    srcs[0].location.x = 0.2
+    bpy.context.view_layer.update()
+    assert calls == ["A"]
+    calls.clear()
+    srcs[2].implicit.source.radius = 1.3  # a property edit below a group: only C
+    bpy.context.view_layer.update()
+    assert calls == ["C"]
+    calls.clear()
+    group.implicit.group.blend = "UNION"
+    bpy.context.view_layer.update()
+    assert calls == ["C"]
+    calls.clear()
+    models[1].location.z = 3.0  # moving a model itself costs no re-mesh (local space)
+    bpy.context.view_layer.update()
+    assert calls == []
