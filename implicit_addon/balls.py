@@ -282,53 +282,81 @@ class Balls(Node):
         bi, ei = bi[hit], ei[hit]
         if len(bi) == 0:
             return out
-        order = np.argsort(bi, kind="stable")  # per block, balls in ascending order
+        # Per block, balls in ascending index: every block sums a shared
+        # sample's terms in the same order (balls missing a block add 0.0).
+        order = np.lexsort((ei, bi))
         bi, ei = bi[order], ei[order]
         self._block_cache = (origins.copy(), float(step), int(n), bi, ei)
         blender = self.kernel.name == "blender"
         flat = out.reshape(nb, -1)
-        # Chunk boundaries fall between blocks, so no block's sum is split.
-        limit = max(1, 2_000_000 // n**3)
-        starts = np.flatnonzero(np.r_[True, bi[1:] != bi[:-1]])
-        cuts = [0]
-        for s in starts[1:]:
-            if s - cuts[-1] >= limit:
-                cuts.append(int(s))
-        cuts.append(len(bi))
+        first = np.flatnonzero(np.r_[True, bi[1:] != bi[:-1]])
+        rank = np.arange(len(bi)) - np.repeat(first, np.diff(np.r_[first, len(bi)]))
+        # Small chunks keep the (pairs, n^3) working arrays in cache; chunk
+        # boundaries fall between blocks, so no block's sum is split.
+        limit = max(1, 262_144 // n**3)
+        cuts = first[np.r_[True, np.diff(first // limit) > 0]].tolist() + [len(bi)]
         for start, stop in zip(cuts[:-1], cuts[1:]):
-            b, e = bi[start:stop], ei[start:stop]
-            d = (axes[b] - self.centers[e][:, :, None]).astype(dtype)  # (P, 3, n)
-            inv_r2 = (1.0 / self.radii[e] ** 2).astype(dtype)
-            if self.inv is None:
-                sq = d * d * inv_r2[:, None, None]
-                r2 = sq[:, 0, :, None, None] + sq[:, 1, None, :, None] + sq[:, 2, None, None, :]
-            else:
-                a = self.inv[e].astype(dtype)  # (P, 3, 3)
-                r2 = None
-                for comp in range(3):
-                    t = a[:, comp, :, None] * d  # (P, 3, n)
-                    q = t[:, 0, :, None, None] + t[:, 1, None, :, None] + t[:, 2, None, None, :]
-                    r2 = q * q if r2 is None else r2 + q * q
-                r2 *= inv_r2[:, None, None, None]
-            if blender:
-                t = np.maximum(np.subtract(1.0, r2, out=r2), 0.0, out=r2)
-                v = t * t
-                v *= t
-            else:
-                v = self.kernel.value(np.sqrt(r2)).astype(dtype)
-            v *= self.weights[e].astype(dtype)[:, None, None, None]
+            # Rank-major order inside the chunk: the r-th ball of every block
+            # is one contiguous slice, and rank 0 holds each block once.
+            by_rank = start + np.lexsort((bi[start:stop], rank[start:stop]))
+            b, e, rk = bi[by_rank], ei[by_rank], rank[by_rank]
+            v = self._pair_block_values(axes[b], e, blender, dtype)
             v = v.reshape(len(b), -1)
-            # Strictly sequential sums in ball order (np.add.reduceat may sum
+            bounds = np.searchsorted(rk, np.arange(rk[-1] + 2))
+            nblk = bounds[1]
+            acc = v[:nblk]  # rank 0: one row per block of the chunk, in block order
+            local = np.searchsorted(b[:nblk], b)
+            # Strictly sequential sums in ball order (np.add.reduceat sums
             # pairwise, whose grouping depends on how many zero terms a
             # block has): add the r-th ball of every block at once.
-            first = np.flatnonzero(np.r_[True, b[1:] != b[:-1]])
-            rank = np.arange(len(b)) - np.repeat(first, np.diff(np.r_[first, len(b)]))
-            by_rank = np.argsort(rank, kind="stable")
-            bounds = np.searchsorted(rank[by_rank], np.arange(rank.max() + 2))
-            for r0, r1 in zip(bounds[:-1], bounds[1:]):
-                sel = by_rank[r0:r1]
-                flat[b[sel]] += v[sel]
+            for r0, r1 in zip(bounds[1:-1], bounds[2:]):
+                rows = local[r0:r1]
+                acc[rows] += v[r0:r1]
+            flat[b[:nblk]] = acc
         return out
+
+    def _pair_block_values(self, axes, e, blender, dtype):
+        """``w_e k(...)`` of ball ``e[p]`` on the ``n^3`` lattice of ``axes[p]`` (P, 3, n)."""
+        d = axes - self.centers[e][:, :, None]  # (P, 3, n) float64
+        inv_r2 = 1.0 / self.radii[e] ** 2
+        w = self.weights[e]
+        if self.inv is None and blender:
+            # t = 1 - |d|^2 / R^2 is separable: (1 - dx^2/R^2) - (dy^2 + dz^2)/R^2,
+            # one (P, n, n) plane and one full-size pass; the weight is folded
+            # in as cbrt(w) so w t^3 = (cbrt(w) t)^3 needs no extra pass.
+            sq = d * d * inv_r2[:, None, None]
+            pos = bool(np.all(w > 0))
+            c = np.cbrt(w) if pos else np.ones_like(w)
+            ax = (c[:, None] * (1.0 - sq[:, 0])).astype(dtype)
+            yz = (c[:, None, None] * (sq[:, 1, :, None] + sq[:, 2, None, :])).astype(dtype)
+            t = np.subtract(ax[:, :, None, None], yz[:, None, :, :])
+            np.maximum(t, 0.0, out=t)
+            v = t * t
+            v *= t
+            if not pos:
+                v *= w.astype(dtype)[:, None, None, None]
+            return v
+        d = d.astype(dtype)
+        inv_r2 = inv_r2.astype(dtype)
+        if self.inv is None:
+            sq = d * d * inv_r2[:, None, None]
+            r2 = sq[:, 0, :, None, None] + sq[:, 1, None, :, None] + sq[:, 2, None, None, :]
+        else:
+            a = self.inv[e].astype(dtype)  # (P, 3, 3)
+            r2 = None
+            for comp in range(3):
+                t = a[:, comp, :, None] * d  # (P, 3, n)
+                q = t[:, 0, :, None, None] + t[:, 1, None, :, None] + t[:, 2, None, None, :]
+                r2 = q * q if r2 is None else r2 + q * q
+            r2 *= inv_r2[:, None, None, None]
+        if blender:
+            t = np.maximum(np.subtract(1.0, r2, out=r2), 0.0, out=r2)
+            v = t * t
+            v *= t
+        else:
+            v = self.kernel.value(np.sqrt(r2)).astype(dtype)
+        v *= w.astype(dtype)[:, None, None, None]
+        return v
 
     def evaluate_in_blocks(self, points, point_block, origins, step, n):
         """:meth:`evaluate` for points known to lie in lattice blocks.

@@ -200,7 +200,12 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
     vb, vi, vj, vk = cb[vcell], ci[vcell], cj[vcell], ck[vcell]
     local = (vi * n + vj) * n + vk
     pos = vb * (3 * n ** 3) + va * n ** 3 + local
-    vid = np.full((nb, 3, n, n, n), -1, dtype=np.int32)
+    # Only the upper-face entries can stay unset (no neighbour to copy
+    # from); every other entry a face reads is an owned crossing edge.
+    vid = np.empty((nb, 3, n, n, n), dtype=np.int32)
+    vid[:, :, c] = -1
+    vid[:, :, :c, c] = -1
+    vid[:, :, :c, :c, c] = -1
     vid.reshape(-1)[pos] = np.arange(len(pos), dtype=np.int32)
     bc = np.asarray(block_coords, dtype=np.int64)
     nbr = _neighbours(bc)
@@ -221,11 +226,15 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
 
     # Triangles: all (padded) slots of each active cell, then the real ones.
     cell_base = cb * (3 * n ** 3) + (ci * n + cj) * n + ck
-    nt = CASE_NTRI[acase]
-    tcell = np.repeat(np.arange(len(acase), dtype=itype), nt)
-    tslot = np.arange(len(tcell), dtype=itype) - np.repeat((np.cumsum(nt) - nt).astype(itype), nt)
-    flat = _tri_offsets(n)[acase[tcell], tslot].astype(itype)  # (F, 3) offsets in the vertex table
-    flat += cell_base[tcell, None]
+    nt = CASE_NTRI[acase].astype(itype)
+    slots = CASE_TRIS.shape[1]
+    first = np.cumsum(nt) - nt
+    # Row of each triangle in the flattened (case, slot) table.
+    trow = np.arange(int(nt.sum()), dtype=itype) - np.repeat(first - acase.astype(itype) * slots, nt)
+    flat = _tri_offsets(n).reshape(-1, 3)[trow]  # (F, 3) offsets in the vertex table
+    if flat.dtype != itype:
+        flat = flat.astype(itype)
+    flat += np.repeat(cell_base, nt)[:, None]
     faces = vid.reshape(-1)[flat].astype(np.int64)
 
     # Positions of the owned vertices (linear interpolation along the edge).
@@ -234,8 +243,11 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
     vals = values.reshape(-1)
     v0 = vals[idx0].astype(np.float64)
     v1 = vals[idx0 + strides[va]].astype(np.float64)
-    verts = (bc[vb] * c + np.stack([vi, vj, vk], axis=1)).astype(np.float64)
-    verts[np.arange(len(pos)), va] += _crossing(v0, v1)
+    verts = np.empty((len(pos), 3))
+    bcv = bc[vb]
+    for a, x in enumerate((vi, vj, vk)):
+        np.add(bcv[:, a] * c, x, out=verts[:, a], casting="unsafe")
+    verts.reshape(-1)[np.arange(len(pos)) * 3 + va] += _crossing(v0, v1)
 
     missing = faces < 0
     if missing.any():

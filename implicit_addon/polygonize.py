@@ -161,7 +161,7 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     vertices = grid.to_world(lat)
 
     t0 = time.perf_counter()
-    mesh = Mesh(vertices, faces.astype(np.int64))
+    mesh = Mesh(vertices, faces.astype(np.int64, copy=False))
     evaluate = None
     fast = getattr(model.root, "evaluate_in_blocks", None)
     if fast is not None and vertex_blocks is not None:
