@@ -1,0 +1,132 @@
+"""Every kernel and every group blend type, set on Blender objects, against
+closed forms (sphere radii, lens volumes) or the blend's defining limit
+(Ricci n = 1 is the sum, large n the union; morph 0 / 1 are its children).
+test_addon.py::test_blend_types_change_the_result covers sum, union, max,
+intersection, difference and smooth union on the model's root."""
+
+import math
+
+import bpy
+import numpy as np
+import pytest
+from bl_helpers import add_empty, new_model, verts
+
+VOXEL = 0.05
+KERNELS = ["BLENDER", "WYVILL", "NISHIMURA", "CUBIC", "GAUSSIAN", "INVERSE_POWER", "CAUCHY"]
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_each_kernel_gives_its_analytic_sphere(scene, kernel):
+    """w k(r / R) = T  ->  r = R k^-1(T / w), k from the kernel's closed form."""
+    from implicit_modeling.implicit_addon.kernels import make_kernel
+
+    model = new_model(voxel=VOXEL, threshold=0.3)
+    ball = add_empty(model, "Ball", radius=1.0, kernel=kernel, weight=1.5)
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    params = {"GAUSSIAN": {"blobbiness": ball.implicit.source.blobbiness},
+              "INVERSE_POWER": {"exponent": ball.implicit.source.exponent}}.get(kernel, {})
+    k = make_kernel(kernel.lower(), **params).bind(0.3)
+    expected = k.inverse(0.3 / 1.5)
+    r = np.linalg.norm(verts(model), axis=1)
+    assert 0.3 < expected < k.support
+    assert np.abs(r - expected).max() < 0.1 * VOXEL
+
+
+def volume(model):
+    me = model.data
+    me.calc_loop_triangles()
+    t = np.zeros(len(me.loop_triangles) * 3, dtype=np.int64)
+    me.loop_triangles.foreach_get("vertices", t)
+    v = verts(model)[t.reshape(-1, 3)]
+    return float(np.einsum("ij,ij->i", v[:, 0], np.cross(v[:, 1], v[:, 2])).sum() / 6.0)
+
+
+def grouped(blend, shape="POINT", radii=(1.0, 1.0), gap=0.7, **group):
+    """Model > Group(blend) > A, B (A at -gap/2, B at +gap/2 on x)."""
+    model = new_model(voxel=VOXEL)
+    g = add_empty(model, "Group", role="GROUP")
+    g.implicit.group.blend = blend
+    for k, v in group.items():
+        setattr(g.implicit.group, k, v)
+    for name, x, r in (("A", -gap / 2, radii[0]), ("B", gap / 2, radii[1])):
+        s = add_empty(g, name, location=(x, 0, 0), radius=r)
+        s.implicit.source.shape = shape
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == "", (blend, model.implicit.model.last_error)
+    return model
+
+
+R = 0.5  # surface radius of a Wyvill ball of R = 1 at T = 0.5 (k^-1(0.5) = 0.5 exactly)
+BALL = 4 / 3 * math.pi * R ** 3
+LENS = math.pi * (4 * R + 0.7) * (2 * R - 0.7) ** 2 / 12  # two spheres of radius R, centers 0.7 apart
+
+
+def test_r_functions_have_the_hard_csg_zero_set(scene):
+    assert abs(volume(grouped("R_UNION")) - (2 * BALL - LENS)) < 0.02 * BALL
+    assert abs(volume(grouped("R_INTERSECTION")) - LENS) < 0.03 * BALL
+    assert abs(volume(grouped("R_DIFFERENCE")) - (BALL - LENS)) < 0.03 * BALL
+
+
+def test_smooth_intersection_and_difference_round_off_matter(scene):
+    hard_i = volume(grouped("INTERSECTION"))
+    smooth_i = volume(grouped("SMOOTH_INTERSECTION", blend_radius=0.2))
+    hard_d = volume(grouped("DIFFERENCE"))
+    smooth_d = volume(grouped("SMOOTH_DIFFERENCE", blend_radius=0.2))
+    assert abs(hard_i - LENS) < 0.03 * BALL and abs(hard_d - (BALL - LENS)) < 0.03 * BALL
+    assert smooth_i < 0.97 * hard_i  # the rounded rim of the lens is cut away
+    assert smooth_d < 0.99 * hard_d
+    assert smooth_i > 0.5 * hard_i and smooth_d > 0.5 * hard_d
+
+
+def test_ricci_exponent_goes_from_sum_to_union(scene):
+    total = volume(grouped("SUM"))
+    union = 2 * BALL - LENS
+    assert abs(volume(grouped("RICCI", ricci_exponent=1.0)) - total) < 0.01 * total
+    high = volume(grouped("RICCI", ricci_exponent=32.0))
+    assert abs(high - union) < 0.03 * union
+    mid = volume(grouped("RICCI", ricci_exponent=2.0))
+    assert union < mid < total
+
+
+def test_morph_factor_picks_each_child_and_in_between(scene):
+    start = grouped("MORPH", radii=(1.0, 0.6), morph_factor=0.0)
+    c = verts(start).mean(axis=0)
+    assert abs(c[0] + 0.35) < 0.01 and abs(volume(start) - BALL) < 0.02 * BALL
+    end = grouped("MORPH", radii=(1.0, 0.6), morph_factor=1.0)
+    small = 4 / 3 * math.pi * (0.6 * R) ** 3
+    assert abs(verts(end).mean(axis=0)[0] - 0.35) < 0.01 and abs(volume(end) - small) < 0.03 * small
+    half = grouped("MORPH", radii=(1.0, 0.6), morph_factor=0.5)
+    assert -0.35 < verts(half).mean(axis=0)[0] < 0.35
+
+
+def test_offset_and_shell_of_an_exact_sphere(scene):
+    model = new_model(voxel=VOXEL)
+    g = add_empty(model, "Group", role="GROUP")
+    s = add_empty(g, "S", radius=0.8)
+    s.implicit.source.shape = "SPHERE"
+    g.implicit.group.blend = "OFFSET"
+    g.implicit.group.offset_distance = 0.2
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    assert np.abs(np.linalg.norm(verts(model), axis=1) - 1.0).max() < 0.1 * VOXEL
+    g.implicit.group.offset_distance = -0.3
+    bpy.context.view_layer.update()
+    assert np.abs(np.linalg.norm(verts(model), axis=1) - 0.5).max() < 0.1 * VOXEL
+    g.implicit.group.blend = "SHELL"
+    g.implicit.group.shell_thickness = 0.2
+    bpy.context.view_layer.update()
+    r = np.linalg.norm(verts(model), axis=1)
+    inner, outer = r[r < 0.8], r[r > 0.8]
+    assert len(inner) > 100 and len(outer) > len(inner)  # two nested spheres
+    assert np.abs(inner - 0.7).max() < 0.1 * VOXEL and np.abs(outer - 0.9).max() < 0.1 * VOXEL
+    expected = 4 / 3 * math.pi * (0.9 ** 3 - 0.7 ** 3)
+    assert abs(volume(model) - expected) < 0.02 * expected
+
+
+def test_super_elliptic_blend_lies_between_union_and_sum(scene):
+    union, total = 2 * BALL - LENS, volume(grouped("SUM"))
+    sharp = volume(grouped("SUPER_ELLIPTIC", thumbweight=16.0))
+    soft = volume(grouped("SUPER_ELLIPTIC", thumbweight=1.0))
+    assert union * 0.99 < sharp < soft
+    assert soft < total * 1.5
