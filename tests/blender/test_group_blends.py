@@ -130,3 +130,25 @@ def test_super_elliptic_blend_lies_between_union_and_sum(scene):
     soft = volume(grouped("SUPER_ELLIPTIC", thumbweight=1.0))
     assert union * 0.99 < sharp < soft
     assert soft < total * 1.5
+
+
+def test_convolution_surface_of_mesh_edges_has_the_closed_form_tube(scene):
+    """Blender kernel convolved along a long straight skeleton: in the middle
+    F = w (1 - sigma^2)^(7/2) (sigma = distance / R), so the tube radius is
+    R sqrt(1 - (T / w)^(2/7)); the joint of the two edges is invisible."""
+    model = new_model(voxel=0.02)
+    me = bpy.data.meshes.new("Bar")
+    me.from_pydata([(-2, 0, 0), (0, 0, 0), (2, 0, 0)], [(0, 1), (1, 2)], [])
+    bar = bpy.data.objects.new("Bar", me)
+    bpy.context.scene.collection.objects.link(bar)
+    bar.parent, bar.implicit.role = model, "SOURCE"
+    src = bar.implicit.source
+    src.mesh_elements, src.kernel, src.surface = "EDGES", "BLENDER", "CONVOLUTION"
+    src.radius, src.weight = 0.4, 1.5
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    v = verts(model)
+    mid = v[np.abs(v[:, 0]) < 1.0]  # away from the caps, across the joint at x = 0
+    rho = np.hypot(mid[:, 1], mid[:, 2])
+    expected = 0.4 * math.sqrt(1 - (0.5 / 1.5) ** (2 / 7))
+    assert len(mid) > 200 and np.abs(rho - expected).max() < 0.1 * 0.02
