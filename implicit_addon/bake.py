@@ -696,15 +696,34 @@ def _bytes(text):
     return parse_bytes(text)
 
 
+def _jobs(text):
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def _frames(text):
+    try:
+        parse_frames(text)
+    except ModelError as e:
+        raise argparse.ArgumentTypeError(e.message) from None
+    return text
+
+
 def build_parser():
     p = _Parser(
         prog="python -m implicit_addon bake",
         description="Mesh every frame of an animated scene into a cache directory "
                     "(one .npz per frame, see implicit_addon/bake.py for the format).")
     p.add_argument("scene", help="scene file (JSON) with an 'animation' section")
-    p.add_argument("--frames", help="frames, e.g. 1-48, 1-48:2, 1,5,9 (default: the animation's range)")
+    p.add_argument("--frames", type=_frames,
+                   help="frames, e.g. 1-48, 1-48:2, 1,5,9 (default: the animation's range)")
     p.add_argument("--out", "-o", required=True, help="cache directory")
-    p.add_argument("--jobs", "-j", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--jobs", "-j", type=_jobs, default=1, help="worker processes (default 1)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--voxel-size", type=float, help="voxel size (default: the scene's)")
     g.add_argument("--resolution", type=int, help="voxels along the longest side (default: the scene's)")

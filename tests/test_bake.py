@@ -202,6 +202,13 @@ def test_cli_usage_errors_are_one_line(tmp_path, capsys):
         err = capsys.readouterr().err
         assert err.startswith("error:") and err.count("\n") == 1, err
     assert not (tmp_path / "o").exists()
+    # Bad argument values name the argument, not the scene file.
+    for argv, words in (([str(scene), "-o", str(tmp_path / "o"), "--jobs", "0"], "argument --jobs"),
+                        ([str(scene), "-o", str(tmp_path / "o"), "--frames", "1.5"], "argument --frames")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {words}") and str(scene) not in err, err
+    assert not (tmp_path / "o").exists()
 
 
 def test_included_parts_are_found_next_to_the_scene_file(tmp_path, monkeypatch):
