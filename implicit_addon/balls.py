@@ -378,18 +378,47 @@ class Balls(Node):
         count = np.bincount(bi, minlength=len(origins))
         start = np.cumsum(count) - count
         pb = np.asarray(point_block, dtype=np.int64)
-        cnt = count[pb]
-        pi = np.repeat(np.arange(len(p)), cnt)
-        e = ei[np.arange(len(pi)) - np.repeat(np.cumsum(cnt) - cnt, cnt) + np.repeat(start[pb], cnt)]
-        inv_r2 = (1.0 / self.radii ** 2)[e]
-        d = [p[:, a][pi] - self.centers[:, a][e] for a in range(3)]
-        t = np.maximum(1.0 - (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * inv_r2, 0.0)
-        wt2 = self.weights[e] * t * t
-        v = np.bincount(pi, wt2 * t, minlength=len(p))
-        coef = -6.0 * wt2 * inv_r2
-        g = np.empty((len(p), 3))
-        for a in range(3):
-            g[:, a] = np.bincount(pi, d[a] * coef, minlength=len(p))
+        nb = len(origins)
+        # Group the points by block, blocks by descending ball count: the
+        # r-th ball of every block then applies to one prefix of the points,
+        # and its parameters arrive by np.repeat of per-block rows (no
+        # per-pair gathers). Each point adds its balls in ascending order.
+        by_block = np.argsort(pb, kind="stable")  # nearly sorted already: cheap
+        nverts = np.bincount(pb, minlength=nb)
+        vstart = np.cumsum(nverts) - nverts
+        bo = np.argsort(-count, kind="stable")
+        bo = bo[(nverts[bo] > 0) & (count[bo] > 0)]
+        lens = nverts[bo]
+        order = by_block[np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens - vstart[bo], lens)]
+        q = p[order]
+        cb = count[bo]
+        cum = np.cumsum(lens)
+        params = np.empty((len(self.centers), 5))
+        params[:, :3] = self.centers
+        params[:, 3] = 1.0 / self.radii ** 2
+        params[:, 4] = self.weights
+        vq = np.zeros(len(q))
+        gq = np.zeros((len(q), 3))
+        for r in range(int(cb[0]) if len(cb) else 0):
+            m = int(np.searchsorted(-cb, -r, side="left"))  # blocks with more than r balls
+            k = int(cum[m - 1])
+            par = np.repeat(params[ei[start[bo[:m]] + r]], lens[:m], axis=0)
+            d = q[:k] - par[:, :3]
+            t = np.einsum("ki,ki->k", d, d)
+            t *= par[:, 3]
+            np.subtract(1.0, t, out=t)
+            np.maximum(t, 0.0, out=t)
+            wt2 = par[:, 4] * t
+            wt2 *= t
+            vq[:k] += wt2 * t
+            wt2 *= par[:, 3]
+            wt2 *= -6.0
+            d *= wt2[:, None]
+            gq[:k] += d
+        v = np.zeros(len(p))
+        g = np.zeros((len(p), 3))
+        v[order] = vq
+        g[order] = gq
         return v, g
 
     # -- culling ---------------------------------------------------------------

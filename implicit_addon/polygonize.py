@@ -490,12 +490,14 @@ def _vertex_data(model, mesh, attributes, curvature, evaluate=None):
             return model.evaluate(p)
     # Chunks of spatially coherent vertices (they come out block by block)
     # keep the evaluator's working arrays in cache.
-    step = 65536
+    step = 262144
     g = np.empty((len(v), 3))
     for s in range(0, len(v), step):
         g[s:s + step] = evaluate(v[s:s + step], slice(s, s + step))[1]
-    gn = np.linalg.norm(g, axis=1, keepdims=True)
-    mesh.normals = -g / np.where(gn > 0, gn, 1.0)
+    gn = np.sqrt(np.einsum("ni,ni->n", g, g))
+    gn[gn == 0] = 1.0
+    np.negative(gn, out=gn)
+    mesh.normals = g / gn[:, None]
     if attributes:
         acc = AttributeAccumulator(len(v))
         model.root.accumulate_attributes(v, acc)
