@@ -143,7 +143,12 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
     d = scene_dict if scene_dict is not None else sfb.scene_dict_for(model, depsgraph, render=render)
     if d["root"] is None:
         return Mesh.empty(), d, 0
-    scene = sfb.model_from_scene_dict(d)
+    meshed = dict(d, root=sfb.pack_balls(d["root"]))  # many point blobs: one vectorized node
+    try:
+        scene = sfb.model_from_scene_dict(meshed)
+    except ModelError as e:
+        e.scene_dict = meshed  # its paths are those of the packed tree
+        raise
     kwargs = sfb.polygonize_settings(model, render, depsgraph)
     if kwargs["bounds"] is None and scene.model.bounds() is None:
         kwargs["bounds"] = fallback_bounds(scene.model, model.evaluated_get(depsgraph).implicit.model)
@@ -190,7 +195,7 @@ def update_model(model, depsgraph=None, render=False, force=True):
             _members[o.name] = model.name
         mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
     except ModelError as e:
-        msg = explain(e, d) if d is not None else str(e)
+        msg = explain(e, getattr(e, "scene_dict", d)) if d is not None else str(e)
         if isinstance(e, BudgetError):  # say which Blender settings to change
             msg += " (model settings: Viewport/Render Voxel Size, Memory Limit)"
         _record(ms, error=msg)

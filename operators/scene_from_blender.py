@@ -859,6 +859,97 @@ def scene_dict_for(model, depsgraph, render=False):
     return d
 
 
+#: Fields a point-blob dict may carry to be packed into a ``balls`` node.
+_PACKABLE = {"type", "name", "weight", "kernel", "kernel_params", "color", "material", "radius", "transform",
+             "center"}
+#: Engine limit on scene numbers (implicit_addon.scene.MAX_MAGNITUDE).
+_MAX_MAGNITUDE = 1e12
+
+
+def _packable_ball(d):
+    """``(center (3,), linear (3, 3))`` of a clean point-blob dict, else ``None``.
+
+    Only values the engine would accept are packed; a bad one stays a lone
+    ``ball`` so its error still names its object.
+    """
+    if d.get("type") != "ball" or not set(d) <= _PACKABLE:
+        return None
+    try:
+        m = np.asarray(d.get("transform", np.eye(4)), dtype=np.float64)
+        c = np.asarray(d.get("center", (0.0, 0.0, 0.0)), dtype=np.float64)
+        nums = np.concatenate([m.ravel(), c, [float(d.get("radius", 1.0)), float(d.get("weight", 1.0))],
+                               np.asarray(d.get("color", (0, 0, 0, 1)), dtype=np.float64)])
+    except (TypeError, ValueError):
+        return None
+    if m.shape != (4, 4) or c.shape != (3,) or not np.all(np.isfinite(nums)):
+        return None
+    if np.abs(nums).max() > _MAX_MAGNITUDE or not float(d.get("radius", 1.0)) > 0:
+        return None
+    lin = m[:3, :3]
+    if abs(np.linalg.det(lin)) < 1e-9 or not np.allclose(m[3], (0, 0, 0, 1)):
+        return None
+    return lin @ c + m[:3, 3], lin
+
+
+def _balls_node(members):
+    """One vectorized ``balls`` node for point-blob dicts sharing a kernel."""
+    first = members[0][0]
+    centers = [c.tolist() for _, (c, _) in members]
+    lin = np.array([m for _, (_, m) in members])
+    d = {
+        "type": "balls",
+        "name": first.get("name", ""),
+        "centers": centers,
+        "radii": [float(b.get("radius", 1.0)) for b, _ in members],
+        "weights": [float(b.get("weight", 1.0)) for b, _ in members],
+        "kernel": first.get("kernel", "blender"),
+        "colors": [list(b.get("color", (0.8, 0.8, 0.8, 1.0))) for b, _ in members],
+        "materials": [int(b.get("material", 0)) for b, _ in members],
+        "names": [str(b.get("name", "")) for b, _ in members],
+    }
+    if "kernel_params" in first:
+        d["kernel_params"] = first["kernel_params"]
+    if not np.allclose(lin, np.eye(3)):
+        d["matrices"] = lin.tolist()
+    return d
+
+
+def pack_balls(d):
+    """Copy of node dict ``d`` where the point blobs of every sum are packed.
+
+    Hundreds of empties are hundreds of ``ball`` nodes; summed one by one
+    they cost the engine a pass each (200 empties: ~8x slower), while a
+    ``balls`` node evaluates them all at once (the field is the same sum:
+    ``balls`` is exactly a sum of balls). Balls of one kernel (and kernel
+    parameters) are packed together where the first of them was.
+    """
+    if not isinstance(d, dict) or "children" not in d:
+        return d
+    kids = [pack_balls(c) for c in d["children"]]
+    if d.get("type") == "sum":
+        groups, order = {}, []
+        for c in kids:
+            hit = _packable_ball(c)
+            if hit is None:
+                order.append(c)
+                continue
+            key = (c.get("kernel"), repr(sorted((c.get("kernel_params") or {}).items())))
+            if key not in groups:
+                groups[key] = []
+                order.append(key)
+            groups[key].append((c, hit))
+        kids = []
+        for item in order:
+            if isinstance(item, tuple):
+                members = groups[item]
+                kids.append(members[0][0] if len(members) == 1 else _balls_node(members))
+            else:
+                kids.append(item)
+    out = dict(d)
+    out["children"] = kids
+    return out
+
+
 def model_from_scene_dict(d):
     """Engine ``Scene`` (model + settings) from a scene dict (raises ModelError)."""
     engine_scene.register_node_types()

@@ -273,3 +273,40 @@ def test_many_empties_are_one_vectorized_update(scene, monkeypatch):
     bpy.context.view_layer.update()
     assert calls == [model.name]
     assert verts(model).max(axis=0).min() > 10.0
+
+
+def test_packed_point_blobs_are_the_same_field(scene):
+    """Point empties are meshed as one vectorized ``balls`` node per kernel:
+    the field (values, gradients) and colors equal the one-node-per-empty sum."""
+    from implicit_modeling.operators import live
+    from implicit_modeling.operators import scene_from_blender as sfb
+
+    model = new_model(voxel=VOXEL)
+    rng = np.random.default_rng(3)
+    for i in range(12):
+        e = add_empty(model, f"E{i:02d}", location=tuple(rng.uniform(-1.5, 1.5, 3)), radius=0.5 + 0.1 * i,
+                      kernel=("WYVILL", "BLENDER", "GAUSSIAN")[i % 3], weight=(1.0, -0.4, 2.0)[i % 3])
+        e.scale = tuple(rng.uniform(0.5, 1.5, 3))
+        e.rotation_euler = tuple(rng.uniform(0, 3, 3))
+        e.implicit.source.color = tuple(rng.uniform(0, 1, 3)) + (1.0,)
+    add_empty(model, "Torus", radius=0.6).implicit.source.shape = "TORUS"  # not a point blob: left alone
+    d = sfb.scene_dict_for(model, bpy.context.evaluated_depsgraph_get())
+    packed = sfb.pack_balls(d["root"])
+    types = sorted(c["type"] for c in packed["children"][0]["children"])
+    assert types == ["balls", "balls", "balls"]  # one per kernel
+    assert [c["type"] for c in d["root"]["children"][0]["children"]].count("ball") == 12  # d is untouched
+    plain = sfb.model_from_scene_dict(d).model
+    fast = sfb.model_from_scene_dict(dict(d, root=packed)).model
+    p = rng.uniform(-2.5, 2.5, (4000, 3))
+    v0, g0 = plain.evaluate(p)
+    v1, g1 = fast.evaluate(p)
+    assert np.count_nonzero(v0 > 0.5) > 100
+    assert np.allclose(v0, v1, atol=1e-9) and np.allclose(g0, g1, atol=1e-7)
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == "" and model.implicit.model.last_elements == 13
+    # a bad empty among packed ones is not packed: its error still names it
+    bpy.data.objects["E07"].implicit.source.radius = math.nan
+    n = len(model.data.vertices)
+    assert not live.update_model(model)
+    assert model.implicit.model.last_error.startswith("E07: "), model.implicit.model.last_error
+    assert len(model.data.vertices) == n
