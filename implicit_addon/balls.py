@@ -358,31 +358,28 @@ class Balls(Node):
         v *= w.astype(dtype)[:, None, None, None]
         return v
 
-    def evaluate_in_blocks(self, points, point_block, origins, step, n):
-        """:meth:`evaluate` for points known to lie in lattice blocks.
+    def _block_plan(self, point_block, origins, step, n):
+        """Rank-major traversal of the cached (block, ball) pairs for points in blocks.
 
-        ``point_block[k]`` is the block (row of ``origins``) holding
-        ``points[k]``. Reuses the (block, ball) pairs of the last
-        :meth:`block_values` call on the same blocks instead of a hash-grid
-        query; a ball that misses a point's block contributes exactly 0, so
-        the result equals :meth:`evaluate` (same summation order).
+        ``None`` when the last :meth:`block_values` call was not on these
+        blocks. Otherwise ``(order, steps)``: the points are grouped by
+        block and the blocks sorted by descending ball count, so the r-th
+        ball of every block applies to one prefix ``[:k]`` of
+        ``points[order]``; ``steps`` lists ``(k, balls)`` per rank with
+        ``balls`` (k,) the ball of each point at that rank (ascending ball
+        order per point). Ball parameters then come by ``np.repeat`` of
+        per-block rows, not by per-pair gathers.
         """
         cache = getattr(self, "_block_cache", None)
         origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
         if (cache is None or cache[1] != float(step) or cache[2] != int(n)
-                or cache[0].shape != origins.shape or not np.array_equal(cache[0], origins)
-                or self.kernel.name != "blender" or self.inv is not None):
-            return self.evaluate(points)
-        p = as_points(points)
+                or cache[0].shape != origins.shape or not np.array_equal(cache[0], origins)):
+            return None
         bi, ei = cache[3], cache[4]
-        count = np.bincount(bi, minlength=len(origins))
+        nb = len(origins)
+        count = np.bincount(bi, minlength=nb)
         start = np.cumsum(count) - count
         pb = np.asarray(point_block, dtype=np.int64)
-        nb = len(origins)
-        # Group the points by block, blocks by descending ball count: the
-        # r-th ball of every block then applies to one prefix of the points,
-        # and its parameters arrive by np.repeat of per-block rows (no
-        # per-pair gathers). Each point adds its balls in ascending order.
         by_block = np.argsort(pb, kind="stable")  # nearly sorted already: cheap
         nverts = np.bincount(pb, minlength=nb)
         vstart = np.cumsum(nverts) - nverts
@@ -390,19 +387,39 @@ class Balls(Node):
         bo = bo[(nverts[bo] > 0) & (count[bo] > 0)]
         lens = nverts[bo]
         order = by_block[np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens - vstart[bo], lens)]
-        q = p[order]
         cb = count[bo]
         cum = np.cumsum(lens)
+        steps = []
+        for r in range(int(cb[0]) if len(cb) else 0):
+            m = int(np.searchsorted(-cb, -r, side="left"))  # blocks with more than r balls
+            steps.append((int(cum[m - 1]), ei[start[bo[:m]] + r], lens[:m]))
+        return order, steps
+
+    def evaluate_in_blocks(self, points, point_block, origins, step, n):
+        """:meth:`evaluate` for points known to lie in lattice blocks.
+
+        ``point_block[k]`` is the block (row of ``origins``) holding
+        ``points[k]``. Reuses the (block, ball) pairs of the last
+        :meth:`block_values` call on the same blocks instead of a hash-grid
+        query; a ball that misses a point's block contributes exactly 0, so
+        the result equals :meth:`evaluate` (to rounding).
+        """
+        p = as_points(points)
+        plan = None
+        if self.kernel.name == "blender" and self.inv is None:
+            plan = self._block_plan(point_block, origins, step, n)
+        if plan is None:
+            return self.evaluate(points)
+        order, steps = plan
+        q = p[order]
         params = np.empty((len(self.centers), 5))
         params[:, :3] = self.centers
         params[:, 3] = 1.0 / self.radii ** 2
         params[:, 4] = self.weights
         vq = np.zeros(len(q))
         gq = np.zeros((len(q), 3))
-        for r in range(int(cb[0]) if len(cb) else 0):
-            m = int(np.searchsorted(-cb, -r, side="left"))  # blocks with more than r balls
-            k = int(cum[m - 1])
-            par = np.repeat(params[ei[start[bo[:m]] + r]], lens[:m], axis=0)
+        for k, balls, lens in steps:
+            par = np.repeat(params[balls], lens, axis=0)
             d = q[:k] - par[:, :3]
             t = np.einsum("ki,ki->k", d, d)
             t *= par[:, 3]
@@ -420,6 +437,46 @@ class Balls(Node):
         v[order] = vq
         g[order] = gq
         return v, g
+
+    def accumulate_attributes_in_blocks(self, points, acc, point_block, origins, step, n):
+        """:meth:`accumulate_attributes` for points known to lie in lattice blocks.
+
+        Same blend (colors weighted by each ball's field, dominant ball and
+        its material) from the pairs of the last :meth:`block_values` call,
+        without a hash-grid query; falls back to :meth:`accumulate_attributes`.
+        """
+        plan = self._block_plan(point_block, origins, step, n)
+        if plan is None:
+            return self.accumulate_attributes(points, acc)
+        first = acc.new_elements(self.names)
+        p = as_points(points)
+        order, steps = plan
+        q = p[order]
+        nq = len(q)
+        wsum = np.zeros(nq)
+        csum = np.zeros((nq, 4))
+        best = np.zeros(nq)
+        elem = np.full(nq, -1, dtype=np.int64)
+        for k, balls, lens in steps:
+            e = np.repeat(balls, lens)
+            ql = self._local(q[:k], slice(None), e)
+            v = self.weights[e] * self.kernel.value(np.sqrt(np.einsum("ki,ki->k", ql, ql)) / self.radii[e])
+            v = np.maximum(v, 0.0)  # only positive contributions blend
+            wsum[:k] += v
+            csum[:k] += v[:, None] * self.colors[e]
+            better = v > best[:k]
+            best[:k] = np.where(better, v, best[:k])
+            elem[:k] = np.where(better, e, elem[:k])
+        rows = order
+        hit = elem >= 0
+        acc.weight[rows] += wsum
+        acc.color[rows] += csum
+        r, b, el = rows[hit], best[hit], elem[hit]
+        better = b > acc.best[r]
+        r, b, el = r[better], b[better], el[better]
+        acc.best[r] = b
+        acc.element[r] = first + el
+        acc.material[r] = self.materials[el]
 
     # -- culling ---------------------------------------------------------------
     def support(self):

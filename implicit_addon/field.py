@@ -235,9 +235,11 @@ class AttributeAccumulator:
         colors = np.broadcast_to(np.asarray(colors, dtype=np.float64), (len(rows), 4))
         materials = np.broadcast_to(np.asarray(materials, dtype=np.int64), rows.shape)
         element_ids = np.broadcast_to(np.asarray(element_ids, dtype=np.int64), rows.shape)
-        np.add.at(self.weight, rows, w)
+        # np.bincount: the same sums as np.add.at, an order of magnitude faster.
+        n = len(self.weight)
+        self.weight += np.bincount(rows, w, minlength=n)
         for c in range(4):
-            np.add.at(self.color[:, c], rows, w * colors[:, c])
+            self.color[:, c] += np.bincount(rows, w * colors[:, c], minlength=n)
         # Dominant element: process in increasing weight so the largest wins.
         order = np.argsort(w, kind="stable")
         r, wo = rows[order], w[order]

@@ -200,12 +200,7 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
     vb, vi, vj, vk = cb[vcell], ci[vcell], cj[vcell], ck[vcell]
     local = (vi * n + vj) * n + vk
     pos = vb * (3 * n ** 3) + va * n ** 3 + local
-    # Only the upper-face entries can stay unset (no neighbour to copy
-    # from); every other entry a face reads is an owned crossing edge.
-    vid = np.empty((nb, 3, n, n, n), dtype=np.int32)
-    vid[:, :, c] = -1
-    vid[:, :, :c, c] = -1
-    vid[:, :, :c, :c, c] = -1
+    vid = np.full((nb, 3, n, n, n), -1, dtype=np.int32)
     vid.reshape(-1)[pos] = np.arange(len(pos), dtype=np.int32)
     bc = np.asarray(block_coords, dtype=np.int64)
     nbr = _neighbours(bc)
@@ -243,10 +238,8 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
     vals = values.reshape(-1)
     v0 = vals[idx0].astype(np.float64)
     v1 = vals[idx0 + strides[va]].astype(np.float64)
-    verts = np.empty((len(pos), 3))
-    bcv = bc[vb]
-    for a, x in enumerate((vi, vj, vk)):
-        np.add(bcv[:, a] * c, x, out=verts[:, a], casting="unsafe")
+    verts = (bc * c).astype(np.float64)[vb]
+    verts += np.stack([vi, vj, vk], axis=1)
     verts.reshape(-1)[np.arange(len(pos)) * 3 + va] += _crossing(v0, v1)
 
     missing = faces < 0

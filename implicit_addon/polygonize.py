@@ -162,15 +162,19 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
 
     t0 = time.perf_counter()
     mesh = Mesh(vertices, faces.astype(np.int64, copy=False))
-    evaluate = None
-    fast = getattr(model.root, "evaluate_in_blocks", None)
-    if fast is not None and vertex_blocks is not None:
+    evaluate = accumulate = None
+    if vertex_blocks is not None:
         # Reuse the (block, element) pairs of the sampling pass.
         origins = grid.block_lo(blocks)
-
-        def evaluate(p, rows):
-            return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1)
-    _vertex_data(model, mesh, attributes, curvature, evaluate)
+        fast = getattr(model.root, "evaluate_in_blocks", None)
+        if fast is not None:
+            def evaluate(p, rows):
+                return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1)
+        fast_acc = getattr(model.root, "accumulate_attributes_in_blocks", None)
+        if fast_acc is not None:
+            def accumulate(p, acc):
+                fast_acc(p, acc, vertex_blocks, origins, grid.h, BLOCK + 1)
+    _vertex_data(model, mesh, attributes, curvature, evaluate, accumulate)
     stats["seconds_attributes"] = time.perf_counter() - t0
     return _finish(mesh, stats, backend, h, t_start)
 
@@ -480,7 +484,7 @@ def _extract_openvdb(values, blocks, inside_blocks, adaptivity):
 
 # -- per-vertex data ---------------------------------------------------------------
 
-def _vertex_data(model, mesh, attributes, curvature, evaluate=None):
+def _vertex_data(model, mesh, attributes, curvature, evaluate=None, accumulate=None):
     v = as_points(mesh.vertices) if len(mesh.vertices) else np.zeros((0, 3))
     if len(v) == 0:
         mesh.normals = np.zeros((0, 3))
@@ -500,7 +504,7 @@ def _vertex_data(model, mesh, attributes, curvature, evaluate=None):
     mesh.normals = g / gn[:, None]
     if attributes:
         acc = AttributeAccumulator(len(v))
-        model.root.accumulate_attributes(v, acc)
+        (accumulate or model.root.accumulate_attributes)(v, acc)
         mesh.vertex_attributes["color"] = acc.colors()
         mesh.vertex_attributes["material"] = acc.material.copy()
         mesh.vertex_attributes["element"] = acc.element.copy()
