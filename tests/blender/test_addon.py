@@ -479,6 +479,7 @@ def test_import_metaballs_matches_blenders_tessellation(scene):
     e = mb2.elements.new(type="BALL")
     e.radius = 0.8
     mb2.resolution, mb2.threshold = res, 0.6  # Blender's UI keeps a family's settings equal
+    mb.render_resolution = mb2.render_resolution = 0.03  # (an edit of one copies to the family)
 
     dg = bpy.context.evaluated_depsgraph_get()
     ref = basis.evaluated_get(dg).to_mesh()
@@ -493,6 +494,8 @@ def test_import_metaballs_matches_blenders_tessellation(scene):
     model = bpy.context.active_object
     assert model.implicit.model.last_error == ""
     assert model.implicit.model.threshold == pytest.approx(0.6)
+    assert model.implicit.model.voxel_size == pytest.approx(res)  # the family's resolution
+    assert model.implicit.model.render_voxel_size == pytest.approx(0.03)
     ours = verts(model)  # model sits at the basis transform: same local space
     tree = BVHTree.FromPolygons([tuple(v) for v in ref_v], ref_f)
     d_ours = np.array([(tree.find_nearest(tuple(p))[3]) for p in ours])

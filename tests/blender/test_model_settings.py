@@ -146,3 +146,27 @@ def test_every_operator_explains_why_it_is_greyed_out(scene, idname):
     for msg in messages:
         assert GENERIC not in msg, msg
         assert len(msg.split(":", 1)[-1].strip()) > 10, msg
+
+
+def test_a_driver_on_a_source_setting_shapes_the_mesh(scene):
+    """Drivers evaluate in the depsgraph; the add-on reads the evaluated value."""
+    model = new_model(voxel=0.05)
+    ball = add_empty(model, "Ball", radius=1.0)
+    ctrl = bpy.data.objects.new("Control", None)
+    bpy.context.scene.collection.objects.link(ctrl)
+    ctrl.location.x = 1.6
+    fc = ball.implicit.source.driver_add("radius")
+    var = fc.driver.variables.new()
+    var.name, var.type = "x", "TRANSFORMS"
+    var.targets[0].id = ctrl
+    var.targets[0].transform_type = "LOC_X"
+    fc.driver.expression = "x"  # a simple expression: evaluated without Python scripts enabled
+    bpy.context.view_layer.update()
+    bpy.context.view_layer.update()
+    r = np.linalg.norm(verts(model), axis=1)
+    assert model.implicit.model.last_error == ""
+    assert np.abs(r - radius_of("wyvill", 1.6)).max() < 0.1 * 0.05
+    ctrl.location.x = 1.2  # moving the driver's target (not a source) re-meshes live
+    bpy.context.view_layer.update()
+    r = np.linalg.norm(verts(model), axis=1)
+    assert np.abs(r - radius_of("wyvill", 1.2)).max() < 0.1 * 0.05
