@@ -172,3 +172,42 @@ def test_an_edit_remeshes_only_the_models_it_belongs_to(scene, monkeypatch):
     models[1].location.z = 3.0  # moving a model itself costs no re-mesh (local space)
     bpy.context.view_layer.update()
     assert calls == []
+
+
+def test_edit_mode_edits_and_constraint_targets_remesh_live(scene):
+    """A TD's everyday paths: moving vertices of a mesh source in Edit Mode,
+    and moving the target of a source's constraint (not itself a source)."""
+    import bmesh
+
+    model = new_model(voxel=0.1)
+    me = bpy.data.meshes.new("Pts")
+    me.from_pydata([(0, 0, 0)], [], [])
+    pts = bpy.data.objects.new("Pts", me)
+    bpy.context.scene.collection.objects.link(pts)
+    pts.parent, pts.implicit.role = model, "SOURCE"
+    bpy.context.view_layer.update()
+    bpy.context.view_layer.objects.active = pts
+    bpy.ops.object.mode_set(mode="EDIT")
+    try:
+        bm = bmesh.from_edit_mesh(pts.data)
+        bm.verts.ensure_lookup_table()
+        bm.verts[0].co.x = 1.0
+        bmesh.update_edit_mesh(pts.data)
+        bpy.context.view_layer.update()
+        assert np.allclose(verts(model).mean(axis=0), (1, 0, 0), atol=0.01)  # while still editing
+    finally:
+        bpy.ops.object.mode_set(mode="OBJECT")
+    ball = add_empty(model, "Ball", location=(-5, 0, 0))
+    target = bpy.data.objects.new("Target", None)
+    bpy.context.scene.collection.objects.link(target)
+    target.location = (0, 2, 0)
+    ball.constraints.new("COPY_LOCATION").target = target
+    pts.implicit.source.enabled = False
+    bpy.context.view_layer.update()
+    assert np.allclose(verts(model).mean(axis=0), (0, 2, 0), atol=0.01)
+    target.location = (0, 0, 1.5)
+    bpy.context.view_layer.update()
+    assert np.allclose(verts(model).mean(axis=0), (0, 0, 1.5), atol=0.01)
+    model.location = (3, 0, 0)  # the constrained source stays put in the world
+    bpy.context.view_layer.update()
+    assert np.allclose(verts(model).mean(axis=0), (-3, 0, 1.5), atol=0.01)
