@@ -395,14 +395,15 @@ class Balls(Node):
             steps.append((int(cum[m - 1]), ei[start[bo[:m]] + r], lens[:m]))
         return order, steps
 
-    def evaluate_in_blocks(self, points, point_block, origins, step, n):
+    def evaluate_in_blocks(self, points, point_block, origins, step, n, dtype=np.float64):
         """:meth:`evaluate` for points known to lie in lattice blocks.
 
         ``point_block[k]`` is the block (row of ``origins``) holding
         ``points[k]``. Reuses the (block, ball) pairs of the last
         :meth:`block_values` call on the same blocks instead of a hash-grid
         query; a ball that misses a point's block contributes exactly 0, so
-        the result equals :meth:`evaluate` (to rounding).
+        the result equals :meth:`evaluate` (to rounding). ``dtype=np.float32``
+        halves the memory traffic (enough for normals).
         """
         p = as_points(points)
         plan = None
@@ -411,13 +412,13 @@ class Balls(Node):
         if plan is None:
             return self.evaluate(points)
         order, steps = plan
-        q = p[order]
-        params = np.empty((len(self.centers), 5))
+        q = p[order].astype(dtype, copy=False)
+        params = np.empty((len(self.centers), 5), dtype=dtype)
         params[:, :3] = self.centers
         params[:, 3] = 1.0 / self.radii ** 2
         params[:, 4] = self.weights
-        vq = np.zeros(len(q))
-        gq = np.zeros((len(q), 3))
+        vq = np.zeros(len(q), dtype=dtype)
+        gq = np.zeros((len(q), 3), dtype=dtype)
         for k, balls, lens in steps:
             par = np.repeat(params[balls], lens, axis=0)
             d = q[:k] - par[:, :3]
@@ -429,7 +430,7 @@ class Balls(Node):
             wt2 *= t
             vq[:k] += wt2 * t
             wt2 *= par[:, 3]
-            wt2 *= -6.0
+            wt2 *= dtype(-6.0)
             d *= wt2[:, None]
             gq[:k] += d
         v = np.zeros(len(p))

@@ -168,8 +168,12 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
         origins = grid.block_lo(blocks)
         fast = getattr(model.root, "evaluate_in_blocks", None)
         if fast is not None:
+            # Normals alone need no float64 (about 1e-5 of a unit vector);
+            # curvatures from the same gradients get full precision.
+            dtype = np.float64 if curvature else np.float32
+
             def evaluate(p, rows):
-                return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1)
+                return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1, dtype=dtype)
         fast_acc = getattr(model.root, "accumulate_attributes_in_blocks", None)
         if fast_acc is not None:
             def accumulate(p, acc):
