@@ -392,6 +392,20 @@ INCLUDE = "include"
 MAX_INCLUDE_DEPTH = 16
 
 
+def expand_includes(d, base_dir=None):
+    """Copy of the scene dict ``d`` with every ``include`` node replaced by its file's tree.
+
+    ``base_dir`` is where relative file names start (default: the current
+    directory; pass the scene file's folder). Raises ModelError like the loader.
+    """
+    if not isinstance(d, dict) or "root" not in d or not _has_include(d["root"]):
+        return d
+    out = dict(d)
+    out["root"] = _expand_includes(d["root"], "root", Path.cwd() if base_dir is None else Path(base_dir), (),
+                                   d.get("threshold", DEFAULT_THRESHOLD))
+    return out
+
+
 def _has_include(v):
     stack = [v]
     while stack:

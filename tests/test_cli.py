@@ -9,6 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+
+def assert_same_field(a, b):
+    """Equal to the last few ulps: two evaluations of the same tree are not promised to be
+    bitwise equal (the engine may sum culled contributions in another order)."""
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+
+
 ROOT = Path(__file__).resolve().parents[1]
 
 BALLS = {"type": "balls", "centers": [[0, 0, 0], [1.2, 0, 0], [0, 1.2, 0]], "radii": [1, 1, 0.8],
@@ -364,7 +371,7 @@ def test_flatten_inlines_includes_and_bakes_a_frame(tmp_path, capsys):
     assert '"include"' not in flat.read_text()
     p = np.random.default_rng(4).uniform(-1, 1, (2000, 3)) * [1, 1, 1.5] + [0, 0, 1.5]
     a, b = read_scene(flat).model, read_scene(ROOT / "docs/examples/assembly.json").model
-    np.testing.assert_array_equal(a.values(p), b.values(p))
+    assert_same_field(a.values(p), b.values(p))
 
     baked = tmp_path / "frame48.json"
     r = run_main(capsys, "flatten", ROOT / "docs/examples/blobs-to-torus.json", "-o", baked, "--frame", 48)
@@ -372,7 +379,7 @@ def test_flatten_inlines_includes_and_bakes_a_frame(tmp_path, capsys):
     d = json.loads(baked.read_text())
     assert "animation" not in d and d["root"]["factor"] == 1.0
     ref = read_scene(ROOT / "docs/examples/blobs-to-torus.json", frame=48).model
-    np.testing.assert_array_equal(read_scene(baked).model.values(p), ref.values(p))
+    assert_same_field(read_scene(baked).model.values(p), ref.values(p))
 
     baked.write_text("keep")
     assert_one_line_error(run_main(capsys, "flatten", ROOT / "docs/examples/gallery.json", "-o",

@@ -20,6 +20,13 @@ from implicit_addon.scene import (
     scene_to_dict,
 )
 
+
+def assert_same_field(a, b):
+    """Equal to the last few ulps: two evaluations of the same tree are not promised to be
+    bitwise equal (the engine may sum culled contributions in another order)."""
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+
+
 T = 0.5
 
 
@@ -166,8 +173,8 @@ def assert_round_trip(scene):
     text = dump_scene(scene)
     again = read_scene(text)
     p = random_points(scene.model.bounds())
-    np.testing.assert_array_equal(again.model.values(p), scene.model.values(p))
-    np.testing.assert_array_equal(again.model.gradients(p), scene.model.gradients(p))
+    assert_same_field(again.model.values(p), scene.model.values(p))
+    assert_same_field(again.model.gradients(p), scene.model.gradients(p))
     assert dump_scene(again) == text  # dump is a fixed point
     return again
 
@@ -188,7 +195,7 @@ def test_round_trip_of_a_model_without_scene():
     m = Model(Ellipsoid(center=(1, 0, 0), radius=1.5, scale=(1, 2, 0.5), rotation=(0.9, 0.1, 0.3, 0)), 0.4)
     again = load_scene(dump_scene(m))
     p = random_points(m.bounds())
-    np.testing.assert_array_equal(again.values(p), m.values(p))
+    assert_same_field(again.values(p), m.values(p))
     assert again.threshold == 0.4
 
 
@@ -366,11 +373,11 @@ def test_include_stands_for_the_other_files_tree(tmp_path):
     s = read_scene(main)
     inline = read_scene(scene_text({"type": "sum", "children": [{"type": "ball", "weight": 2}, arm]}))
     p = random_points(inline.model.bounds())
-    np.testing.assert_array_equal(s.model.values(p), inline.model.values(p))
+    assert_same_field(s.model.values(p), inline.model.values(p))
     assert s.model.root.children[1].name == "left arm"
     # Saving inlines the included tree: the saved file stands alone.
     assert "include" not in dump_scene(s)
-    np.testing.assert_array_equal(read_scene(dump_scene(s)).model.values(p), inline.model.values(p))
+    assert_same_field(read_scene(dump_scene(s)).model.values(p), inline.model.values(p))
 
 
 @pytest.mark.parametrize(
@@ -404,3 +411,17 @@ def test_include_cycles_and_bad_include_nodes(tmp_path):
     assert error_of(str(main)).path == "root.scale"
     main = write(tmp_path / "d.json", {"root": {"type": "include"}})
     assert error_of(str(main)).path == "root.file"
+
+
+def test_public_expand_includes(tmp_path):
+    from implicit_addon.scene import expand_includes
+
+    write(tmp_path / "parts" / "b.json", {"root": {"type": "ball", "radius": 0.5}})
+    d = {"root": {"type": "sum", "children": [{"type": "include", "file": "parts/b.json"}]}}
+    out = expand_includes(d, tmp_path)
+    assert out["root"]["children"][0]["type"] == "ball" and out["root"]["children"][0]["radius"] == 0.5
+    assert d["root"]["children"][0]["type"] == "include"  # the input is not modified
+    assert expand_includes({"root": {"type": "ball"}}) == {"root": {"type": "ball"}}
+    with pytest.raises(ModelError) as e:
+        expand_includes(d, tmp_path / "elsewhere")
+    assert e.value.path == "root.children[0].file" and "no such file" in str(e.value)

@@ -10,6 +10,13 @@ import pytest
 from implicit_addon import scene as scene_mod
 from implicit_addon.scene import TOP_LEVEL_KEYS, dump_scene, read_scene, register_node_types
 
+
+def assert_same_field(a, b):
+    """Equal to the last few ulps: two evaluations of the same tree are not promised to be
+    bitwise equal (the engine may sum culled contributions in another order)."""
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+
+
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "scene-format.md"
 EXAMPLES = sorted((ROOT / "docs" / "examples").glob("*.json"))
@@ -95,9 +102,9 @@ def test_example_loads_evaluates_and_round_trips(path):
     assert (v > s.model.threshold).any() and (v < s.model.threshold).any()  # the surface crosses the box
     again = read_scene(dump_scene(s))
     v2, g2 = again.model.evaluate(p)
-    np.testing.assert_array_equal(v2, v)
-    np.testing.assert_array_equal(g2, g)
-    np.testing.assert_array_equal(again.model.values(p), s.model.values(p))
+    assert_same_field(v2, v)
+    assert_same_field(g2, g)
+    assert_same_field(again.model.values(p), s.model.values(p))
 
 
 def test_metaball_family_is_blender_exact():
@@ -202,7 +209,7 @@ def test_blobs_to_torus_morph_and_its_animation():
     p = rng.uniform(-1.6, 1.6, (2000, 3)) * [1, 1, 0.4]
     start, end = read_scene(path, frame=1).model, read_scene(path, frame=48).model
     blobs, torus = start.root.children
-    np.testing.assert_array_equal(start.values(p), blobs.values(p))  # t = 0: only the blobs
+    assert_same_field(start.values(p), blobs.values(p))  # t = 0: only the blobs
     np.testing.assert_allclose(end.values(p), end.root.children[1].values(p), atol=1e-15)  # t = 1
     # The torus at t = 1: its tube surface is 1.3 from the axis in the z = 0 plane.
     th = np.linspace(0, 2 * np.pi, 12)
@@ -275,7 +282,7 @@ def test_assembly_is_the_included_figure_plus_the_halo():
     halo = asm.root.children[1]
     assert asm.root.children[0].name == "figure" and halo.name == "halo"
     p = np.random.default_rng(3).uniform(-1, 1, (3000, 3)) * [1, 1, 1.5] + [0, 0, 1.5]
-    np.testing.assert_array_equal(asm.values(p), figure.values(p) + halo.values(p))
+    assert_same_field(asm.values(p), figure.values(p) + halo.values(p))
 
 
 def accepted_fields(type_name):
