@@ -26,6 +26,10 @@ def test_the_documented_script_runs(addon):
     assert {("EMPTY", "POINT"), ("CURVE", ""), ("MESH", ""), ("ARMATURE", ""), ("EMPTY", "BOX"),
             ("EMPTY", "TORUS"), ("EMPTY", "SUPERQUADRIC"), ("EMPTY", "QUADRIC")} <= kinds
     assert s.update_mode == "LIVE"
+    inner = {(o.implicit.role, o.implicit.group.blend if o.implicit.role == "GROUP" else o.implicit.warp.warp)
+             for o in model.children_recursive if o.implicit.role in {"GROUP", "WARP"}}
+    assert {("GROUP", "SMOOTH_UNION"), ("WARP", "TWIST")} <= inner  # blends and warps are set
+    assert s.last_faces == len(model.data.polygons) and s.last_elements > 10 and s.last_seconds > 0
     # the keyframed radius is animated and live editing works after the script
     body = namespace["body"]
     assert body.animation_data is not None and body.animation_data.action is not None  # keys on the object
