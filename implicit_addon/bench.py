@@ -11,8 +11,8 @@ ours
     normals; no color/material attributes).
 e2e
     ours plus writing the result into a Blender mesh datablock with the
-    add-on's writer (``operators/mesh_writer.py``: positions, triangles,
-    custom normals from the field), when ``bpy`` is importable.
+    fast path (:func:`write_blender_mesh`: positions, triangles, the
+    field's normals as custom normals), when ``bpy`` is importable.
 native
     Blender's own Metaball object with the same elements (co, radius,
     stiffness), ``resolution`` = our voxel size and the same threshold:
@@ -171,7 +171,10 @@ def write_blender_mesh(target, mesh):
 
     ``vertices.add`` / ``loops.add`` / ``polygons.add``, ``position`` and
     ``.corner_vert`` attributes, ``loop_start``, ``update(calc_edges=True)``;
-    Blender derives its own smooth normals, as for its metaball mesh.
+    then the field's analytic normals as Blender 5's free custom normals (a
+    ``FLOAT_VECTOR`` ``custom_normal`` attribute on points: one
+    ``foreach_set``, 0.3 ms per 100k vertices, exact; older Blenders derive
+    their own smooth normals, as for their metaball mesh).
     """
     v = np.asarray(mesh.vertices, np.float32)
     f = np.asarray(mesh.faces, np.int32)
@@ -183,6 +186,12 @@ def write_blender_mesh(target, mesh):
     target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
     target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
     target.update(calc_edges=True)
+    if mesh.normals is not None and len(mesh.normals) == len(v):
+        try:
+            attr = target.attributes.new("custom_normal", "FLOAT_VECTOR", "POINT")
+        except (RuntimeError, TypeError):
+            return  # no free custom normals in this Blender
+        attr.data.foreach_set("vector", np.asarray(mesh.normals, np.float32).ravel())
 
 
 def _addon_writer():
