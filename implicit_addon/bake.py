@@ -599,7 +599,7 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
     -------
     Cache
     """
-    from .scene import check_json_values, scene_from_dict
+    from .scene import check_json_values, expand_includes, scene_from_dict
 
     base_dir = None
     if not isinstance(scene, dict):
@@ -613,7 +613,7 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
     # Include nodes name files relative to the scene file: expand them here, so
     # workers (and the frame hashes) see one self-contained tree whatever the
     # current directory.
-    scene = _expand_includes(scene, base_dir)
+    scene = expand_includes(scene, base_dir)
     scene_from_dict(scene)  # validates the scene and its animation before anything is written
     anim = Animation.of_scene(scene)
     frames = anim.frames if frames is None else parse_frames(frames)
@@ -638,20 +638,6 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
             clear_cache(writer.directory)
         raise
     return Cache(writer.directory)
-
-
-def _expand_includes(scene, base_dir):
-    """``scene`` with its ``include`` nodes replaced by their files' trees."""
-    from . import scene as scene_mod
-
-    root = scene.get("root")
-    if not scene_mod._has_include(root):
-        return scene
-    base = Path.cwd() if base_dir is None else Path(base_dir)
-    out = dict(scene)
-    out["root"] = scene_mod._expand_includes(root, "root", base, (), scene.get("threshold",
-                                                                           scene_mod.DEFAULT_THRESHOLD))
-    return out
 
 
 def _run_bake(scene, frames, jobs, settings, writer, fps, progress):
