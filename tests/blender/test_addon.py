@@ -827,13 +827,33 @@ def test_panels_and_menus_draw_with_real_properties(scene, addon):
     bpy.context.view_layer.objects.active = model
     bpy.ops.implicit.add_warp(warp="FFD")
     tree = [model] + [o for o in bpy.data.objects if o.parent is not None]
+    #: what the panels must show for the active object, by role (its settings; the model's always)
+    model_props = {"threshold", "voxel_size", "render_voxel_size", "mesher", "adaptivity", "update_mode",
+                   "smooth_shading", "memory_limit"}
+    must_show = {"MODEL": model_props | {"blend"},
+                 "SOURCE": model_props | {"kernel", "surface", "radius", "weight", "color", "material_slot"},
+                 "GROUP": model_props | {"blend"}, "WARP": model_props}
     for obj in tree:
         bpy.context.view_layer.objects.active = obj
+        shown = set()
         for panel in (ui.IMPLICIT_PT_model, ui.IMPLICIT_PT_sources, ui.IMPLICIT_PT_object):
             assert panel.poll(bpy.context)
             layout = Layout()
             panel.draw(type("P", (), {"layout": layout})(), bpy.context)
             assert layout.calls
+            shown |= {c[1] for c in layout.calls if c[0] == "prop"}
+            labels = " ".join(c[1] for c in layout.calls if c[0] == "label")
+            if panel is ui.IMPLICIT_PT_model:  # the last update's stats
+                assert "vertices" in labels and "faces" in labels and " ms" in labels, labels
+        missing = must_show[obj.implicit.role] - shown
+        if obj.implicit.role == "SOURCE":  # what does not apply is not shown
+            src = obj.implicit.source
+            sdf = obj.type == "EMPTY" and src.shape not in {"POINT", "BOX"}
+            missing -= {"kernel"} if sdf else set()
+            missing -= {"surface"} if obj.type == "EMPTY" else set()
+        if obj.implicit.role == "WARP":
+            missing |= {"warp", "amount"} - shown if obj.type == "EMPTY" else set()
+        assert not missing, (obj.name, missing)
     layout = Layout()
     ui.IMPLICIT_PT_model.draw(type("P", (), {"layout": layout})(), bpy.context)
     assert ("operator", "implicit.update") in layout.calls
