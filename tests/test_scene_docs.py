@@ -279,10 +279,14 @@ def test_json_blocks_in_the_doc_load():
 def test_assembly_is_the_included_figure_plus_the_halo():
     asm = read_scene(ROOT / "docs/examples/assembly.json").model
     figure = read_scene(ROOT / "docs/examples/stick-figure.json").model
-    halo = asm.root.children[1]
-    assert asm.root.children[0].name == "figure" and halo.name == "halo"
-    p = np.random.default_rng(3).uniform(-1, 1, (3000, 3)) * [1, 1, 1.5] + [0, 0, 1.5]
-    assert_same_field(asm.values(p), figure.values(p) + halo.values(p))
+    halo, child = asm.root.children[1:]
+    assert asm.root.children[0].name == "figure" and halo.name == "halo" and child.name == "child"
+    p = np.random.default_rng(3).uniform(-1, 1, (3000, 3)) * [1.5, 1, 1.5] + [0.5, 0, 1.5]
+    # The child instance: the figure's field at M^-1 p (M = scale 0.6, turn 30 degrees, move).
+    raw = json.loads((ROOT / "docs/examples/assembly.json").read_text())
+    m = np.array(raw["root"]["children"][2]["matrix"])
+    q = (p - m[:3, 3]) @ np.linalg.inv(m[:3, :3]).T
+    assert_same_field(asm.values(p), figure.values(p) + halo.values(p) + figure.values(q))
 
 
 def accepted_fields(type_name):
