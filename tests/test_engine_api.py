@@ -1,0 +1,34 @@
+"""The engine is usable on its own: no bpy, every node type loadable after import."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+
+def test_engine_imports_without_bpy_and_registers_every_type():
+    code = (
+        "import sys, implicit_addon\n"
+        "from implicit_addon.validate import NODE_TYPES\n"
+        "from implicit_addon.scene import NODE_MODULES\n"
+        "assert 'bpy' not in sys.modules, 'engine imported bpy'\n"
+        "for t in ('ball', 'balls', 'ellipsoid', 'segment', 'sum', 'union', 'morph', 'twist', 'ffd'):\n"
+        "    assert t in NODE_TYPES, t\n"
+        "print(len(NODE_TYPES))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=".")
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout) >= 30
+
+
+def test_composable_api_builds_a_closed_mesh_of_the_analytic_size():
+    import implicit_addon as ia
+
+    # Two Blender-kernel balls far apart: each surface sits at R sqrt(1 - (T/w)^(1/3)).
+    model = ia.Model(ia.Ball(radius=1.0) + ia.Ball(center=[5, 0, 0], radius=1.0), threshold=0.5)
+    mesh = ia.polygonize(model, voxel_size=0.04)
+    stats = ia.analyze(mesh)
+    assert stats["components"] == 2 and stats["watertight"] and stats["genus"] == 0
+    r = np.sqrt(1 - 0.5 ** (1 / 3))
+    near = mesh.vertices[mesh.vertices[:, 0] < 2.5]
+    np.testing.assert_allclose(np.linalg.norm(near, axis=1), r, atol=0.004)
