@@ -28,7 +28,7 @@ from .bounds import Box
 from .errors import ModelError
 from .field import Node, as_points
 from .kernels import KERNELS, make_kernel
-from .spatial import BoxIndex, box_pairs, lattice_coords
+from .spatial import BoxIndex, box_pairs, lattice_box_pairs, lattice_coords
 
 _GREY = (0.8, 0.8, 0.8, 1.0)
 
@@ -268,7 +268,7 @@ class Balls(Node):
         # with every block holding that sample, or the sums would differ.
         slo, shi = self.support_boxes()
         pad = 1e-3 * (shi - slo)
-        bi, ei = box_pairs(blo, bhi, slo - pad, shi + pad)
+        bi, ei = _block_pairs(blo, bhi, slo - pad, shi + pad)
         if len(bi) == 0:
             return out
         # Drop pairs whose support ball misses the block (box corners).
@@ -538,21 +538,28 @@ class Balls(Node):
         hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
         nb = len(lo)
         slo, shi = self.support_boxes()
-        bi, ei = box_pairs(lo, hi, slo, shi)
+        bi, ei = _block_pairs(lo, hi, slo, shi)
         qc = 0.5 * (lo[bi] + hi[bi]) - self.centers[ei]
         qh = 0.5 * (hi[bi] - lo[bi])
         if self.inv is not None:
             a = self.inv[ei]
             qc = np.einsum("kij,kj->ki", a, qc)
             qh = np.einsum("kij,kj->ki", np.abs(a), qh)
-        near = np.maximum(np.abs(qc) - qh, 0.0)
-        far = np.abs(qc) + qh
-        rad = self.radii[ei]
-        smin = np.sqrt(np.einsum("ki,ki->k", near, near)) / rad
-        smax = np.sqrt(np.einsum("ki,ki->k", far, far)) / rad
+        aqc = np.abs(qc)
+        near = np.maximum(aqc - qh, 0.0)
+        far = np.add(aqc, qh, out=aqc)
         w = self.weights[ei]
-        khi = w * self.kernel.value(smin)
-        klo = w * self.kernel.value(smax)
+        if self.kernel.name == "blender":
+            # (1 - s^2)^3 from s^2 directly: no square roots.
+            inv_r2 = 1.0 / self.radii[ei] ** 2
+            khi = np.maximum(1.0 - np.einsum("ki,ki->k", near, near) * inv_r2, 0.0)
+            khi = w * khi * khi * khi
+            klo = np.maximum(1.0 - np.einsum("ki,ki->k", far, far) * inv_r2, 0.0)
+            klo = w * klo * klo * klo
+        else:
+            rad = self.radii[ei]
+            khi = w * self.kernel.value(np.sqrt(np.einsum("ki,ki->k", near, near)) / rad)
+            klo = w * self.kernel.value(np.sqrt(np.einsum("ki,ki->k", far, far)) / rad)
         fmin = np.bincount(bi, np.minimum(khi, klo), minlength=nb)
         fmax = np.bincount(bi, np.maximum(khi, klo), minlength=nb)
         return fmin, fmax
@@ -636,6 +643,12 @@ class Balls(Node):
             raise ModelError(path, str(e)) from None
         node.name = node_name
         return node
+
+
+def _block_pairs(lo, hi, slo, shi):
+    """(box, ball) pairs: by grid arithmetic for lattice blocks, else hashing."""
+    pairs = lattice_box_pairs(lo, hi, slo, shi)
+    return box_pairs(lo, hi, slo, shi) if pairs is None else pairs
 
 
 def _per_ball(d, key, path, m, default, **limits):

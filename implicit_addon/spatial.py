@@ -204,6 +204,73 @@ def box_pairs(lo_a, hi_a, lo_b, hi_b):
     return ai[keep], bj[keep]
 
 
+def lattice_box_pairs(lo_a, hi_a, lo_b, hi_b, max_cells=1 << 24):
+    """:func:`box_pairs` for ``A`` boxes that are cells of one regular grid.
+
+    The polygonizer's blocks all have one size and lie on a lattice, so
+    instead of hashing, each ``B`` box's range of grid cells is computed
+    by integer arithmetic, enumerated, and looked up in a dense table of
+    the ``A`` cells; the same exact closed-box test as :func:`box_pairs`
+    then removes the range ends that only come close. Returns ``None`` when
+    the ``A`` boxes are not such a grid (or its table would exceed
+    ``max_cells``), so the caller can fall back to :func:`box_pairs`.
+
+    Returns
+    -------
+    a_idx, b_idx : ndarray (K,) int64 or None
+        The same pairs as :func:`box_pairs`, grouped by ``B`` box (order
+        otherwise unspecified).
+    """
+    lo_a = np.asarray(lo_a, dtype=np.float64).reshape(-1, 3)
+    hi_a = np.asarray(hi_a, dtype=np.float64).reshape(-1, 3)
+    lo_b = np.asarray(lo_b, dtype=np.float64).reshape(-1, 3)
+    hi_b = np.asarray(hi_b, dtype=np.float64).reshape(-1, 3)
+    if len(lo_a) == 0 or len(lo_b) == 0:
+        return _EMPTY, _EMPTY
+    size = hi_a - lo_a
+    step = size[0]
+    if not (np.all(step > 0) and np.all(np.isfinite(step)) and np.all(np.abs(size - step) <= 1e-9 * step)):
+        return None
+    origin = lo_a.min(axis=0)
+    g = np.rint((lo_a - origin) / step)
+    if np.any(np.abs(origin + g * step - lo_a) > 1e-6 * step):
+        return None
+    g = g.astype(np.int64)
+    dims = g.max(axis=0) + 1
+    if float(np.prod(dims.astype(np.float64))) > max_cells:
+        return None
+    table = np.full(tuple(dims), -1, dtype=np.int64)
+    table[g[:, 0], g[:, 1], g[:, 2]] = np.arange(len(g))
+    # Cell g meets the closed box [lo_b, hi_b] iff (lo_b - o)/s - 1 <= g <= (hi_b - o)/s;
+    # the range is widened against rounding, the exact test below trims it.
+    if not (np.all(np.isfinite(lo_b)) and np.all(np.isfinite(hi_b))):
+        return None
+    i0 = np.floor((lo_b - origin) / step) - 1
+    i1 = np.floor((hi_b - origin) / step + 1e-7)
+    i0 = np.maximum(i0, 0)
+    i1 = np.minimum(i1, dims - 1)
+    ok = np.all(i1 >= i0, axis=1)
+    bsel = np.flatnonzero(ok)
+    i0 = i0[bsel].astype(np.int64)
+    span = i1[bsel].astype(np.int64) - i0 + 1
+    tot = span[:, 0] * span[:, 1] * span[:, 2]
+    if tot.sum() == 0:
+        return _EMPTY, _EMPTY
+    bj = np.repeat(np.arange(len(bsel)), tot)
+    r = np.arange(len(bj)) - np.repeat(np.cumsum(tot) - tot, tot)
+    syz = (span[:, 1] * span[:, 2])[bj]
+    sz = span[:, 2][bj]
+    ix = i0[bj, 0] + r // syz
+    rem = r % syz
+    iy = i0[bj, 1] + rem // sz
+    iz = i0[bj, 2] + rem % sz
+    ai = table[ix, iy, iz]
+    hit = ai >= 0
+    ai, bj = ai[hit], bsel[bj[hit]]
+    keep = np.all((lo_a[ai] <= hi_b[bj]) & (hi_a[ai] >= lo_b[bj]), axis=1)
+    return ai[keep], bj[keep]
+
+
 def lattice_coords(origins, step, n):
     """World coordinates of block lattices, identical for shared lattice points.
 

@@ -82,3 +82,28 @@ def test_chunked_expansion_same_answer(monkeypatch):
     bp, be = brute(pts, lo, hi)
     np.testing.assert_array_equal(ref[0], bp)
     np.testing.assert_array_equal(ref[1], be)
+
+
+def test_lattice_box_pairs_match_box_pairs():
+    from implicit_addon.spatial import lattice_box_pairs
+
+    rng = np.random.default_rng(7)
+    step = 0.173
+    origin = np.array([-0.31, 0.05, 1.2])
+    g = rng.integers(0, 12, (400, 3))
+    g = np.unique(g, axis=0)
+    lo_a = origin + g * step
+    hi_a = lo_a + step
+    c = rng.uniform(-0.5, 2.5, (150, 3))
+    half = rng.uniform(0.01, 0.6, (150, 3))
+    lo_b, hi_b = c - half, c + half
+    # boxes touching cell faces exactly (closed boxes must still pair)
+    lo_b[:5] = hi_a[:5]
+    hi_b[:5] = hi_a[:5] + 0.05
+    hi_b[5] = lo_b[5] - 1  # an inverted box: same answer as box_pairs
+    got = lattice_box_pairs(lo_a, hi_a, lo_b, hi_b)
+    ref = box_pairs(lo_a, hi_a, lo_b, hi_b)
+    assert got is not None and len(ref[0]) > 100
+    assert sorted(zip(*[x.tolist() for x in got])) == sorted(zip(*[x.tolist() for x in ref]))
+    # not a grid: the caller must fall back
+    assert lattice_box_pairs(lo_a, hi_a + rng.uniform(0, 0.01, hi_a.shape), lo_b, hi_b) is None
