@@ -223,7 +223,8 @@ class ImplicitSourceSettings(bpy.types.PropertyGroup):
     )
     weight: FloatProperty(
         name="Weight", default=1.0, soft_min=-5.0, soft_max=5.0, update=_tag_update,
-        description="Strength of the field; negative subtracts matter",
+        description="Strength of the field; negative subtracts matter (exact shapes: sphere, torus, "
+        "plane, quadric, superquadric have no strength, a negative weight cuts them from their siblings)",
     )
     color: FloatVectorProperty(
         name="Color", subtype="COLOR", size=4, min=0.0, max=1.0, default=(0.8, 0.8, 0.8, 1.0),

@@ -216,6 +216,8 @@ def empty_source(obj, obj_eval, to_model, src):
     if shape == "BOX":
         return _rounded_box(d, src, rigid, size, to_model.threshold)
     d = {"name": obj.name, "color": d["color"], "material": d["material"], "transform": _rows(rigid)}
+    if src.weight < 0:  # a signed distance has no strength; a negative weight means "cut it away"
+        d[SUBTRACT] = True
     if shape == "PLANE":
         d.update(type="halfspace", normal=[0.0, 0.0, 1.0], offset=0.0)
     elif shape == "SPHERE":
@@ -668,6 +670,25 @@ def is_sdf(d):
     return bool(kids) and d.get("type") in SDF_PRESERVING and all(is_sdf(c) for c in kids)
 
 
+#: Marker (never given to the engine) on a signed-distance source whose
+#: weight is negative: :func:`group_node` subtracts it from its siblings.
+SUBTRACT = "_subtract"
+
+
+def _subtracted(group_settings, children, name):
+    """``difference(blend(others), subtracted...)``, or ``None`` if nothing is subtracted."""
+    neg = [c for c in children if c.get(SUBTRACT)]
+    if not neg:
+        return None
+    for c in neg:
+        del c[SUBTRACT]
+    pos = [c for c in children if c not in neg]
+    if not pos:
+        raise ValueError(f"{neg[0].get('name', name)}: a negative weight cuts this shape away, but {name} "
+                         "has no positive source to cut it from")
+    return {"type": "difference", "name": name, "children": [group_node(group_settings, pos, name)] + neg}
+
+
 def group_node(group_settings, children, name):
     """A blend/CSG/morph node dict over ``children`` (dicts).
 
@@ -675,8 +696,13 @@ def group_node(group_settings, children, name):
     signed distances; in a density blend (sum, max, Ricci) they would not
     mean anything, so there they are combined with the
     blended densities by hard union: ``union(blend(densities), sdf...)``.
-    Use a Smooth Union group for a fillet between them.
+    Use a Smooth Union group for a fillet between them. Signed-distance
+    sources with a negative weight are cut from the blend of the others
+    (``difference``), like negative blobs carve a sum.
     """
+    cut = _subtracted(group_settings, children, name)
+    if cut is not None:
+        return cut
     type_name, extra = BLENDS[group_settings.blend]
     if type_name in DENSITY_BLENDS:
         sdf = [c for c in children if is_sdf(c)]
@@ -702,7 +728,9 @@ class _SumSettings:
 def warp_node(obj, obj_eval, to_model, children, depsgraph):
     """Twist / taper / bend about the warp empty's frame, or a lattice FFD."""
     w = obj_eval.implicit.warp
-    kids = children if len(children) == 1 else [{"type": "sum", "children": children}]
+    if len(children) > 1 or any(c.get(SUBTRACT) for c in children):
+        children = [group_node(_SumSettings, children, obj.name + " (sum)")]
+    kids = children
     if obj.type == "LATTICE" or w.warp == "FFD":
         lat = obj if obj.type == "LATTICE" else w.lattice
         if lat is None:

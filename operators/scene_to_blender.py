@@ -13,7 +13,8 @@ into the same node:
   or a one-edge mesh; triangle(s) -> face mesh with per-vertex radii;
 - sphere, torus, superellipsoid, half space, quadric -> shaped empties;
 - blends, CSG, morph, offset, shell -> group empties; twist, bend, taper ->
-  warp empties at the warp's frame; ffd -> a Lattice object.
+  warp empties at the warp's frame; ffd -> a Lattice object; transform -> a
+  Sum group empty at that frame, its subtree parented below it.
 
 A node type with no Blender counterpart is refused with its path before
 anything is created.
@@ -38,7 +39,7 @@ MAX_BALL_EMPTIES = 64
 def check_importable(d, path="root"):
     """Raise ModelError at the first node that cannot become Blender objects."""
     t = d.get("type")
-    if t in _BLENDS or t in _WARPS:
+    if t in _BLENDS or t in _WARPS or t == "transform":
         for i, c in enumerate(d.get("children", [])):
             check_importable(c, f"{path}.children[{i}]")
     elif t not in _LEAVES:
@@ -256,22 +257,34 @@ def _warp(d, name):
     return obj, m
 
 
-def _build(d, parent, parent_matrix, index, coll):
-    """Create the objects of node ``d`` below ``parent`` (model-space ``parent_matrix``)."""
+def _build(d, parent, parent_matrix, index, coll, frame=None):
+    """Create the objects of node ``d`` below ``parent`` (model-space ``parent_matrix``).
+
+    ``frame`` maps the node's own coordinates to the model (the product of
+    the ``transform`` nodes above it; identity without them).
+    """
     t = d["type"]
     name = f"{index:03d} {d.get('name') or t}"
     kids = []
-    if t == "balls" and len(d["centers"]) <= MAX_BALL_EMPTIES or t == "balls" and _varied(d):
+    frame = Matrix.Identity(4) if frame is None else frame
+    if t == "transform":  # an affine placement: a Sum group empty at that frame (Blender parenting)
+        frame = frame @ Matrix(d["matrix"])
+        obj, m = _empty(name, "ARROWS", 0.3), frame
+        obj.implicit.role = "GROUP"
+        obj.implicit.group.blend = "SUM"
+        kids = d["children"]
+    elif t == "balls" and len(d["centers"]) <= MAX_BALL_EMPTIES or t == "balls" and _varied(d):
         obj, m = _empty(name, "CUBE", 0.2), parent_matrix
         obj.implicit.role = "GROUP"
         obj.implicit.group.blend = "SUM"
         kids = _split_balls(d)
     elif t == "balls":
-        obj, m = _mesh_object(name, d["centers"]), _m(d)
+        obj, m = _mesh_object(name, d["centers"]), frame @ _m(d)
         _common(obj, d).mesh_elements = "VERTICES"
         _radius_attribute(obj, _radii(d, len(d["centers"])))
     elif t in _WARPS:
         obj, m = _warp(d, name)
+        m = frame @ m
         kids = d["children"]
     elif t in _BLENDS:
         obj, m = _empty(name, "CUBE", 0.2), parent_matrix
@@ -280,12 +293,13 @@ def _build(d, parent, parent_matrix, index, coll):
         kids = d["children"]
     else:
         obj, m = leaf(d, name)
+        m = frame @ m
     coll.objects.link(obj)
     obj.parent = parent
     obj.matrix_parent_inverse = Matrix.Identity(4)
     obj.matrix_basis = parent_matrix.inverted_safe() @ m
     for i, c in enumerate(kids):
-        _build(c, obj, m, i, coll)
+        _build(c, obj, m, i, coll, frame)
     return obj
 
 

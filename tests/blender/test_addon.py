@@ -1026,8 +1026,8 @@ EXAMPLES = sorted(
 def test_import_scene_examples_mesh_like_the_engine(scene, path):
     """Every example scene imports as editable objects that mesh to the
     same surface as the engine meshing the file directly."""
-    from implicit_modeling.implicit_addon import polygonize
     from implicit_modeling.implicit_addon import scene as engine_scene
+    from implicit_modeling.implicit_addon.polygonize import polygonize
     from implicit_modeling.operators import scene_to_blender
 
     voxel = 0.15
@@ -1039,7 +1039,7 @@ def test_import_scene_examples_mesh_like_the_engine(scene, path):
     ref_scene = engine_scene.read_scene(path)
     kw = ref_scene.mesh_settings()
     kw.update(voxel_size=voxel, resolution=None)
-    ref = polygonize.polygonize(ref_scene.model, **kw)
+    ref = polygonize(ref_scene.model, **kw)
     ours = verts(model)
     assert abs(len(ours) - ref.vertex_count) <= 0.01 * ref.vertex_count + 10
     lo, hi = ref.vertices.min(axis=0), ref.vertices.max(axis=0)
@@ -1153,3 +1153,25 @@ def test_zero_scale_and_missing_lattice_name_the_object(scene):
     flat.parent = warp
     assert not live.update_model(model)
     assert "Warp: lattice warp has no Lattice object" in model.implicit.model.last_error
+
+
+def test_import_scene_transform_node_places_its_subtree(scene, tmp_path):
+    """transform(M, child): F(p) = F_child(M^-1 p) -> a Sum group empty at M."""
+    import json
+
+    c, s = math.cos(math.pi / 2), math.sin(math.pi / 2)
+    m = [[0.5 * c, -0.5 * s, 0, 1.0], [0.5 * s, 0.5 * c, 0, 2.0], [0, 0, 0.5, 0], [0, 0, 0, 1]]
+    ball = {"type": "ball", "center": [1.0, 0.0, 0.0], "radius": 1.0, "kernel": "wyvill"}
+    doc = {"format": "implicit-modeling-scene", "version": 1, "threshold": 0.5, "voxel_size": 0.02,
+           "root": {"type": "sum", "children": [{"type": "transform", "matrix": m, "children": [ball]}]}}
+    path = tmp_path / "placed.json"
+    path.write_text(json.dumps(doc))
+    assert bpy.ops.implicit.import_scene(filepath=str(path)) == {"FINISHED"}
+    model = bpy.context.active_object
+    assert model.implicit.model.last_error == ""
+    v = verts(model)
+    center = np.array([1.0, 2.0, 0.0]) + 0.5 * np.array([c, s, 0.0])  # M applied to (1, 0, 0)
+    r = np.linalg.norm(v - center, axis=1)
+    assert np.abs(r - 0.5 * analytic_radius("wyvill", 1.0, 1.0, 0.5)).max() < 0.1 * 0.02
+    group = next(o for o in model.children if o.implicit.role == "GROUP")
+    assert np.allclose(np.array(group.matrix_world), np.array(m), atol=1e-6)  # the artist sees the frame

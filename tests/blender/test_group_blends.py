@@ -152,3 +152,40 @@ def test_convolution_surface_of_mesh_edges_has_the_closed_form_tube(scene):
     rho = np.hypot(mid[:, 1], mid[:, 2])
     expected = 0.4 * math.sqrt(1 - (0.5 / 1.5) ** (2 / 7))
     assert len(mid) > 200 and np.abs(rho - expected).max() < 0.1 * 0.02
+
+
+def _sphere_lens(r1, r2, d):
+    """Volume of the intersection of two spheres (radii r1, r2, centers d apart)."""
+    return math.pi * (r1 + r2 - d) ** 2 * (d * d + 2 * d * r2 - 3 * r2 * r2 + 2 * d * r1 + 6 * r1 * r2
+                                           - 3 * r1 * r1) / (12 * d)
+
+
+def test_negative_weight_cuts_a_signed_distance_source_away(scene):
+    """Blobs subtract with a negative weight; exact shapes (sphere, torus...)
+    have no strength, so a negative weight cuts them from their siblings."""
+    model = new_model(voxel=VOXEL)
+    add_empty(model, "A Big", radius=1.0).implicit.source.shape = "SPHERE"
+    cutter = add_empty(model, "B Cut", location=(0, 0, 1.0), radius=0.6)
+    cutter.implicit.source.shape = "SPHERE"
+    cutter.implicit.source.weight = -1.0
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    expected = 4 / 3 * math.pi - _sphere_lens(1.0, 0.6, 1.0)
+    assert abs(volume(model) - expected) < 0.01 * expected
+    rim = (1.0 - 0.36 + 1.0) / 2  # height of the circle where the two spheres meet
+    assert abs(verts(model)[:, 2].max() - rim) < 0.1 * VOXEL  # the top is bitten off
+    # inside a warp (a twist of 0 changes nothing) it cuts only its siblings there: the density blob
+    warp = add_empty(model, "Warp", role="WARP")
+    warp.implicit.warp.amount = 0.0
+    cutter.parent = warp
+    blob = add_empty(warp, "Blob", location=(0, 0, 1.0), radius=0.5)  # a small ball the cutter removes
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    zmax = verts(model)[:, 2].max()  # the blob (top at 1.25) is gone, the big sphere (top 1.0) is whole
+    assert blob.implicit.source.shape == "POINT" and abs(zmax - 1.0) < 0.1 * VOXEL
+    # nothing to cut from: a clear error naming the object
+    bpy.data.objects["A Big"].implicit.source.enabled = False
+    blob.implicit.source.enabled = False
+    bpy.context.view_layer.update()
+    err = model.implicit.model.last_error
+    assert err.startswith("B Cut: a negative weight cuts this shape away"), err
