@@ -511,9 +511,6 @@ def mesh_source(obj, obj_eval, to_model, src):
         d.update(type="triangle_mesh", vertices=pts[used].tolist(),
                  radii=np.maximum(radii[used], MIN_RADIUS).tolist(), faces=remap[tris].tolist(),
                  surface=_surface(src))
-        if src.surface == "CONVOLUTION":  # the engine needs one radius here
-            d.pop("radii")
-            d["radius"] = float(radii[used].max())
         return [d]
     finally:
         obj_eval.to_mesh_clear()

@@ -189,3 +189,31 @@ def test_negative_weight_cuts_a_signed_distance_source_away(scene):
     bpy.context.view_layer.update()
     err = model.implicit.model.last_error
     assert err.startswith("B Cut: a negative weight cuts this shape away"), err
+
+
+def test_convolution_faces_with_vertex_group_thickness_read_the_local_density(scene):
+    """Blender kernel convolved over triangles with per-vertex radii r_i
+    (width W = max r): well inside, F = w lambda (1 - z^2 / W^2)^4 with the
+    linear density lambda = r(x) / W, so the half thickness is
+    W sqrt(1 - (T / (w lambda))^(1/4))."""
+    model = new_model(voxel=0.04)
+    me = bpy.data.meshes.new("Sheet")
+    me.from_pydata([(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0)], [], [(0, 1, 2, 3)])
+    sheet = bpy.data.objects.new("Sheet", me)
+    bpy.context.scene.collection.objects.link(sheet)
+    sheet.parent, sheet.implicit.role = model, "SOURCE"
+    vg = sheet.vertex_groups.new(name="thick")
+    vg.add([0, 3], 1.0, "REPLACE")  # left edge
+    vg.add([1, 2], 0.5, "REPLACE")  # right edge: half as thick a density
+    src = sheet.implicit.source
+    src.mesh_elements, src.kernel, src.surface = "FACES", "BLENDER", "CONVOLUTION"
+    src.thickness, src.vertex_group, src.radius, src.weight = "VERTEX_GROUP", "thick", 0.3, 1.5
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    v = verts(model)
+    W = 0.3
+    for x in (-1.0, 0.0, 1.0):
+        near = v[(np.abs(v[:, 0] - x) < 0.05) & (np.abs(v[:, 1]) < 0.7)]
+        lam = (0.3 + (0.15 - 0.3) * (near[:, 0] + 2) / 4) / W
+        half = W * np.sqrt(1 - (0.5 / (1.5 * lam)) ** 0.25)
+        assert len(near) > 20 and np.abs(np.abs(near[:, 2]) - half).max() < 0.1 * 0.04, x
