@@ -182,6 +182,10 @@ def update_model(model, depsgraph=None, render=False, force=True):
         return False
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
+    if not model.evaluated_get(depsgraph).is_evaluated:
+        # not in this view layer (another scene, an excluded collection, disabled):
+        # its sources are not evaluated either, so meshing would wipe its mesh
+        return False
     t0 = time.perf_counter()
     d = None
     try:
@@ -302,6 +306,8 @@ def _rendering():
 
 @bpy.app.handlers.persistent
 def on_depsgraph_update(scene, depsgraph):
+    # (switching scenes evaluates a fresh depsgraph whose updates list every
+    # object, so models skipped while their scene was inactive catch up)
     if _busy or _rendering():
         return
     models = {}

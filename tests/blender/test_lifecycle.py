@@ -211,3 +211,34 @@ def test_edit_mode_edits_and_constraint_targets_remesh_live(scene):
     model.location = (3, 0, 0)  # the constrained source stays put in the world
     bpy.context.view_layer.update()
     assert np.allclose(verts(model).mean(axis=0), (-3, 0, 1.5), atol=0.01)
+
+
+def test_models_of_another_scene_are_left_alone_and_stay_live(scene, tmp_path):
+    """A model in scene A while scene B is active is not in B's depsgraph (nor
+    are its sources): re-meshing it there would wipe its mesh. It is skipped,
+    survives save/reopen with B active, and is live again back in A."""
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=0.1)
+    ball = add_empty(model, "Ball")
+    bpy.context.view_layer.update()
+    n = len(model.data.vertices)
+    other = bpy.data.scenes.new("Other")
+    bpy.context.window.scene = other
+    live.update_all()  # Update Now (all), load_post, undo: every model in the file
+    assert len(model.data.vertices) == n and model.implicit.model.last_error == ""
+    path = str(tmp_path / "scenes.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert bpy.context.scene.name == "Other"
+    model, ball = bpy.data.objects["Model"], bpy.data.objects["Ball"]
+    assert len(model.data.vertices) == n and model.implicit.model.last_error == ""
+    ball.location.x = 0.5  # edited while away (a script, a driver): skipped in "Other"
+    bpy.context.view_layer.update()
+    assert np.allclose(verts(model).mean(axis=0), 0, atol=0.01)
+    bpy.context.window.scene = bpy.data.scenes["Scene"]
+    bpy.context.view_layer.update()  # the first update in scene A catches up
+    assert abs(verts(model).mean(axis=0)[0] - 0.5) < 0.01
+    ball.location.x = -0.5  # and it is live
+    bpy.context.view_layer.update()
+    assert abs(verts(model).mean(axis=0)[0] + 0.5) < 0.01
