@@ -242,3 +242,25 @@ def test_models_of_another_scene_are_left_alone_and_stay_live(scene, tmp_path):
     ball.location.x = -0.5  # and it is live
     bpy.context.view_layer.update()
     assert abs(verts(model).mean(axis=0)[0] + 0.5) < 0.01
+
+
+def test_a_broken_model_reopens_with_its_last_good_mesh_and_its_error(scene, tmp_path):
+    model = new_model(voxel=0.1)
+    warp = add_empty(model, "Warp", role="WARP")
+    add_empty(warp, "Ball")
+    warp.implicit.warp.amount = 0.0
+    bpy.context.view_layer.update()
+    n = len(model.data.vertices)
+    warp.implicit.warp.warp = "FFD"  # no lattice: an error, the mesh stays
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error.startswith("Warp: ") and len(model.data.vertices) == n
+    path = str(tmp_path / "broken.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.open_mainfile(filepath=path)  # load_post re-meshes: fails again, keeps the mesh
+    model = bpy.data.objects["Model"]
+    assert model.implicit.model.last_error == "Warp: lattice warp has no Lattice object"
+    assert len(model.data.vertices) == n
+    bpy.data.objects["Warp"].implicit.warp.warp = "TWIST"  # fixed: live again
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == "" and len(model.data.vertices) == n
