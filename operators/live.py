@@ -146,13 +146,13 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
     meshed = dict(d, root=sfb.pack_balls(d["root"]))  # many point blobs: one vectorized node
     try:
         scene = sfb.model_from_scene_dict(meshed)
+        kwargs = sfb.polygonize_settings(model, render, depsgraph)
+        if kwargs["bounds"] is None and scene.model.bounds() is None:
+            kwargs["bounds"] = fallback_bounds(scene.model, model.evaluated_get(depsgraph).implicit.model)
+        mesh = _polygonize()(scene.model, attributes=True, **kwargs)
     except ModelError as e:
         e.scene_dict = meshed  # its paths are those of the packed tree
         raise
-    kwargs = sfb.polygonize_settings(model, render, depsgraph)
-    if kwargs["bounds"] is None and scene.model.bounds() is None:
-        kwargs["bounds"] = fallback_bounds(scene.model, model.evaluated_get(depsgraph).implicit.model)
-    mesh = _polygonize()(scene.model, attributes=True, **kwargs)
     return mesh, d, scene.model.root.element_count()
 
 
