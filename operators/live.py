@@ -197,6 +197,16 @@ def update_model(model, depsgraph=None, render=False, force=True):
         last_scene[model.name] = d
         for o in sfb.source_tree(model):
             _members[o.name] = model.name
+        sharers = _mesh_sharers(model)
+        if sharers:
+            if d["root"] is None:  # a linked duplicate (Alt+D): an instance of the sharer's surface
+                _record(ms, error="")
+                return False
+            owners = [o.name for o in sharers if sfb.source_tree(o)]
+            if owners:
+                raise ValueError(f"{model.name}: its mesh is shared with model {owners[0]}, which has "
+                                 "sources of its own; give one of them its own mesh "
+                                 "(Object > Relations > Make Single User)")
         mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
     except ModelError as e:
         msg = explain(e, getattr(e, "scene_dict", d)) if d is not None else str(e)
@@ -229,6 +239,14 @@ def _empty_note(scene_dict, mesh):
     return (f"empty surface: the field never reaches the threshold {scene_dict['threshold']:g} at voxel size "
             f"{scene_dict['voxel_size']:g} (radii too small for the voxel size, weights too low, "
             "or negative sources cancel everything)")
+
+
+def _mesh_sharers(model):
+    """Other model objects using ``model``'s mesh datablock (linked duplicates)."""
+    me = model.data
+    if me is None or me.users < 2:
+        return []
+    return [o for o in bpy.data.objects if o is not model and o.data == me and sfb.is_model(o)]
 
 
 def update_all(depsgraph=None, force=True):

@@ -264,3 +264,36 @@ def test_a_broken_model_reopens_with_its_last_good_mesh_and_its_error(scene, tmp
     bpy.data.objects["Warp"].implicit.warp.warp = "TWIST"  # fixed: live again
     bpy.context.view_layer.update()
     assert model.implicit.model.last_error == "" and len(model.data.vertices) == n
+
+
+def test_linked_duplicate_of_a_model_is_an_instance_of_its_surface(scene):
+    """Alt+D on a model: a second object sharing the mesh (and copying the
+    model settings) without sources. It shows the same surface instead of
+    wiping it; two sharers with sources of their own are told to split."""
+    model = new_model(voxel=0.1)
+    ball = add_empty(model, "Ball")
+    bpy.context.view_layer.update()
+    n = len(model.data.vertices)
+    twin = bpy.data.objects.new("Twin", model.data)
+    bpy.context.scene.collection.objects.link(twin)
+    twin.implicit.role = "MODEL"
+    twin.location.x = 3.0
+    bpy.context.view_layer.update()
+    assert len(model.data.vertices) == n and twin.implicit.model.last_error == ""
+    ball.location.z = 0.5  # editing the original updates both (one mesh)
+    bpy.context.view_layer.update()
+    assert abs(verts(twin).mean(axis=0)[2] - 0.5) < 0.01
+    from implicit_modeling.operators import live
+
+    add_empty(twin, "Own", location=(0, 2, 0))  # the twin gets sources of its own: a conflict
+    bpy.context.view_layer.update()
+    assert "Make Single User" in twin.implicit.model.last_error
+    live.update_all()
+    for m in (model, twin):
+        assert "Make Single User" in m.implicit.model.last_error, m.implicit.model.last_error
+    assert abs(verts(model).mean(axis=0)[2] - 0.5) < 0.01  # the last good mesh stays
+    twin.data = model.data.copy()  # Make Single User: both live again
+    bpy.context.view_layer.update()
+    live.update_all()
+    assert model.implicit.model.last_error == "" and twin.implicit.model.last_error == ""
+    assert abs(verts(twin).mean(axis=0)[1] - 2.0) < 0.01 and abs(verts(model).mean(axis=0)[2] - 0.5) < 0.01
