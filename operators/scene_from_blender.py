@@ -82,12 +82,28 @@ def model_objects(data=None):
 
 
 def tree_children(obj):
-    """Direct tree children of a model or group, ordered by name.
+    """Tree children of a model or group, ordered by name.
+
+    Sources are found at any depth below it: through plain objects (a pivot
+    empty) and through other sources (ears parented to a head blob join the
+    head's group), but not into another group, warp or model, which own
+    their subtrees.
 
     Order matters for Difference and Morph (first child = base / start), so
     it is made deterministic and user-controllable: rename to reorder.
     """
-    kids = [c for c in obj.children if role(c) in ROLES_IN_TREE]
+    below = {}
+    for c in obj.children_recursive:  # one pass, then walk the parent links
+        below.setdefault(c.parent, []).append(c)
+    kids = []
+    stack = list(below.get(obj, ()))
+    while stack:
+        c = stack.pop()
+        r = role(c)
+        if r in ROLES_IN_TREE:
+            kids.append(c)
+        if r in {"NONE", "SOURCE"}:  # see through it to what is parented below
+            stack.extend(below.get(c, ()))
     return sorted(kids, key=lambda c: c.name)
 
 

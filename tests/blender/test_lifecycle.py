@@ -297,3 +297,42 @@ def test_linked_duplicate_of_a_model_is_an_instance_of_its_surface(scene):
     live.update_all()
     assert model.implicit.model.last_error == "" and twin.implicit.model.last_error == ""
     assert abs(verts(twin).mean(axis=0)[1] - 2.0) < 0.01 and abs(verts(model).mean(axis=0)[2] - 0.5) < 0.01
+
+
+def test_sources_at_any_depth_below_the_model_count(scene):
+    """Artists parent blobs to blobs (ears to a head) and to plain pivot
+    empties; those sources belong to the model's (or group's) blend."""
+    model = new_model(voxel=0.1)
+    head = add_empty(model, "Head")
+    add_empty(head, "Ear", location=(0, 2, 0))  # a source parented to a source
+    pivot = bpy.data.objects.new("Pivot", None)  # a plain empty (no role) used as a pivot
+    bpy.context.scene.collection.objects.link(pivot)
+    pivot.parent = model
+    pivot.location = (2, 0, 0)
+    add_empty(pivot, "Spun", location=(1, 0, 0))
+    group = add_empty(model, "Group", role="GROUP")
+    group.implicit.group.blend = "UNION"
+    inner = add_empty(group, "Inner", location=(-2, 0, 0))
+    add_empty(inner, "Inner Child", location=(0, 0, -2))  # stays in the group, not the root
+    bpy.context.view_layer.update()
+    assert model.implicit.model.last_error == ""
+    from implicit_modeling.operators import live
+    from implicit_modeling.operators import scene_from_blender as sfb
+
+    tree = {o.name for o in sfb.source_tree(model)}
+    assert tree == {"Head", "Ear", "Spun", "Group", "Inner", "Inner Child"}  # not the Pivot itself
+    group_node = next(c for c in live.last_scene[model.name]["root"]["children"] if c.get("name") == "Group")
+    assert sorted(c["name"] for c in group_node["children"]) == ["Inner", "Inner Child"]
+    from test_addon import components
+
+    assert components(model) == 5
+    v = verts(model)
+    for center in ((0, 0, 0), (0, 2, 0), (3, 0, 0), (-2, 0, 0), (-2, 0, -2)):
+        assert np.linalg.norm(v - center, axis=1).min() < 0.6, center
+    pivot.rotation_euler.z = np.pi / 2  # turning the pivot swings what hangs below it
+    bpy.context.view_layer.update()
+    assert np.linalg.norm(verts(model) - (2, 1, 0), axis=1).min() < 0.6
+    assert np.linalg.norm(verts(model) - (3, 0, 0), axis=1).min() > 0.6
+    head.location.x = 0.5  # moving the head moves the ear along
+    bpy.context.view_layer.update()
+    assert np.linalg.norm(verts(model) - (0.5, 2, 0), axis=1).min() < 0.6
