@@ -52,6 +52,9 @@ last_scene = {}
 #: an object re-parented away from (or deleted under) a model still
 #: re-meshes the model it left.
 _members = {}
+#: Models refused because their mesh is shared with another model with sources:
+#: re-checked on every update, since the fix (Make Single User) may touch only the other.
+_conflicts = set()
 _busy = False
 _timer_registered = False
 #: Optional hook set by the animation layer: () -> bool, True while rendering.
@@ -120,7 +123,8 @@ def explain(error, scene_dict):
 
 
 def _record(ms, error="", seconds=0.0, mesh=None, elements=0):
-    ms.last_error = error
+    if ms.last_error != error:  # an unchanged write would still tag the model (and re-queue it)
+        ms.last_error = error
     if mesh is not None:
         ms.last_seconds = seconds
         ms.last_vertices = mesh.vertex_count
@@ -190,13 +194,13 @@ def update_model(model, depsgraph=None, render=False, force=True):
     d = None
     try:
         d = sfb.scene_dict_for(model, depsgraph, render=render)
-        sig = signature(d)
-        if not force and _signatures.get(model.name) == sig:
-            return False
-        _signatures[model.name] = sig
-        last_scene[model.name] = d
-        for o in sfb.source_tree(model):
-            _members[o.name] = model.name
+        # checks of state outside the scene dict come before the "unchanged"
+        # test, so fixing them (removing shape keys, Make Single User) retries
+        if model.data.shape_keys is not None:
+            # the evaluated mesh would keep showing the shape keys' old positions
+            raise ValueError(f"{model.name}: the model's mesh has shape keys, which cannot follow a surface "
+                             "that is re-meshed on every update; remove them (Object Data > Shape Keys) "
+                             "and animate the sources instead")
         sharers = _mesh_sharers(model)
         if sharers:
             if d["root"] is None:  # a linked duplicate (Alt+D): an instance of the sharer's surface
@@ -204,9 +208,20 @@ def update_model(model, depsgraph=None, render=False, force=True):
                 return False
             owners = [o.name for o in sharers if sfb.source_tree(o)]
             if owners:
+                _conflicts.add(model.name)
                 raise ValueError(f"{model.name}: its mesh is shared with model {owners[0]}, which has "
                                  "sources of its own; give one of them its own mesh "
                                  "(Object > Relations > Make Single User)")
+        if model.name in _conflicts:  # resolved since: re-check even if unchanged
+            _conflicts.discard(model.name)
+            force = True
+        sig = signature(d)
+        if not force and _signatures.get(model.name) == sig:
+            return False
+        _signatures[model.name] = sig
+        last_scene[model.name] = d
+        for o in sfb.source_tree(model):
+            _members[o.name] = model.name
         mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
     except ModelError as e:
         msg = explain(e, getattr(e, "scene_dict", d)) if d is not None else str(e)
@@ -328,7 +343,7 @@ def on_depsgraph_update(scene, depsgraph):
     # object, so models skipped while their scene was inactive catch up)
     if _busy or _rendering():
         return
-    models = {}
+    models = {name: bpy.data.objects[name] for name in _conflicts if name in bpy.data.objects}
     for update in depsgraph.updates:
         original = getattr(update.id, "original", update.id)
         for m in _users_models(original):
@@ -347,6 +362,7 @@ def on_load_post(*_args):
     _signatures.clear()
     _pending.clear()
     _members.clear()
+    _conflicts.clear()
     last_scene.clear()
     for m in sfb.model_objects():
         queue(m)
@@ -435,4 +451,5 @@ def unregister():
     _signatures.clear()
     _pending.clear()
     _members.clear()
+    _conflicts.clear()
     last_scene.clear()

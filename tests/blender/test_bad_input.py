@@ -310,3 +310,22 @@ def test_packed_point_blobs_are_the_same_field(scene):
     assert not live.update_model(model)
     assert model.implicit.model.last_error.startswith("E07: "), model.implicit.model.last_error
     assert len(model.data.vertices) == n
+
+
+def test_shape_keys_on_the_model_are_refused_not_frozen(scene):
+    """Shape keys pin the evaluated mesh to their stored positions: the model
+    would look frozen. The update refuses with a message; removing them heals it."""
+    model = new_model(voxel=VOXEL)
+    ball = add_empty(model, "Ball")
+    bpy.context.view_layer.update()
+    model.shape_key_add(name="Basis")
+    ball.location.x = 0.3
+    bpy.context.view_layer.update()
+    err = model.implicit.model.last_error
+    assert "shape keys" in err and err.startswith("Model: "), err
+    model.shape_key_clear()
+    bpy.context.view_layer.update()
+    dg = bpy.context.evaluated_depsgraph_get()
+    me = model.evaluated_get(dg).data
+    co = np.array([v.co[:] for v in me.vertices])
+    assert model.implicit.model.last_error == "" and abs(co.mean(axis=0)[0] - 0.3) < 0.01  # what is displayed

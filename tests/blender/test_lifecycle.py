@@ -292,9 +292,8 @@ def test_linked_duplicate_of_a_model_is_an_instance_of_its_surface(scene):
     for m in (model, twin):
         assert "Make Single User" in m.implicit.model.last_error, m.implicit.model.last_error
     assert abs(verts(model).mean(axis=0)[2] - 0.5) < 0.01  # the last good mesh stays
-    twin.data = model.data.copy()  # Make Single User: both live again
+    twin.data = model.data.copy()  # Make Single User: both live again, without Update Now
     bpy.context.view_layer.update()
-    live.update_all()
     assert model.implicit.model.last_error == "" and twin.implicit.model.last_error == ""
     assert abs(verts(twin).mean(axis=0)[1] - 2.0) < 0.01 and abs(verts(model).mean(axis=0)[2] - 0.5) < 0.01
 
