@@ -668,7 +668,15 @@ def test_color_and_material_attributes(scene):
     # smooth shading: custom normals from the field point radially out of each ball
     assert me.has_custom_normals
     n = np.zeros(len(me.loops) * 3)
-    me.corner_normals.foreach_get("vector", n) if hasattr(me, "corner_normals") else None
+    me.corner_normals.foreach_get("vector", n)
+    cv = np.zeros(len(me.loops), dtype=np.int64)
+    me.attributes[".corner_vert"].data.foreach_get("value", cv)
+    p = verts(model)[cv]
+    radial = p - np.where(p[:, :1] < 0, (-1, 0, 0), (1, 0, 0))
+    radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+    far = np.abs(p[:, 0]) > 1.0  # the outer halves: the other ball adds a field below 1e-2 there
+    cos = (n.reshape(-1, 3)[far] * radial[far]).sum(axis=1)
+    assert far.sum() > 100 and cos.min() > np.cos(np.radians(2.0))  # the field's normals, not facets
     model.implicit.model.smooth_shading = False
     update(model)
     assert not model.data.has_custom_normals
