@@ -186,6 +186,11 @@ def update_model(model, depsgraph=None, render=False, force=True):
         return False
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
+    if not is_writable(model):  # library data: it shows what its file saved
+        if model.library is None and model.data is not None:  # a local object (override) on a linked mesh
+            _record(ms, error=f"{model.name}: its mesh is linked from library {model.data.library.name}; "
+                    "make it local to re-mesh here (Object > Relations > Make Local > Object and Data)")
+        return False
     if not model.evaluated_get(depsgraph).is_evaluated:
         # not in this view layer (another scene, an excluded collection, disabled):
         # its sources are not evaluated either, so meshing would wipe its mesh
@@ -254,6 +259,13 @@ def _empty_note(scene_dict, mesh):
     return (f"empty surface: the field never reaches the threshold {scene_dict['threshold']:g} at voxel size "
             f"{scene_dict['voxel_size']:g} (radii too small for the voxel size, weights too low, "
             "or negative sources cancel everything)")
+
+
+def is_writable(model):
+    """False for a model linked from a library (object or mesh): such data is
+    not editable here, and writing geometry into a linked mesh crashes
+    Blender (segfault in ``Mesh.update``, Blender 5.0)."""
+    return model.library is None and model.data is not None and model.data.library is None
 
 
 def _mesh_sharers(model):

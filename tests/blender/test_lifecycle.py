@@ -335,3 +335,34 @@ def test_sources_at_any_depth_below_the_model_count(scene):
     head.location.x = 0.5  # moving the head moves the ear along
     bpy.context.view_layer.update()
     assert np.linalg.norm(verts(model) - (0.5, 2, 0), axis=1).min() < 0.6
+
+
+def test_models_linked_from_a_library_are_shown_as_saved_not_rewritten(scene, tmp_path):
+    """Writing geometry into a linked mesh crashes Blender 5.0 (segfault in
+    Mesh.update): linked models are left as their library saved them; a
+    local object on a linked mesh says what to do."""
+    from implicit_modeling.operators import live
+
+    model = new_model(voxel=0.1)
+    add_empty(model, "Ball")
+    bpy.context.view_layer.update()
+    n = len(model.data.vertices)
+    lib = str(tmp_path / "lib.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=lib)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    with bpy.data.libraries.load(lib, link=True) as (_, dst):
+        dst.objects = ["Model", "Ball"]
+    for o in dst.objects:
+        bpy.context.scene.collection.objects.link(o)
+    linked = bpy.data.objects["Model"]
+    assert linked.library is not None
+    bpy.context.view_layer.update()  # the handler sees a model: must not touch it
+    assert not live.update_model(linked, force=True)
+    assert not live.update_all() and len(linked.data.vertices) == n
+    local = bpy.data.objects.new("Local", linked.data)  # a local model object on the linked mesh
+    bpy.context.scene.collection.objects.link(local)
+    local.implicit.role = "MODEL"
+    add_empty(local, "Own")
+    bpy.context.view_layer.update()
+    assert "linked from library lib.blend" in local.implicit.model.last_error
+    assert len(linked.data.vertices) == n
