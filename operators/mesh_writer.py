@@ -54,7 +54,8 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
     Parameters
     ----------
     mesh : bpy.types.Mesh
-        Target datablock (its materials are kept).
+        Target datablock (its materials are kept). A mesh linked from a
+        library (or a library override) is left untouched.
     engine_mesh : implicit_addon.mesh.Mesh
         Triangles in the target object's local space.
     smooth : bool
@@ -63,6 +64,10 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
     extra_attributes : dict of str -> ndarray (V, ...), optional
         More per-vertex attributes to write (e.g. ``velocity``).
     """
+    if mesh.library is not None or mesh.override_library is not None:
+        # library data is not ours to change, and writing geometry into a
+        # linked mesh segfaults Blender 5.0 (in Mesh.update): leave it as saved
+        return mesh
     verts = np.asarray(engine_mesh.vertices, dtype=np.float32).reshape(-1, 3)
     faces = np.asarray(engine_mesh.faces, dtype=np.int32).reshape(-1, 3)
     mesh.clear_geometry()

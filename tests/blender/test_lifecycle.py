@@ -344,7 +344,10 @@ def test_models_linked_from_a_library_are_shown_as_saved_not_rewritten(scene, tm
     from implicit_modeling.operators import live
 
     model = new_model(voxel=0.1)
-    add_empty(model, "Ball")
+    ball = add_empty(model, "Ball")
+    ball.implicit.source.keyframe_insert("radius", frame=1)
+    ball.implicit.source.radius = 1.5
+    ball.implicit.source.keyframe_insert("radius", frame=5)  # animated: frame changes re-mesh it
     bpy.context.view_layer.update()
     n = len(model.data.vertices)
     lib = str(tmp_path / "lib.blend")
@@ -359,6 +362,8 @@ def test_models_linked_from_a_library_are_shown_as_saved_not_rewritten(scene, tm
     bpy.context.view_layer.update()  # the handler sees a model: must not touch it
     assert not live.update_model(linked, force=True)
     assert not live.update_all() and len(linked.data.vertices) == n
+    bpy.context.scene.frame_set(3)  # the animation layer's frame handler writes through mesh_writer too
+    assert len(linked.data.vertices) == n
     local = bpy.data.objects.new("Local", linked.data)  # a local model object on the linked mesh
     bpy.context.scene.collection.objects.link(local)
     local.implicit.role = "MODEL"
