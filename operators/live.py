@@ -188,7 +188,8 @@ def update_model(model, depsgraph=None, render=False, force=True):
         depsgraph = bpy.context.evaluated_depsgraph_get()
     if not is_writable(model):  # library data: it shows what its file saved
         if model.library is None and model.data is not None:  # a local object (override) on a linked mesh
-            _record(ms, error=f"{model.name}: its mesh is linked from library {model.data.library.name}; "
+            lib = model.data.library or model.data.override_library.reference.library
+            _record(ms, error=f"{model.name}: its mesh is linked from library {lib.name if lib else '?'}; "
                     "make it local to re-mesh here (Object > Relations > Make Local > Object and Data)")
         return False
     if not model.evaluated_get(depsgraph).is_evaluated:
@@ -265,7 +266,8 @@ def is_writable(model):
     """False for a model linked from a library (object or mesh): such data is
     not editable here, and writing geometry into a linked mesh crashes
     Blender (segfault in ``Mesh.update``, Blender 5.0)."""
-    return model.library is None and model.data is not None and model.data.library is None
+    me = model.data
+    return model.library is None and me is not None and me.library is None and me.override_library is None
 
 
 def _mesh_sharers(model):
