@@ -235,7 +235,12 @@ def check_json_values(v, path=""):
         elif isinstance(v, list):
             stack.extend((c, validate.join(path, i)) for i, c in reversed(list(enumerate(v))))
         elif isinstance(v, float) and not math.isfinite(v):
-            what = v.literal if isinstance(v, _NonFinite) else "a number too large for a double"
+            if isinstance(v, _NonFinite):
+                what = v.literal  # the JSON literal as written: NaN, Infinity, -Infinity
+            elif v != v:
+                what = "NaN"  # a float built in code (the Blender layer, scripts)
+            else:  # 1e999 in a file, or float("inf") in code
+                what = ("-" if v < 0 else "") + "Infinity (or a number too large for a double)"
             raise ModelError(path, f"must be a finite number, got {what}")
         elif isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > MAX_MAGNITUDE:
             raise ModelError(path, f"{v:.3g} is out of range (a scene's numbers must be within "

@@ -149,6 +149,16 @@ def test_absurdly_deep_tree_is_a_clear_error():
     assert e.path == "root" and "nested too deeply" in str(e)
 
 
+def test_non_finite_floats_in_dicts_built_in_code():
+    from implicit_addon.scene import scene_from_dict
+
+    cases = ((float("nan"), "got NaN"), (float("inf"), "got Infinity"), (-float("inf"), "got -Infinity"))
+    for bad, words in cases:
+        with pytest.raises(ModelError) as e:
+            scene_from_dict({"root": {"type": "sum", "children": [{"type": "ball", "radius": bad}]}})
+        assert e.value.path == "root.children[0].radius" and words in str(e.value), str(e.value)
+
+
 def test_non_utf8_and_missing_files(tmp_path):
     assert "UTF-8" in str(error_of(b"\xff\xfe{"))
     assert "no such file" in str(error_of(str(tmp_path / "nope.json")))
