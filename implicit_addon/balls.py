@@ -395,7 +395,7 @@ class Balls(Node):
             steps.append((int(cum[m - 1]), ei[start[bo[:m]] + r], lens[:m]))
         return order, steps
 
-    def evaluate_in_blocks(self, points, point_block, origins, step, n, dtype=np.float64):
+    def evaluate_in_blocks(self, points, point_block, origins, step, n, dtype=np.float64, values=True):
         """:meth:`evaluate` for points known to lie in lattice blocks.
 
         ``point_block[k]`` is the block (row of ``origins``) holding
@@ -403,7 +403,9 @@ class Balls(Node):
         :meth:`block_values` call on the same blocks instead of a hash-grid
         query; a ball that misses a point's block contributes exactly 0, so
         the result equals :meth:`evaluate` (to rounding). ``dtype=np.float32``
-        halves the memory traffic (enough for normals).
+        halves the memory traffic (enough for normals); ``values=False``
+        skips the field values (returned as ``None``) when only gradients
+        are wanted.
         """
         p = as_points(points)
         plan = None
@@ -417,7 +419,7 @@ class Balls(Node):
         params[:, :3] = self.centers
         params[:, 3] = 1.0 / self.radii ** 2
         params[:, 4] = self.weights
-        vq = np.zeros(len(q), dtype=dtype)
+        vq = np.zeros(len(q) if values else 0, dtype=dtype)
         gq = np.zeros((len(q), 3), dtype=dtype)
         for k, balls, lens in steps:
             par = np.repeat(params[balls], lens, axis=0)
@@ -428,15 +430,18 @@ class Balls(Node):
             np.maximum(t, 0.0, out=t)
             wt2 = par[:, 4] * t
             wt2 *= t
-            vq[:k] += wt2 * t
+            if values:
+                vq[:k] += wt2 * t
             wt2 *= par[:, 3]
             wt2 *= dtype(-6.0)
             d *= wt2[:, None]
             gq[:k] += d
-        v = np.zeros(len(p))
         g = np.zeros((len(p), 3))
-        v[order] = vq
         g[order] = gq
+        if not values:
+            return None, g
+        v = np.zeros(len(p))
+        v[order] = vq
         return v, g
 
     def accumulate_attributes_in_blocks(self, points, acc, point_block, origins, step, n):

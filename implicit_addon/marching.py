@@ -304,5 +304,11 @@ def _crossing(v0, v1):
     degenerate; it moves a vertex by at most 0.001 voxel.
     """
     d = v0 - v1
-    t = np.where(d != 0, v0 / np.where(d != 0, d, 1.0), 0.5)
-    return np.clip(t, 1e-3, 1.0 - 1e-3)
+    zero = d == 0  # never on a crossing edge (the ends differ in sign); kept for safety
+    if zero.any():
+        d[zero] = 1.0
+        t = v0 / d
+        t[zero] = 0.5
+    else:
+        t = np.divide(v0, d, out=d)
+    return np.clip(t, 1e-3, 1.0 - 1e-3, out=t)

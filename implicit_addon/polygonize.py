@@ -173,7 +173,7 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
             dtype = np.float64 if curvature else np.float32
 
             def evaluate(p, rows):
-                return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1, dtype=dtype)
+                return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1, dtype=dtype, values=False)
         fast_acc = getattr(model.root, "accumulate_attributes_in_blocks", None)
         if fast_acc is not None:
             def accumulate(p, acc):
@@ -268,7 +268,10 @@ class Lattice:
         self.nblocks = -(-self.shape // BLOCK)
 
     def to_world(self, lattice_points):
-        return (np.asarray(lattice_points, dtype=np.float64) + self.g0 + 0.5) * self.h
+        out = np.array(lattice_points, dtype=np.float64)  # a copy: the input is kept
+        out += self.g0 + 0.5
+        out *= self.h
+        return out
 
     def block_lo(self, coords, size=BLOCK):
         return ((np.asarray(coords) * size + self.g0) + 0.5) * self.h
