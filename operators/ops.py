@@ -46,12 +46,17 @@ def _active_model(context):
     return sfb.find_model(obj) if obj is not None else None
 
 
-def _poll_model(cls, context):
+def _poll_model(cls, context, edits=True):
     if context.mode != "OBJECT":
         cls.poll_message_set("Only in Object Mode")
         return False
-    if _active_model(context) is None:
+    model = _active_model(context)
+    if model is None:
         cls.poll_message_set("The active object is not an Implicit Model or one of its sources")
+        return False
+    if edits and not live.is_writable(model):
+        cls.poll_message_set("The model is linked from a library: make it local first "
+                             "(Object > Relations > Make Local)")
         return False
     return True
 
@@ -446,7 +451,7 @@ class IMPLICIT_OT_select_sources(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if not _poll_model(cls, context):
+        if not _poll_model(cls, context, edits=False):
             return False
         if not sfb.source_tree(_active_model(context)):
             cls.poll_message_set("The model has no sources")
@@ -479,7 +484,7 @@ class IMPLICIT_OT_export_scene(bpy.types.Operator, ExportHelper):
 
     @classmethod
     def poll(cls, context):
-        return _poll_model(cls, context)
+        return _poll_model(cls, context, edits=False)
 
     def execute(self, context):
         model = _active_model(context)

@@ -10,6 +10,7 @@ run by hand (tests/blender/test_addon.py::test_live_timer_throttles_and_waits_fo
 
 import bpy
 import numpy as np
+import pytest
 from bl_helpers import add_empty, new_model, verts
 
 PACKAGE = "implicit_modeling"
@@ -364,6 +365,12 @@ def test_models_linked_from_a_library_are_shown_as_saved_not_rewritten(scene, tm
     assert not live.update_all() and len(linked.data.vertices) == n
     bpy.context.scene.frame_set(3)  # the animation layer's frame handler writes through mesh_writer too
     assert len(linked.data.vertices) == n
+    bpy.context.view_layer.objects.active = linked  # editing operators refuse, reading ones work
+    for op in (bpy.ops.implicit.convert_to_mesh, bpy.ops.implicit.add_source, bpy.ops.implicit.add_group):
+        with pytest.raises(RuntimeError, match="linked from a library: make it local"):
+            op()
+    assert bpy.ops.implicit.export_scene(filepath=str(tmp_path / "linked.json")) == {"FINISHED"}
+    assert bpy.ops.implicit.select_sources() == {"FINISHED"}
     local = bpy.data.objects.new("Local", linked.data)  # a local model object on the linked mesh
     bpy.context.scene.collection.objects.link(local)
     local.implicit.role = "MODEL"
