@@ -77,24 +77,36 @@ class Kernel:
         return cached
 
     def inverse(self, y):
-        """Normalized distance ``s`` with ``k(s) = y`` (scalar).
+        """Normalized distance ``s`` with ``k(s) = y``.
 
-        Returns 0 for ``y >= k(0)`` and ``support`` for ``y <= 0``. The
-        kernels are monotone, so bisection is exact to double precision;
-        subclasses override it with a closed form where one exists.
+        ``y`` may be a scalar (returns a float) or an array (returns an
+        array, so many primitives' radii are found in one call). Values
+        ``y >= k(0)`` give 0, values at or below the cut-off give
+        ``support``. Subclasses supply :meth:`_inverse` for the open range,
+        in closed form where one exists.
         """
-        y = float(y)
-        if y >= self.peak:
-            return 0.0
-        if y <= 0.0:
-            return float(self.support)
-        lo, hi = 0.0, float(self.support)
-        for _ in range(80):
+        ya = np.asarray(y, dtype=np.float64)
+        out = np.full(ya.shape, float(self.support))
+        out[ya >= self.peak] = 0.0
+        mid = (ya < self.peak) & (ya > self._inverse_floor())
+        if mid.any():
+            out[mid] = np.clip(self._inverse(ya[mid]), 0.0, self.support)
+        return float(out) if out.ndim == 0 else out
+
+    def _inverse_floor(self):
+        """Largest ``y`` whose inverse is ``support``."""
+        return 0.0
+
+    def _inverse(self, y):
+        """Inverse on ``0 < y < k(0)``: vectorized bisection (monotone kernel,
+        exact to double precision after 64 halvings)."""
+        lo = np.zeros_like(y)
+        hi = np.full_like(y, float(self.support))
+        for _ in range(64):
             mid = 0.5 * (lo + hi)
-            if self.value(np.array([mid]))[0] > y:
-                lo = mid
-            else:
-                hi = mid
+            above = self.value(mid) > y
+            lo = np.where(above, mid, lo)
+            hi = np.where(above, hi, mid)
         return 0.5 * (lo + hi)
 
     def bind(self, iso):
@@ -137,12 +149,8 @@ class BlenderKernel(Kernel):
     def derivative(self, s):
         return _compact(s, lambda s: -6.0 * s * (1.0 - s * s) ** 2)
 
-    def inverse(self, y):
-        if y >= 1.0:
-            return 0.0
-        if y <= 0.0:
-            return 1.0
-        return math.sqrt(1.0 - y ** (1.0 / 3.0))
+    def _inverse(self, y):
+        return np.sqrt(1.0 - np.cbrt(y))
 
 
 class WyvillKernel(Kernel):
@@ -169,6 +177,29 @@ class WyvillKernel(Kernel):
 
         return _compact(s, f)
 
+    def _inverse(self, y):
+        # x = s^2 solves P(x) = 4x^3 - 17x^2 + 22x - 9(1 - y) = 0. P' =
+        # 2(6x - 11)(x - 1) >= 0 on [0, 1] and P(0) < 0 < P(1) = 9y, so one
+        # root lies in [0, 1]. Closed form of the depressed cubic: Cardano
+        # where it has one real root, the trigonometric (Vieta) form where
+        # it has three (keep the one in [0, 1]); one Newton step polishes.
+        a, b, c = -17.0 / 4.0, 22.0 / 4.0, -9.0 * (1.0 - y) / 4.0
+        p = b - a * a / 3.0
+        q = 2.0 * a**3 / 27.0 - a * b / 3.0 + c
+        disc = q * q / 4.0 + p**3 / 27.0
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        one = np.cbrt(-q / 2.0 + sq) + np.cbrt(-q / 2.0 - sq) - a / 3.0
+        m = 2.0 * np.sqrt(-p / 3.0)
+        theta = np.arccos(np.clip(3.0 * q / (p * m), -1.0, 1.0)) / 3.0
+        roots = [m * np.cos(theta - 2.0 * np.pi * j / 3.0) - a / 3.0 for j in range(3)]
+        three = np.select([(r >= -1e-9) & (r <= 1.0 + 1e-9) for r in roots], roots, 0.5)
+        x = np.clip(np.where(disc > 0, one, three), 0.0, 1.0)
+        g = 4.0 * x**3 - 17.0 * x**2 + 22.0 * x - 9.0 * (1.0 - y)
+        dg = 2.0 * (6.0 * x - 11.0) * (x - 1.0)  # vanishes at x = 1 (y = 0)
+        safe = dg > 1e-3
+        x = np.where(safe, np.clip(x - g / np.where(safe, dg, 1.0), 0.0, 1.0), x)
+        return np.sqrt(x)
+
 
 class NishimuraKernel(Kernel):
     """Nishimura's piecewise-quadratic metaball.
@@ -186,14 +217,8 @@ class NishimuraKernel(Kernel):
     def derivative(self, s):
         return _compact(s, lambda s: np.where(s <= 1.0 / 3.0, -6.0 * s, -3.0 * (1.0 - s)))
 
-    def inverse(self, y):
-        if y >= 1.0:
-            return 0.0
-        if y <= 0.0:
-            return 1.0
-        if y >= 2.0 / 3.0:
-            return math.sqrt((1.0 - y) / 3.0)
-        return 1.0 - math.sqrt(y / 1.5)
+    def _inverse(self, y):
+        return np.where(y >= 2.0 / 3.0, np.sqrt(np.maximum(1.0 - y, 0.0) / 3.0), 1.0 - np.sqrt(y / 1.5))
 
 
 class CubicKernel(Kernel):
@@ -206,6 +231,11 @@ class CubicKernel(Kernel):
 
     def derivative(self, s):
         return _compact(s, lambda s: -6.0 * s + 6.0 * s * s)
+
+    def _inverse(self, y):
+        # 1 - k = 3s^2 - 2s^3 is smoothstep, whose inverse is
+        # 1/2 - sin(asin(1 - 2x) / 3) with x = 1 - y.
+        return 0.5 - np.sin(np.arcsin(2.0 * y - 1.0) / 3.0)
 
 
 class GaussianKernel(Kernel):
@@ -254,12 +284,11 @@ class GaussianKernel(Kernel):
         v = -2.0 * self.blobbiness * s * self.iso * np.exp(self.blobbiness * (1.0 - s * s))
         return np.where(s < self.support, v, 0.0)
 
-    def inverse(self, y):
-        if y >= self.peak:
-            return 0.0
-        if y <= self.peak * CUTOFF:
-            return self.support
-        return math.sqrt(1.0 - math.log(y / self.iso) / self.blobbiness)
+    def _inverse_floor(self):
+        return self.peak * CUTOFF
+
+    def _inverse(self, y):
+        return np.sqrt(1.0 - np.log(y / self.iso) / self.blobbiness)
 
 
 class InversePowerKernel(Kernel):
@@ -286,11 +315,10 @@ class InversePowerKernel(Kernel):
         d = -k * s ** (k - 1.0) / (1.0 + s ** k) ** 2
         return np.where(s < self.support, d, 0.0)
 
-    def inverse(self, y):
-        if y >= 1.0:
-            return 0.0
-        if y <= CUTOFF:
-            return self.support
+    def _inverse_floor(self):
+        return CUTOFF
+
+    def _inverse(self, y):
         return (1.0 / y - 1.0) ** (1.0 / self.exponent)
 
 
@@ -313,12 +341,11 @@ class CauchyKernel(Kernel):
         s = np.asarray(s, dtype=np.float64)
         return np.where(s < self.support, -4.0 * s / (1.0 + s * s) ** 3, 0.0)
 
-    def inverse(self, y):
-        if y >= 1.0:
-            return 0.0
-        if y <= CUTOFF:
-            return self.support
-        return math.sqrt(1.0 / math.sqrt(y) - 1.0)
+    def _inverse_floor(self):
+        return CUTOFF
+
+    def _inverse(self, y):
+        return np.sqrt(1.0 / np.sqrt(y) - 1.0)
 
 
 KERNELS = {

@@ -101,3 +101,17 @@ def test_make_kernel():
         make_kernel("nope")
     with pytest.raises(ValueError):
         make_kernel("gaussian", blobbiness=-1)
+
+
+@pytest.mark.parametrize("k", ALL, ids=lambda k: k.name)
+def test_vectorized_inverse_matches_bisection_and_clamps(k):
+    from implicit_addon.kernels import Kernel
+
+    y = np.concatenate([np.linspace(1e-3, 0.999, 300) * k.peak, [0.0, -1.0, k.peak, 2 * k.peak]])
+    s = k.inverse(y)
+    assert isinstance(s, np.ndarray) and s.shape == y.shape
+    inside = slice(0, 300)
+    np.testing.assert_allclose(k.value(s[inside]), y[inside], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(s[inside], Kernel._inverse(k, y[inside]), atol=1e-9)
+    assert s[300] == s[301] == k.support and s[302] == s[303] == 0.0
+    assert isinstance(k.inverse(0.5 * k.peak), float)
