@@ -233,7 +233,7 @@ def lattice_box_pairs(lo_a, hi_a, lo_b, hi_b, max_cells=1 << 24):
         return None
     origin = lo_a.min(axis=0)
     g = np.rint((lo_a - origin) / step)
-    if np.any(np.abs(origin + g * step - lo_a) > 1e-6 * step):
+    if np.any(np.abs(origin + g * step - lo_a) > 1e-9 * step):
         return None
     g = g.astype(np.int64)
     dims = g.max(axis=0) + 1
@@ -246,7 +246,7 @@ def lattice_box_pairs(lo_a, hi_a, lo_b, hi_b, max_cells=1 << 24):
     if not (np.all(np.isfinite(lo_b)) and np.all(np.isfinite(hi_b))):
         return None
     i0 = np.floor((lo_b - origin) / step) - 1
-    i1 = np.floor((hi_b - origin) / step + 1e-7)
+    i1 = np.floor((hi_b - origin) / step + 1e-6)
     i0 = np.maximum(i0, 0)
     i1 = np.minimum(i1, dims - 1)
     ok = np.all(i1 >= i0, axis=1)
