@@ -35,6 +35,7 @@ import importlib
 import json
 import math
 import os
+import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -203,6 +204,21 @@ def _constant(name):
     return v
 
 
+def _float_literal(text):
+    """``parse_float`` that keeps an overflowing literal (``1e999``) nameable."""
+    v = float(text)
+    if math.isfinite(v):
+        return v
+    v = _NonFinite(v)
+    v.literal = f"{text} (too large for a double)"
+    return v
+
+
+#: Text that may hold a float literal too large for a double (an exponent of
+#: 3+ digits, or 300+ digits in a row): only then is the slower hook used.
+_MAYBE_OVERFLOW = re.compile(r"[eE][+]?0*[1-9][0-9]{2,}|[0-9]{300,}")
+
+
 def parse_json(text):
     """Parse scene JSON text; malformed input raises ModelError with line:column."""
     if isinstance(text, (bytes, bytearray)):
@@ -211,7 +227,9 @@ def parse_json(text):
         except UnicodeDecodeError as e:
             raise ModelError("", f"not UTF-8 text (byte {e.start}): not a JSON scene file") from None
     try:
-        return json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant)
+        # float() turns 1e999 into inf silently; the hook marks it as a literal
+        hook = _float_literal if _MAYBE_OVERFLOW.search(text) else None
+        return json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant, parse_float=hook)
     except json.JSONDecodeError as e:
         raise ModelError("", f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
     except RecursionError:
@@ -235,13 +253,10 @@ def check_json_values(v, path=""):
         elif isinstance(v, list):
             stack.extend((c, validate.join(path, i)) for i, c in reversed(list(enumerate(v))))
         elif isinstance(v, float) and not math.isfinite(v):
-            if isinstance(v, _NonFinite):
-                what = v.literal  # the JSON literal as written: NaN, Infinity, -Infinity
-            elif v != v:
-                what = "NaN"  # a float built in code (the Blender layer, scripts)
-            else:  # 1e999 in a file, or float("inf") in code
-                what = ("-" if v < 0 else "") + "Infinity (or a number too large for a double)"
-            raise ModelError(path, f"must be a finite number, got {what}")
+            if isinstance(v, _NonFinite):  # the JSON literal as written: NaN, Infinity, 1e999
+                raise ModelError(path, f"must be a finite number, got {v.literal}")
+            # a float built in code (the Blender layer, scripts): the node readers' wording
+            raise ModelError(path, "must be finite (got NaN or infinity)")
         elif isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > MAX_MAGNITUDE:
             raise ModelError(path, f"{v:.3g} is out of range (a scene's numbers must be within "
                              f"+-{MAX_MAGNITUDE:.0e})")

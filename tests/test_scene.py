@@ -150,13 +150,28 @@ def test_absurdly_deep_tree_is_a_clear_error():
 
 
 def test_non_finite_floats_in_dicts_built_in_code():
+    """A dict built in code (the Blender layer, scripts) has no literal to quote:
+    NaN and infinity read like the node readers' own check, never "too large"."""
     from implicit_addon.scene import scene_from_dict
 
-    cases = ((float("nan"), "got NaN"), (float("inf"), "got Infinity"), (-float("inf"), "got -Infinity"))
-    for bad, words in cases:
-        with pytest.raises(ModelError) as e:
-            scene_from_dict({"root": {"type": "sum", "children": [{"type": "ball", "radius": bad}]}})
-        assert e.value.path == "root.children[0].radius" and words in str(e.value), str(e.value)
+    for bad in (float("nan"), float("inf"), -float("inf"), np.float64("nan")):
+        for where, path in (({"radius": bad}, "radius"), ({"center": [0.0, bad, 0.0]}, "center[1]"),
+                            ({"comment": [bad]}, "comment[0]")):
+            with pytest.raises(ModelError) as e:
+                scene_from_dict({"root": {"type": "sum", "children": [{"type": "ball", **where}]}})
+            expected = f"root.children[0].{path}: must be finite (got NaN or infinity)"
+            assert str(e.value) == expected, str(e.value)
+
+
+def test_overflowing_literal_is_quoted_and_huge_exponents_still_parse():
+    e = error_of('{"root": {"type": "ball", "radius": 1e999}}')
+    assert str(e) == "root.radius: must be a finite number, got 1e999 (too large for a double)"
+    e = error_of('{"root": {"type": "ball", "center": [0, -2.5E+400, 0]}}')
+    assert str(e) == "root.center[1]: must be a finite number, got -2.5E+400 (too large for a double)"
+    # the slow path (taken for 3-digit exponents) keeps finite values exact
+    from implicit_addon.scene import parse_json
+
+    assert parse_json('{"a": [1e-300, 1.5e100, 0.1]}')["a"] == [1e-300, 1.5e100, 0.1]
 
 
 def test_non_utf8_and_missing_files(tmp_path):

@@ -72,13 +72,13 @@ def _nan_bounds(ball, bad):
 
 #: (edit, text the error must contain: the object and/or the setting).
 BAD_EDITS = {
-    "nan radius": (_nan_radius, "Ball: root.children[0].radius: must be a finite number"),
-    "nan weight": (_nan_weight, "Ball: root.children[0].weight: must be a finite number"),
+    "nan radius": (_nan_radius, "Ball: root.children[0].radius: must be finite (got NaN or infinity)"),
+    "nan weight": (_nan_weight, "Ball: root.children[0].weight: must be finite (got NaN or infinity)"),
     "nan location": (_nan_location, "Ball: root.children[0].transform"),
     "inf scale": (_inf_scale, "Ball: root.children[0].transform"),
     "zero scale": (_zero_scale, "invertible"),
-    "nan threshold": (_nan_threshold, "threshold: must be a finite number"),
-    "nan voxel size": (_nan_voxel, "voxel_size: must be a finite number"),
+    "nan threshold": (_nan_threshold, "threshold: must be finite (got NaN or infinity)"),
+    "nan voxel size": (_nan_voxel, "voxel_size: must be finite (got NaN or infinity)"),
     "voxel too small for memory": (_tiny_voxel, "Memory Limit"),
     "nan bounds": (_nan_bounds, "bounds"),
 }
