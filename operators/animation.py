@@ -179,8 +179,11 @@ def update_for_frame(model, scene, depsgraph):
     """Bring ``model``'s mesh to the depsgraph's frame. Returns what it did.
 
     ``"cache"`` (loaded a baked frame), ``"mesh"`` (re-meshed), ``"same"``
-    (inputs unchanged), ``"skip"`` or ``"error"`` (message in the panel,
-    the last good mesh stays).
+    (inputs unchanged), ``"skip"`` (nothing to write: edit mode, library
+    data, outside the depsgraph, a linked duplicate) or ``"error"``
+    (message in the panel, the last good mesh stays). The state checks and
+    error messages are the live updater's (:func:`live.is_instance`,
+    :func:`live.error_message`).
     """
     render = depsgraph.mode == "RENDER"
     ms = model.implicit.model
@@ -189,11 +192,22 @@ def update_for_frame(model, scene, depsgraph):
         return "skip"  # Cycles motion-blur steps: keep the frame's mesh and velocity
     if model.mode == "EDIT":
         return "skip"  # never rewrite a mesh the user is editing
+    if not live.is_writable(model) or not model.evaluated_get(depsgraph).is_evaluated:
+        # library data shows what its file saved; a model outside this depsgraph's
+        # view layer has no evaluated sources (meshing would wipe it)
+        return "skip"
     if not render and ms.update_mode == "MANUAL" and not model.implicit_cache.use_cache:
         return "skip"
     t0 = time.perf_counter()
+    d = None
     try:
         d = sfb.scene_dict_for(model, depsgraph, render=render)
+        # the live updater's state checks, before the "unchanged" test so fixes retry:
+        # shape keys are refused (the mesh would look frozen), a linked duplicate
+        # (Alt+D, no sources of its own) shows its sharer's surface and is not written
+        if live.is_instance(model, d):
+            live._record(ms, error="")
+            return "skip"
         sig = live.signature(d)
         last = _last.get(model.name)
         if last is not None and last["sig"] == sig and last["mode"] == render:
@@ -218,7 +232,7 @@ def update_for_frame(model, scene, depsgraph):
         mesh, _, elements = live.mesh_model(model, depsgraph, render, scene_dict=d)
         velocity = _live_velocity(model, scene, frame, d, mesh)
     except (ModelError, ValueError, MemoryError) as e:
-        live._record(ms, error=str(e))
+        live._record(ms, error=live.error_message(e, d))  # "Object: path: message"
         return "error"
     except Exception as e:  # never break playback or a render farm job
         traceback.print_exc()

@@ -202,22 +202,9 @@ def update_model(model, depsgraph=None, render=False, force=True):
         d = sfb.scene_dict_for(model, depsgraph, render=render)
         # checks of state outside the scene dict come before the "unchanged"
         # test, so fixing them (removing shape keys, Make Single User) retries
-        if model.data.shape_keys is not None:
-            # the evaluated mesh would keep showing the shape keys' old positions
-            raise ValueError(f"{model.name}: the model's mesh has shape keys, which cannot follow a surface "
-                             "that is re-meshed on every update; remove them (Object Data > Shape Keys) "
-                             "and animate the sources instead")
-        sharers = _mesh_sharers(model)
-        if sharers:
-            if d["root"] is None:  # a linked duplicate (Alt+D): an instance of the sharer's surface
-                _record(ms, error="")
-                return False
-            owners = [o.name for o in sharers if sfb.source_tree(o)]
-            if owners:
-                _conflicts.add(model.name)
-                raise ValueError(f"{model.name}: its mesh is shared with model {owners[0]}, which has "
-                                 "sources of its own; give one of them its own mesh "
-                                 "(Object > Relations > Make Single User)")
+        if is_instance(model, d):
+            _record(ms, error="")
+            return False
         if model.name in _conflicts:  # resolved since: re-check even if unchanged
             _conflicts.discard(model.name)
             force = True
@@ -229,14 +216,8 @@ def update_model(model, depsgraph=None, render=False, force=True):
         for o in sfb.source_tree(model):
             _members[o.name] = model.name
         mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d)
-    except ModelError as e:
-        msg = explain(e, getattr(e, "scene_dict", d)) if d is not None else str(e)
-        if isinstance(e, BudgetError):  # say which Blender settings to change
-            msg += " (model settings: Viewport/Render Voxel Size, Memory Limit)"
-        _record(ms, error=msg)
-        return False
-    except (ValueError, MemoryError) as e:
-        _record(ms, error=str(e))
+    except (ModelError, ValueError, MemoryError) as e:
+        _record(ms, error=error_message(e, d))
         return False
     except Exception as e:  # an engine bug must not break Blender or other models
         traceback.print_exc()
@@ -245,6 +226,46 @@ def update_model(model, depsgraph=None, render=False, force=True):
     mesh_writer.write_mesh(model.data, mesh, smooth=ms.smooth_shading)
     _record(ms, seconds=time.perf_counter() - t0, mesh=mesh, elements=elements, error=_empty_note(d, mesh))
     return True
+
+
+def is_instance(model, scene_dict):
+    """State checks outside the scene dict (shared with the animation frame handler).
+
+    True for a linked duplicate (Alt+D: a model without sources sharing its
+    mesh with another model), which shows that model's surface and must not
+    be written. Raises ValueError for a model that cannot be meshed: shape
+    keys on its mesh, or a mesh shared with another model that has sources.
+    """
+    if model.data.shape_keys is not None:
+        # the evaluated mesh would keep showing the shape keys' old positions
+        raise ValueError(f"{model.name}: the model's mesh has shape keys, which cannot follow a surface "
+                         "that is re-meshed on every update; remove them (Object Data > Shape Keys) "
+                         "and animate the sources instead")
+    sharers = _mesh_sharers(model)
+    if not sharers:
+        return False
+    if scene_dict["root"] is None:  # an instance of the sharer's surface
+        return True
+    owners = [o.name for o in sharers if sfb.source_tree(o)]
+    if owners:
+        _conflicts.add(model.name)
+        raise ValueError(f"{model.name}: its mesh is shared with model {owners[0]}, which has "
+                         "sources of its own; give one of them its own mesh "
+                         "(Object > Relations > Make Single User)")
+    return False
+
+
+def error_message(error, scene_dict=None):
+    """Panel text for a ModelError/BudgetError/ValueError/MemoryError raised while
+    meshing ``scene_dict``: the object's name, the scene path, and for a budget
+    refusal the Blender settings to change."""
+    if not isinstance(error, ModelError):
+        return str(error)  # Blender-side problems already name the object
+    d = getattr(error, "scene_dict", scene_dict)  # its paths are those of the packed tree
+    msg = explain(error, d) if d is not None else str(error)
+    if isinstance(error, BudgetError):  # say which Blender settings to change
+        msg += " (model settings: Viewport/Render Voxel Size, Memory Limit)"
+    return msg
 
 
 def _empty_note(scene_dict, mesh):

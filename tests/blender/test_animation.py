@@ -475,3 +475,60 @@ def test_render_follows_every_kind_of_keyed_parameter(case, scene, addon, tmp_pa
         for g, e in zip(got[f], expect[f]):
             if e is not None:  # a pixel of quantization plus the mesh's error
                 assert g == pytest.approx(e, abs=PX + 0.03), (case, f, got)
+
+
+# --------------------------------------------------------------------------
+# The frame handler treats models like the live updater does.
+
+
+def test_frame_change_keeps_a_linked_duplicates_shared_surface(scene, addon):
+    """Alt+D on a keyed model: the twin (no sources, same mesh) is an instance;
+    frame changes must not write its empty "no sources" mesh over the surface."""
+    model, _ = keyed_model()
+    twin = bpy.data.objects.new("Twin", model.data)
+    scene.collection.objects.link(twin)
+    twin.implicit.role = "MODEL"
+    twin.location.y = 6.0
+    for f in (1, 2, 3):
+        scene.frame_set(f)
+        assert len(model.data.vertices) > 100, f
+        assert abs(verts(model).mean(axis=0)[0] - XS[f - 1]) < 0.02, f
+        assert twin.implicit.model.last_error == "", twin.implicit.model.last_error
+    n = len(model.data.vertices)
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert anim(addon).update_for_frame(twin, scene, dg) == "skip"
+    assert len(model.data.vertices) == n
+
+
+def test_frame_change_error_names_the_object_and_keeps_the_mesh(scene, addon):
+    model, src = keyed_model()
+    scene.frame_set(1)
+    before = verts(model).copy()
+    src.animation_data_clear()  # a plain edit: the frame handler meets the bad value
+    src.implicit.source.radius = math.nan
+    model.implicit.model.last_error = ""
+    anim(addon)._last.clear()
+    dg = bpy.context.evaluated_depsgraph_get()
+    assert anim(addon).update_for_frame(model, scene, dg) == "error"
+    err = model.implicit.model.last_error
+    assert err.startswith("Blob: root.children[0].radius: "), err
+    assert np.array_equal(verts(model), before)
+
+
+def test_frame_change_refuses_shape_keys_like_the_live_update(scene, addon):
+    model, _ = keyed_model()
+    scene.frame_set(1)
+    model.shape_key_add(name="Basis")
+    model.implicit.model.last_error = ""
+    dg = bpy.context.evaluated_depsgraph_get()
+    anim(addon)._last.clear()
+    assert anim(addon).update_for_frame(model, scene, dg) == "error"
+    err = model.implicit.model.last_error
+    assert "shape keys" in err and err.startswith("Model: "), err
+    scene.frame_set(2)  # still refused on playback, never silently frozen
+    assert "shape keys" in model.implicit.model.last_error
+    model.shape_key_clear()
+    scene.frame_set(3)
+    dg = bpy.context.evaluated_depsgraph_get()
+    co = np.array([v.co[:] for v in model.evaluated_get(dg).data.vertices])
+    assert model.implicit.model.last_error == "" and abs(co.mean(axis=0)[0] - XS[2]) < 0.02
