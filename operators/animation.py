@@ -362,7 +362,7 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
                 # No sources at this frame (all disabled): an empty frame.
                 mesh, _, _ = live.mesh_model(model, depsgraph, True, scene_dict=now)
             except ModelError as e:
-                raise ModelError(e.path, f"{e.message} (at frame {f})") from None
+                raise _at_frame(e, f, now) from None
             if mode != "NONE" and len(mesh.vertices):
                 before = dict_at(f - 1, 1.0 - dt / 2)
                 after = dict_at(f, dt / 2)
@@ -372,7 +372,7 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
             try:
                 writer.write(f, mesh, engine_bake.scene_hash(now))
             except ModelError as e:
-                raise ModelError(e.path, f"{e.message} (at frame {f})") from None
+                raise _at_frame(e, f, now) from None
             if report:
                 report(f, mesh)
     finally:
@@ -383,6 +383,14 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
     model.implicit_cache.last_bake = f"{frame_start}-{frame_end} into {d}"
     _last.pop(model.name, None)
     return cache
+
+
+def _at_frame(error, frame, scene_dict):
+    """``error`` (same class) saying the frame, still explainable by
+    :func:`live.error_message` against the scene dict it came from."""
+    e = type(error)(error.path, f"{error.message} (at frame {frame})")
+    e.scene_dict = getattr(error, "scene_dict", scene_dict)
+    return e
 
 
 def _target_models(context, which):
@@ -443,7 +451,8 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
 
                 bake_model(context, model, start, end, report=step)
         except (ModelError, ValueError, OSError) as e:
-            self.report({"ERROR"}, str(e))
+            # "Blob: root.children[0].radius: ... (at frame 2)"
+            self.report({"ERROR"}, f"{model.name}: {live.error_message(e)}")
             return {"CANCELLED"}
         finally:
             wm.progress_end()

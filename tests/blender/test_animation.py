@@ -532,3 +532,16 @@ def test_frame_change_refuses_shape_keys_like_the_live_update(scene, addon):
     dg = bpy.context.evaluated_depsgraph_get()
     co = np.array([v.co[:] for v in model.evaluated_get(dg).data.vertices])
     assert model.implicit.model.last_error == "" and abs(co.mean(axis=0)[0] - XS[2]) < 0.02
+
+
+def test_bake_error_names_the_object_and_the_frame(scene, addon, tmp_path):
+    model, src = keyed_model()
+    src.implicit.source.radius = math.nan
+    src.keyframe_insert("implicit.source.radius", frame=2)  # a broken key in the middle
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "bad.blend"))
+    model = bpy.data.objects["Model"]
+    with pytest.raises(addon.implicit_addon.errors.ModelError) as e:
+        anim(addon).bake_model(bpy.context, model, 1, 3)
+    msg = addon.operators.live.error_message(e.value)
+    assert msg.startswith("Blob: root.children[0].radius: must be finite"), msg
+    assert msg.endswith("(at frame 2)"), msg
