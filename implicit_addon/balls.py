@@ -512,11 +512,10 @@ class Balls(Node):
         rho = np.zeros(len(self.centers))
         keep = np.zeros(len(self.centers), bool)
         peak = self.kernel.peak
-        for j, i in enumerate(idx):  # scalar inverse per positive ball
-            y = level / (self.weights[i] * k[j])
-            if y < peak:
-                rho[i] = self.radii[i] * self.kernel.inverse(y)
-                keep[i] = True
+        y = level / (self.weights[idx] * k)
+        reach = y < peak
+        rho[idx[reach]] = self.radii[idx[reach]] * self.kernel.inverse(y[reach])
+        keep[idx[reach]] = True
         h = self._half_extent(rho)
         return self.centers - h, self.centers + h, keep
 
@@ -711,8 +710,9 @@ class Ball(Balls):
         V.check_keys(d, path, {"center", "radius", "weight", "kernel", "kernel_params", "color",
                                "material", "transform"})
         kw = _single_fields(d, path)
+        transform = V.get_matrix4(d, "transform", path)  # outside the try: ModelError is a ValueError
         try:
-            return cls(transform=V.get_matrix4(d, "transform", path), **kw)
+            return cls(transform=transform, **kw)
         except ValueError as e:
             raise ModelError(path, str(e)) from None
 
@@ -779,8 +779,9 @@ class Ellipsoid(Balls):
         rot = V.get_array(d, "rotation", path, (4,), np.array([1.0, 0, 0, 0]))
         if np.linalg.norm(rot) == 0:
             raise ModelError(V.join(path, "rotation"), "must be a non-zero quaternion (w, x, y, z)")
+        transform = V.get_matrix4(d, "transform", path)  # outside the try: ModelError is a ValueError
         try:
-            return cls(scale=scale, rotation=rot, transform=V.get_matrix4(d, "transform", path), **kw)
+            return cls(scale=scale, rotation=rot, transform=transform, **kw)
         except ValueError as e:
             raise ModelError(path, str(e)) from None
 

@@ -256,3 +256,14 @@ def test_evaluate_in_blocks_equals_evaluate():
     np.testing.assert_allclose(v, v0, rtol=0, atol=1e-12)
     np.testing.assert_allclose(grad, g0, rtol=0, atol=1e-12)
     assert np.abs(v).max() > 0.1
+
+
+@pytest.mark.parametrize("kind", ["ball", "ellipsoid"])
+def test_bad_transform_is_reported_once_with_its_path(kind):
+    from implicit_addon.errors import ModelError
+    from implicit_addon.validate import build_node
+
+    bad = [[1, 0, 0, 0], [0, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    with pytest.raises(ModelError) as e:
+        build_node({"type": kind, "transform": bad}, "root.children[0]")
+    assert str(e.value) == "root.children[0].transform: must be invertible (zero scale?)"
