@@ -285,6 +285,28 @@ class IMPLICIT_OT_make_source(bpy.types.Operator):
         return {"FINISHED"}
 
 
+def _insert_inner_node(context, make, move_selected):
+    """Add the group/warp object ``make()`` under the insertion parent and,
+    if asked, move the selected sources of the same model into it (keeping
+    their world placement)."""
+    parent = _insertion_parent(context)
+    model = sfb.find_model(parent)
+    chosen = [o for o in context.selected_objects
+              if sfb.role(o) in sfb.ROLES_IN_TREE and sfb.find_model(o) is model]
+    obj = make()
+    _link(context, obj)
+    _place(context, obj, parent)
+    if move_selected:
+        context.view_layer.update()
+        for o in chosen:
+            world = o.matrix_world.copy()
+            o.parent = obj
+            o.matrix_world = world
+    _select_only(context, obj)
+    _update_after_edit(model)
+    return {"FINISHED"}
+
+
 class IMPLICIT_OT_add_group(bpy.types.Operator):
     """Add a group empty whose children are blended by one rule (move sources into it by parenting)"""
 
@@ -303,26 +325,15 @@ class IMPLICIT_OT_add_group(bpy.types.Operator):
         return _poll_model(cls, context)
 
     def execute(self, context):
-        parent = _insertion_parent(context)
-        model = sfb.find_model(parent)
-        chosen = [o for o in context.selected_objects
-                  if sfb.role(o) in sfb.ROLES_IN_TREE and sfb.find_model(o) is model]
-        obj = bpy.data.objects.new(_unique("Group"), None)
-        obj.empty_display_type = "CUBE"
-        obj.empty_display_size = 0.25
-        obj.implicit.role = "GROUP"
-        obj.implicit.group.blend = self.blend
-        _link(context, obj)
-        _place(context, obj, parent)
-        if self.move_selected:
-            context.view_layer.update()
-            for o in chosen:
-                world = o.matrix_world.copy()
-                o.parent = obj
-                o.matrix_world = world
-        _select_only(context, obj)
-        _update_after_edit(model)
-        return {"FINISHED"}
+        def make():
+            obj = bpy.data.objects.new(_unique("Group"), None)
+            obj.empty_display_type = "CUBE"
+            obj.empty_display_size = 0.25
+            obj.implicit.role = "GROUP"
+            obj.implicit.group.blend = self.blend
+            return obj
+
+        return _insert_inner_node(context, make, self.move_selected)
 
 
 class IMPLICIT_OT_add_warp(bpy.types.Operator):
@@ -340,31 +351,20 @@ class IMPLICIT_OT_add_warp(bpy.types.Operator):
         return _poll_model(cls, context)
 
     def execute(self, context):
-        parent = _insertion_parent(context)
-        model = sfb.find_model(parent)
-        chosen = [o for o in context.selected_objects
-                  if sfb.role(o) in sfb.ROLES_IN_TREE and sfb.find_model(o) is model]
-        if self.warp == "FFD":
-            lat = bpy.data.lattices.new(_unique("Lattice"))
-            lat.points_u = lat.points_v = lat.points_w = 3
-            obj = bpy.data.objects.new(lat.name, lat)
-            obj.scale = (2.5, 2.5, 2.5)
-        else:
-            obj = bpy.data.objects.new(_unique("Warp"), None)
-            obj.empty_display_type = "SINGLE_ARROW"
-        obj.implicit.role = "WARP"
-        obj.implicit.warp.warp = self.warp
-        _link(context, obj)
-        _place(context, obj, parent)
-        if self.move_selected:
-            context.view_layer.update()
-            for o in chosen:
-                world = o.matrix_world.copy()
-                o.parent = obj
-                o.matrix_world = world
-        _select_only(context, obj)
-        _update_after_edit(model)
-        return {"FINISHED"}
+        def make():
+            if self.warp == "FFD":
+                lat = bpy.data.lattices.new(_unique("Lattice"))
+                lat.points_u = lat.points_v = lat.points_w = 3
+                obj = bpy.data.objects.new(lat.name, lat)
+                obj.scale = (2.5, 2.5, 2.5)
+            else:
+                obj = bpy.data.objects.new(_unique("Warp"), None)
+                obj.empty_display_type = "SINGLE_ARROW"
+            obj.implicit.role = "WARP"
+            obj.implicit.warp.warp = self.warp
+            return obj
+
+        return _insert_inner_node(context, make, self.move_selected)
 
 
 class IMPLICIT_OT_update(bpy.types.Operator):
