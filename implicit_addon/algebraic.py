@@ -24,24 +24,6 @@ _GREY = (0.8, 0.8, 0.8, 1.0)
 _KEYS = {"transform", "color", "material"}
 
 
-def _common_from(d, path):
-    return dict(
-        transform=V.get_matrix4(d, "transform", path),
-        color=V.get_color(d, "color", path),
-        material=V.get_number(d, "material", path, 0, integer=True, nonnegative=True),
-        name=V.get_string(d, "name", path, ""),
-    )
-
-
-def _build(cls, path, *args, **kw):
-    try:
-        return cls(*args, **kw)
-    except ModelError:
-        raise
-    except (ValueError, TypeError) as e:
-        raise ModelError(path, str(e)) from None
-
-
 def _positive(v, what):
     v = float(v)
     if not (v > 0 and np.isfinite(v)):
@@ -148,8 +130,8 @@ class Sphere(AlgebraicPrimitive):
     @classmethod
     def from_dict(cls, d, path):
         V.check_keys(d, path, _KEYS | {"radius", "center"})
-        return _build(cls, path, V.get_number(d, "radius", path, 1.0, positive=True),
-                      V.get_vec3(d, "center", path, np.zeros(3)), **_common_from(d, path))
+        return V.construct(cls, path, V.get_number(d, "radius", path, 1.0, positive=True),
+                      V.get_vec3(d, "center", path, np.zeros(3)), **V.get_primitive_fields(d, path))
 
 
 @V.register
@@ -208,8 +190,9 @@ class Torus(AlgebraicPrimitive):
     @classmethod
     def from_dict(cls, d, path):
         V.check_keys(d, path, _KEYS | {"major_radius", "minor_radius"})
-        return _build(cls, path, V.get_number(d, "major_radius", path, 1.0, positive=True),
-                      V.get_number(d, "minor_radius", path, 0.25, positive=True), **_common_from(d, path))
+        return V.construct(cls, path, V.get_number(d, "major_radius", path, 1.0, positive=True),
+                           V.get_number(d, "minor_radius", path, 0.25, positive=True),
+                           **V.get_primitive_fields(d, path))
 
 
 @V.register
@@ -352,7 +335,7 @@ class Superellipsoid(AlgebraicPrimitive):
         r = V.get_array(d, "radii", path, (3,), positive=True) if "radii" in d else np.ones(3)
         e1 = V.get_number(d, "e1", path, 1.0, min=0.02, max=10.0)
         e2 = V.get_number(d, "e2", path, 1.0, min=0.02, max=10.0)
-        return _build(cls, path, r, e1, e2, **_common_from(d, path))
+        return V.construct(cls, path, r, e1, e2, **V.get_primitive_fields(d, path))
 
 
 @V.register
@@ -488,11 +471,11 @@ class Quadric(AlgebraicPrimitive):
                 i, j = np.argwhere(bad)[0]
                 raise ModelError(f"{V.join(path, 'matrix')}[{i}][{j}]",
                                  f"must equal matrix[{j}][{i}] (Q is symmetric)")
-            return _build(cls, path, matrix=m, **_common_from(d, path))
+            return V.construct(cls, path, matrix=m, **V.get_primitive_fields(d, path))
         c = V.get_array(d, "coefficients", path, (10,))
         if not np.any(c[:9]):
             raise ModelError(V.join(path, "coefficients"), "has no x, y, z terms (constant function)")
-        return _build(cls, path, coefficients=c, **_common_from(d, path))
+        return V.construct(cls, path, coefficients=c, **V.get_primitive_fields(d, path))
 
 
 @V.register
@@ -543,4 +526,5 @@ class HalfSpace(AlgebraicPrimitive):
         n = V.get_vec3(d, "normal", path, np.array([0.0, 0.0, 1.0]))
         if not np.any(n):
             raise ModelError(V.join(path, "normal"), "must be a nonzero vector")
-        return _build(cls, path, n, V.get_number(d, "offset", path, 0.0), **_common_from(d, path))
+        offset = V.get_number(d, "offset", path, 0.0)
+        return V.construct(cls, path, n, offset, **V.get_primitive_fields(d, path))

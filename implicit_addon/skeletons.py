@@ -248,20 +248,8 @@ def _common_from(d, path):
         kernel=kernel,
         surface=surface,
         width=width,
-        transform=V.get_matrix4(d, "transform", path),
-        color=V.get_color(d, "color", path),
-        material=V.get_number(d, "material", path, 0, integer=True, nonnegative=True),
-        name=V.get_string(d, "name", path, ""),
+        **V.get_primitive_fields(d, path),
     )
-
-
-def _build(cls, path, *args, **kw):
-    try:
-        return cls(*args, **kw)
-    except ModelError:
-        raise
-    except (ValueError, TypeError) as e:
-        raise ModelError(path, str(e)) from None
 
 
 # ---------------------------------------------------------------------------
@@ -725,7 +713,7 @@ class Polyline(SkeletalPrimitive):
         if len(pts) < need:
             raise ModelError(V.join(path, "points"), f"needs at least {need} points, got {len(pts)}")
         radii = _radii_from(d, path, len(pts))
-        return _build(cls, path, pts, radii, closed=closed, **_common_from(d, path))
+        return V.construct(cls, path, pts, radii, closed=closed, **_common_from(d, path))
 
 
 @V.register
@@ -769,7 +757,7 @@ class Segment(Polyline):
         b = V.get_vec3(d, "end", path)
         if np.allclose(a, b, rtol=0, atol=1e-12):
             raise ModelError(V.join(path, "end"), "must differ from start (zero-length segment)")
-        return _build(cls, path, a, b, _radii_from(d, path, 2), **_common_from(d, path))
+        return V.construct(cls, path, a, b, _radii_from(d, path, 2), **_common_from(d, path))
 
 
 @V.register
@@ -806,7 +794,7 @@ class Ring(Polyline):
     @classmethod
     def from_dict(cls, d, path):
         V.check_keys(d, path, (_COMMON_KEYS - {"radii"}) | {"ring_radius", "segments"})
-        return _build(
+        return V.construct(
             cls, path,
             V.get_number(d, "ring_radius", path, 1.0, positive=True),
             V.get_number(d, "radius", path, 0.25, positive=True),
@@ -916,7 +904,7 @@ class TriangleMesh(SkeletalPrimitive):
         bad = area2 <= 1e-12 * scale * scale
         if bad.any():
             raise ModelError(f"{fp}[{int(np.argmax(bad))}]", "degenerate triangle (zero area)")
-        return _build(cls, path, v, f, _radii_from(d, path, len(v)), **_common_from(d, path))
+        return V.construct(cls, path, v, f, _radii_from(d, path, len(v)), **_common_from(d, path))
 
 
 @V.register
@@ -940,7 +928,7 @@ class Triangle(TriangleMesh):
         v = V.get_array(d, "vertices", path, (3, 3))
         if np.linalg.norm(np.cross(v[1] - v[0], v[2] - v[0])) <= 1e-12 * max(float(np.ptp(v)), 1e-300) ** 2:
             raise ModelError(V.join(path, "vertices"), "degenerate triangle (zero area)")
-        return _build(cls, path, v, _radii_from(d, path, 3), **_common_from(d, path))
+        return V.construct(cls, path, v, _radii_from(d, path, 3), **_common_from(d, path))
 
 
 # ---------------------------------------------------------------------------
@@ -989,7 +977,7 @@ class _Clamped(SkeletalPrimitive):
         common = _common_from(d, path)
         if common["surface"] != "distance":
             raise ModelError(V.join(path, "surface"), "only 'distance' is supported for this element")
-        return _build(cls, path, hs, V.get_number(d, "radius", path, 1.0, positive=True), **common)
+        return V.construct(cls, path, hs, V.get_number(d, "radius", path, 1.0, positive=True), **common)
 
 
 @V.register

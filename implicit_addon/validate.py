@@ -188,3 +188,25 @@ def _shape(shape):
 def _elem(path, mask):
     idx = np.argwhere(mask)[0]
     return path + "".join(f"[{int(i)}]" for i in idx)
+
+
+def get_primitive_fields(d, path):
+    """The fields every :class:`~.field.Primitive` takes: ``transform``,
+    ``color``, ``material`` and ``name``, as constructor keywords."""
+    return dict(
+        transform=get_matrix4(d, "transform", path),
+        color=get_color(d, "color", path),
+        material=get_number(d, "material", path, 0, integer=True, nonnegative=True),
+        name=get_string(d, "name", path, ""),
+    )
+
+
+def construct(cls, path, *args, **kw):
+    """``cls(*args, **kw)``, turning a constructor's ValueError/TypeError into
+    a :class:`ModelError` at ``path`` (a ModelError passes through as is)."""
+    try:
+        return cls(*args, **kw)
+    except ModelError:
+        raise
+    except (ValueError, TypeError) as e:
+        raise ModelError(path, str(e)) from None
