@@ -386,11 +386,6 @@ def render_addon_sources(size=(360, 240), voxel=0.03, only=None):
         live.update_model(model, bpy.context.evaluated_depsgraph_get(), force=True)
         if model.implicit.model.last_error:
             raise SystemExit(f"make_docs_images: {name}: {model.implicit.model.last_error}")
-        for o in scene.objects:
-            if o.name != model.name and o.type == "MESH":
-                # add_source hides mesh sources from renders, and the render then leaves them out
-                # of the model (reported in NOTES); their verts/edges/quad sit inside the surface.
-                o.hide_render = False
         verts = np.array([model.matrix_world @ v.co for v in model.data.vertices])
         lo, hi = verts.min(axis=0), verts.max(axis=0)
         center = Vector(((lo + hi) / 2).tolist())
