@@ -414,7 +414,7 @@ class Balls(Node):
         if plan is None:
             return self.evaluate(points)
         order, steps = plan
-        q = p[order].astype(dtype, copy=False)
+        q = p.astype(dtype, copy=False)[order]  # convert, then gather fewer bytes
         params = np.empty((len(self.centers), 5), dtype=dtype)
         params[:, :3] = self.centers
         params[:, 3] = 1.0 / self.radii ** 2
@@ -424,7 +424,9 @@ class Balls(Node):
         for k, balls, lens in steps:
             par = np.repeat(params[balls], lens, axis=0)
             d = q[:k] - par[:, :3]
-            t = np.einsum("ki,ki->k", d, d)
+            t = d[:, 0] * d[:, 0]  # column products: about twice as fast as einsum here
+            t += d[:, 1] * d[:, 1]
+            t += d[:, 2] * d[:, 2]
             t *= par[:, 3]
             np.subtract(1.0, t, out=t)
             np.maximum(t, 0.0, out=t)
