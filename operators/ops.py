@@ -7,7 +7,6 @@ Every operator is undo-aware (``bl_options = {'REGISTER', 'UNDO'}``) and its
 
 import json
 import math
-import os
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, StringProperty
@@ -15,6 +14,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from mathutils import Matrix, Vector
 
 from ..implicit_addon.errors import ModelError
+from ..implicit_addon.scene import atomic_write
 from . import live, metaballs, scene_to_blender
 from . import scene_from_blender as sfb
 from .properties import BLEND_ITEMS, WARP_ITEMS
@@ -496,10 +496,11 @@ class IMPLICIT_OT_export_scene(bpy.types.Operator, ExportHelper):
         except (ModelError, ValueError) as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        tmp = self.filepath + ".tmp"
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(d, f, indent=1)
-        os.replace(tmp, self.filepath)  # never leave a half-written file
+        try:  # never leave a half-written file, nor clobber the old one on failure
+            atomic_write(self.filepath, json.dumps(d, indent=1).encode("utf-8"))
+        except OSError as e:
+            self.report({"ERROR"}, f"Cannot write {self.filepath}: {e.strerror or e}")
+            return {"CANCELLED"}
         self.report({"INFO"}, f"Exported {model.name} to {self.filepath}")
         return {"FINISHED"}
 

@@ -329,3 +329,23 @@ def test_shape_keys_on_the_model_are_refused_not_frozen(scene):
     me = model.evaluated_get(dg).data
     co = np.array([v.co[:] for v in me.vertices])
     assert model.implicit.model.last_error == "" and abs(co.mean(axis=0)[0] - 0.3) < 0.01  # what is displayed
+
+
+def test_export_to_an_unwritable_place_is_refused_and_keeps_the_old_file(scene, tmp_path):
+    import json
+
+    model = new_model(voxel=0.2)
+    add_empty(model, "Ball", radius=1.0)
+    bpy.context.view_layer.objects.active = model
+    good = tmp_path / "scene.json"
+    assert bpy.ops.implicit.export_scene(filepath=str(good)) == {"FINISHED"}
+    before = good.read_bytes()
+    assert json.loads(before)["root"] is not None
+    with pytest.raises(RuntimeError, match="Cannot write"):
+        bpy.ops.implicit.export_scene(filepath=str(tmp_path / "no_such_dir" / "scene.json"))
+    # a directory in the way: the write fails, and nothing half-written is left behind
+    (tmp_path / "blocked.json").mkdir()
+    with pytest.raises(RuntimeError, match="Cannot write"):
+        bpy.ops.implicit.export_scene(filepath=str(tmp_path / "blocked.json"))
+    assert good.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocked.json", "scene.json"]
