@@ -401,8 +401,20 @@ def _lipschitz_boxes(center0, lo, hi, L, axis=None):
     return lo0, hi0
 
 
+class AxisAmountWarp(FramedWarp):
+    """A framed warp set by one ``amount`` about one ``axis`` (twist, taper)."""
+
+    @classmethod
+    def from_dict(cls, d, path):
+        check_keys(d, path, {"children", "amount", "axis", "center", "transform", "normalize"})
+        (child,) = cls.read_children(d, path)
+        amount = get_number(d, "amount", path)
+        axis = get_string(d, "axis", path, "z", choices=AXES)
+        return cls(child, amount, axis, name=d.get("name", ""), **cls.read_frame(d, path))
+
+
 @register
-class Twist(FramedWarp):
+class Twist(AxisAmountWarp):
     """Barr's twist about an axis: rotation by ``amount * z`` around ``z``.
 
     Forward: the cross-section at height ``z`` (along ``axis``) rotates by
@@ -486,17 +498,9 @@ class Twist(FramedWarp):
     def local_forward_box(self, lo, hi):
         return self._box_map(lo, hi, self.local_forward)
 
-    @classmethod
-    def from_dict(cls, d, path):
-        check_keys(d, path, {"children", "amount", "axis", "center", "transform", "normalize"})
-        (child,) = cls.read_children(d, path)
-        amount = get_number(d, "amount", path)
-        axis = get_string(d, "axis", path, "z", choices=AXES)
-        return cls(child, amount, axis, name=d.get("name", ""), **cls.read_frame(d, path))
-
 
 @register
-class Taper(FramedWarp):
+class Taper(AxisAmountWarp):
     """Barr's linear taper along an axis: cross-sections scaled by ``s(z)``.
 
     Forward: ``(x, y, z) -> (s(z) x, s(z) y, z)`` with
@@ -583,14 +587,6 @@ class Taper(FramedWarp):
 
     def local_forward_box(self, lo, hi):
         return self._interval_op(lo, hi, np.multiply)
-
-    @classmethod
-    def from_dict(cls, d, path):
-        check_keys(d, path, {"children", "amount", "axis", "center", "transform", "normalize"})
-        (child,) = cls.read_children(d, path)
-        amount = get_number(d, "amount", path)
-        axis = get_string(d, "axis", path, "z", choices=AXES)
-        return cls(child, amount, axis, name=d.get("name", ""), **cls.read_frame(d, path))
 
 
 @register
