@@ -699,13 +699,7 @@ class Ball(Balls):
     def to_dict(self):
         d = {"type": self.type_name, "center": self._input["centers"][0].tolist(),
              "radius": float(self.radii[0]), "weight": float(self.weights[0])}
-        d.update(_kernel_dict(self.kernel))
-        d.update(color=self.colors[0].tolist(), material=int(self.materials[0]))
-        if self.name:
-            d["name"] = self.name
-        if self._input["transform"] is not None:
-            d["transform"] = self._input["transform"].tolist()
-        return d
+        return _single_dict(self, d)
 
     @classmethod
     def from_dict(cls, d, path):
@@ -717,6 +711,17 @@ class Ball(Balls):
             return cls(transform=transform, **kw)
         except ValueError as e:
             raise ModelError(path, str(e)) from None
+
+
+def _single_dict(node, d):
+    """Finish a one-element node's dict (ball, ellipsoid): kernel, display fields, transform."""
+    d.update(_kernel_dict(node.kernel))
+    d.update(color=node.colors[0].tolist(), material=int(node.materials[0]))
+    if node.name:
+        d["name"] = node.name
+    if node._input["transform"] is not None:
+        d["transform"] = node._input["transform"].tolist()
+    return d
 
 
 def _single_fields(d, path):
@@ -764,13 +769,7 @@ class Ellipsoid(Balls):
         d = {"type": self.type_name, "center": self._input["centers"][0].tolist(),
              "radius": float(self.radii[0]), "scale": self.scale.tolist(),
              "rotation": self.rotation.tolist(), "weight": float(self.weights[0])}
-        d.update(_kernel_dict(self.kernel))
-        d.update(color=self.colors[0].tolist(), material=int(self.materials[0]))
-        if self.name:
-            d["name"] = self.name
-        if self._input["transform"] is not None:
-            d["transform"] = self._input["transform"].tolist()
-        return d
+        return _single_dict(self, d)
 
     @classmethod
     def from_dict(cls, d, path):

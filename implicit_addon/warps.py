@@ -404,6 +404,18 @@ def _lipschitz_boxes(center0, lo, hi, L, axis=None):
 class AxisAmountWarp(FramedWarp):
     """A framed warp set by one ``amount`` about one ``axis`` (twist, taper)."""
 
+    def __init__(self, child, amount, axis="z", center=None, transform=None, normalize=False, name=""):
+        super().__init__(child, center, transform, normalize, name)
+        if not math.isfinite(amount):
+            raise ValueError("amount must be finite")
+        self.amount = float(amount)
+        self.axis = axis
+        a = _axis_index(axis)
+        self._abc = (a, (a + 1) % 3, (a + 2) % 3)
+
+    def params(self):
+        return {"amount": self.amount, "axis": self.axis, **self.frame_params()}
+
     @classmethod
     def from_dict(cls, d, path):
         check_keys(d, path, {"children", "amount", "axis", "center", "transform", "normalize"})
@@ -434,18 +446,6 @@ class Twist(AxisAmountWarp):
     """
 
     type_name = "twist"
-
-    def __init__(self, child, amount, axis="z", center=None, transform=None, normalize=False, name=""):
-        super().__init__(child, center, transform, normalize, name)
-        if not math.isfinite(amount):
-            raise ValueError("amount must be finite")
-        self.amount = float(amount)
-        self.axis = axis
-        a = _axis_index(axis)
-        self._abc = (a, (a + 1) % 3, (a + 2) % 3)
-
-    def params(self):
-        return {"amount": self.amount, "axis": self.axis, **self.frame_params()}
 
     def local_inverse(self, q, jacobian):
         a, b, c = self._abc
@@ -519,18 +519,6 @@ class Taper(AxisAmountWarp):
     """
 
     type_name = "taper"
-
-    def __init__(self, child, amount, axis="z", center=None, transform=None, normalize=False, name=""):
-        super().__init__(child, center, transform, normalize, name)
-        if not math.isfinite(amount):
-            raise ValueError("amount must be finite")
-        self.amount = float(amount)
-        self.axis = axis
-        a = _axis_index(axis)
-        self._abc = (a, (a + 1) % 3, (a + 2) % 3)
-
-    def params(self):
-        return {"amount": self.amount, "axis": self.axis, **self.frame_params()}
 
     def scale(self, z):
         """Cross-section scale ``s(z)`` (with the apex clamp)."""
