@@ -171,56 +171,68 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
         empty += (np.zeros(0, np.int64),)
     if nb == 0:
         return empty
-    inside = values > 0
-    ins8 = inside.view(np.uint8)
-    # Case bits: corner (x, y, z) is bit x + 2y + 4z; combine one axis at a time.
-    cz = ins8[:, :, :, :-1] | (ins8[:, :, :, 1:] << np.uint8(4))
-    cy = cz[:, :, :-1] | (cz[:, :, 1:] << np.uint8(2))
-    case = cy[:, :-1] | (cy[:, 1:] << np.uint8(1))
-    del cz, cy
+    n3 = n ** 3
+    # Case bits: corner (x, y, z) is bit x + 2y + 4z. Computed for every
+    # lattice point p as an OR of 8 shifted views of the flat inside mask
+    # (long contiguous runs, cheaper than slicing the short block axes);
+    # points with a coordinate = c are not cells (their cube wraps into the
+    # next row or block) and are dropped with the empty and full cases.
+    ins = (values > 0).view(np.uint8).reshape(-1)
+    span = ins.size - (n * n + n + 1)
+    case = np.zeros(ins.size, dtype=np.uint8)
+    case[:span] = ins[:span]
+    for bit in range(1, 8):
+        off = int(CORNER_OFFSETS[bit] @ (n * n, n, 1))
+        case[:span] |= ins[off:off + span] << np.uint8(bit)
+    case.reshape(nb, n3)[:, ~_cell_points(n)] = 0
     active = np.flatnonzero((case + np.uint8(1)) > 1)  # case not 0 or 255
     if len(active) == 0:
         return empty
-    acase = case.ravel()[active]
+    acase = case[active]
     # int32 indices halve the memory traffic (tables stay far below 2^31).
-    itype = np.int32 if nb * 3 * n ** 3 < 2**31 - 1 else np.int64
+    itype = np.int32 if nb * 3 * n3 < 2**31 - 1 else np.int64
     active = active.astype(itype)
-    cb, rem = np.divmod(active, itype(c ** 3))
-    ci, rem = np.divmod(rem, c * c)
-    cj, ck = np.divmod(rem, c)
+    cb, local = np.divmod(active, itype(n3))
 
     # Vertex table per block, indexed [block, axis, i, j, k] with i, j, k in
     # [0, c]: entries with all coordinates < c are the block's own edges (an
     # edge belongs to the cell at its lower end, which is active when the
-    # edge crosses), the others (on its upper faces) are copied from the
-    # neighbour owning them.
+    # edge crosses), the others (on its upper faces) hold the vertices that
+    # the neighbours above own: each owner writes its vertex there too.
     oc = ORIGIN_CROSS[acase]  # (K, 3): which of the cell's 3 origin edges cross
     sel = np.flatnonzero(oc).astype(itype)
     vcell, va = np.divmod(sel, itype(3))
-    vb, vi, vj, vk = cb[vcell], ci[vcell], cj[vcell], ck[vcell]
-    local = (vi * n + vj) * n + vk
-    pos = vb * (3 * n ** 3) + va * n ** 3 + local
-    vid = np.full((nb, 3, n, n, n), -1, dtype=np.int32)
-    vid.reshape(-1)[pos] = np.arange(len(pos), dtype=np.int32)
+    vb, vlocal = cb[vcell], local[vcell]
+    vi, rem = np.divmod(vlocal, itype(n * n))
+    vj, vk = np.divmod(rem, itype(n))
+    pos = vb * (3 * n3) + va * n3 + vlocal
+    ids = np.arange(len(pos), dtype=np.int32)
+    vid = np.full(nb * 3 * n3, -1, dtype=np.int32)
+    vid[pos] = ids
     bc = np.asarray(block_coords, dtype=np.int64)
-    nbr = _neighbours(bc)
-    for axis in range(3):
-        u, v = [d for d in range(3) if d != axis]
-        for du, dv in ((1, 0), (0, 1), (1, 1)):
-            code = (du << u) | (dv << v)
-            rows = np.flatnonzero(nbr[:, code] >= 0)
-            if len(rows) == 0:
-                continue
-            dst = [rows, axis, slice(0, c), slice(0, c), slice(0, c)]
-            src = [nbr[rows, code], axis, slice(0, c), slice(0, c), slice(0, c)]
-            for d, on in ((u, du), (v, dv)):
-                if on:
-                    dst[2 + d] = c
-                    src[2 + d] = 0
-            vid[tuple(dst)] = vid[tuple(src)]
+    below = _neighbours(bc, -1)
+    # Vertices on a block's lower faces are also on the upper faces of the
+    # blocks below (across a face, or an edge of the block for two zeros).
+    on_low = np.flatnonzero((vi == 0) | (vj == 0) | (vk == 0))
+    lc = np.stack([vi[on_low], vj[on_low], vk[on_low]], axis=1)
+    la = va[on_low]
+    strides = np.array([n * n, n, 1])
+    for code in range(1, 8):
+        dims = [d for d in range(3) if (code >> d) & 1]
+        if len(dims) > 2:
+            continue  # an edge lies on at most two faces of the cell grid
+        ok = np.ones(len(on_low), dtype=bool)
+        for d in dims:
+            ok &= (lc[:, d] == 0) & (la != d)
+        rows = np.flatnonzero(ok)
+        tb = below[vb[on_low[rows]], code]
+        hit = tb >= 0
+        rows, tb = rows[hit], tb[hit]
+        shift = sum(c * int(strides[d]) for d in dims)
+        vid[tb * (3 * n3) + la[rows].astype(np.int64) * n3 + vlocal[on_low[rows]] + shift] = ids[on_low[rows]]
 
     # Triangles: all (padded) slots of each active cell, then the real ones.
-    cell_base = cb * (3 * n ** 3) + (ci * n + cj) * n + ck
+    cell_base = cb * (3 * n3) + local
     nt = CASE_NTRI[acase].astype(itype)
     slots = CASE_TRIS.shape[1]
     first = np.cumsum(nt) - nt
@@ -230,11 +242,10 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
     if flat.dtype != itype:
         flat = flat.astype(itype)
     flat += np.repeat(cell_base, nt)[:, None]
-    faces = vid.reshape(-1)[flat].astype(np.int64)
+    faces = vid[flat].astype(np.int64)
 
     # Positions of the owned vertices (linear interpolation along the edge).
-    idx0 = vb * n ** 3 + local  # flat index of the edge's lower sample
-    strides = np.array([n * n, n, 1])
+    idx0 = vb * n3 + vlocal  # flat index of the edge's lower sample
     vals = values.reshape(-1)
     v0 = vals[idx0].astype(np.float64)
     v1 = vals[idx0 + strides[va]].astype(np.float64)
@@ -269,23 +280,32 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
     return verts, faces
 
 
-def _neighbours(bc):
-    """``nbr[b, code]``: index of block ``bc[b] + CORNER_OFFSETS[code]`` or -1."""
+def _neighbours(bc, sign=1):
+    """``nbr[b, code]``: index of block ``bc[b] + sign * CORNER_OFFSETS[code]`` or -1."""
     nb = len(bc)
-    lo = bc.min(axis=0)
+    lo = bc.min(axis=0) - 1
     dims = bc.max(axis=0) - lo + 2
     keys = ((bc[:, 0] - lo[0]) * dims[1] + (bc[:, 1] - lo[1])) * dims[2] + (bc[:, 2] - lo[2])
     order = np.argsort(keys)
     skeys = keys[order]
     nbr = np.empty((nb, 8), dtype=np.int64)
     for code, off in enumerate(CORNER_OFFSETS):
-        q = keys + (off[0] * dims[1] + off[1]) * dims[2] + off[2]
+        q = keys + sign * ((off[0] * dims[1] + off[1]) * dims[2] + off[2])
         at = np.minimum(np.searchsorted(skeys, q), nb - 1)
         nbr[:, code] = np.where(skeys[at] == q, order[at], -1)
     return nbr
 
 
 _TRI_OFFSETS = {}
+_CELL_POINTS = {}
+
+
+def _cell_points(n):
+    """Per lattice point of an ``n^3`` block: is it the origin of a cell?"""
+    if n not in _CELL_POINTS:
+        g = np.indices((n, n, n)).reshape(3, -1)
+        _CELL_POINTS[n] = (g < n - 1).all(axis=0)
+    return _CELL_POINTS[n]
 
 
 def _tri_offsets(n):
