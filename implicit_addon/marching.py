@@ -20,6 +20,8 @@ by the block holding its origin point in ``[0, c)^3``, so vertex ids are
 unique and the output is one welded mesh with no post-hoc merging.
 """
 
+from typing import NamedTuple
+
 import numpy as np
 
 #: Corner ``n`` of a cube sits at offset ``(n & 1, n >> 1 & 1, n >> 2 & 1)``.
@@ -138,7 +140,7 @@ ORIGIN_CROSS = np.array([[(c & 1) != ((c >> b) & 1) for b in (1, 2, 4)] for c in
 CASE_VALID = np.arange(CASE_TRIS.shape[1])[None, :] < CASE_NTRI[:, None]
 
 
-def extract_blocks(values, block_coords, cells, return_blocks=False):
+def extract_blocks(values, block_coords, cells, return_blocks=False, details=False):
     """Marching cubes over sparse blocks into one welded triangle mesh.
 
     Parameters
@@ -153,6 +155,9 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
         ``c``, cells per block side.
     return_blocks : bool
         Also return, per vertex, the block whose samples made it.
+    details : bool
+        Return an :class:`Extraction` (which also says which lattice edge
+        each vertex is on and which block made each face) instead of a tuple.
 
     Returns
     -------
@@ -169,6 +174,9 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
     empty = (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
     if return_blocks:
         empty += (np.zeros(0, np.int64),)
+    if details:
+        empty = Extraction(empty[0], empty[1], np.zeros(0, np.int64), np.zeros((0, 4), np.int64),
+                           np.zeros(0, np.int64))
     if nb == 0:
         return empty
     n3 = n ** 3
@@ -275,9 +283,35 @@ def extract_blocks(values, block_coords, cells, return_blocks=False):
         extra[np.arange(len(first)), ma[first]] += _crossing(w0, w1)
         verts = np.concatenate([verts, extra])
         vb = np.concatenate([vb, mb[first]])
+    if details:
+        edges = np.empty((len(verts), 4), dtype=np.int64)
+        edges[:len(pos), :3] = bc[vb[:len(pos)]] * c
+        edges[:len(pos), 0] += vi
+        edges[:len(pos), 1] += vj
+        edges[:len(pos), 2] += vk
+        edges[:len(pos), 3] = va
+        if missing.any():
+            edges[len(pos):, :3] = glat[first]
+            edges[len(pos):, 3] = ma[first]
+        return Extraction(verts, faces, vb.astype(np.int64), edges, np.repeat(cb, nt).astype(np.int64))
     if return_blocks:
         return verts, faces, vb.astype(np.int64)
     return verts, faces
+
+
+class Extraction(NamedTuple):
+    """:func:`extract_blocks` with ``details=True``."""
+
+    vertices: np.ndarray
+    """(V, 3) float64 positions in lattice units (relative to block (0, 0, 0)'s origin)."""
+    faces: np.ndarray
+    """(F, 3) int64 triangles, counter-clockwise seen from outside."""
+    vertex_blocks: np.ndarray
+    """(V,) int64: the block (row of ``block_coords``) whose samples made each vertex."""
+    vertex_edges: np.ndarray
+    """(V, 4) int64: the lattice edge of each vertex, as its lower point (lattice units) and axis."""
+    face_blocks: np.ndarray
+    """(F,) int64: the block whose cell made each face."""
 
 
 def _neighbours(bc, sign=1):

@@ -64,7 +64,7 @@ import numpy as np
 from .bounds import Box
 from .errors import BudgetError, ModelError
 from .field import AttributeAccumulator, as_points
-from .marching import extract_blocks
+from .marching import Extraction, extract_blocks
 from .mesh import Mesh
 
 #: Cells per block side (blocks are sampled on ``(BLOCK + 1)^3`` points).
@@ -150,37 +150,57 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     stats["seconds_sample"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    vertex_blocks = None
     if backend == "numpy":
-        lat, faces, vertex_blocks = extract_blocks(values, blocks, BLOCK, return_blocks=True)
-    elif backend == "skimage":
+        mesh, _ = mesh_blocks(model, grid, blocks, values, attributes, curvature, stats)
+        return _finish(mesh, stats, backend, h, t_start)
+    if backend == "skimage":
         lat, faces = _extract_skimage(values, blocks)
     else:
         lat, faces = _extract_openvdb(values, blocks, inside_blocks, adaptivity)
     stats["seconds_extract"] = time.perf_counter() - t0
-    vertices = grid.to_world(lat)
-
     t0 = time.perf_counter()
-    mesh = Mesh(vertices, faces.astype(np.int64, copy=False))
-    evaluate = accumulate = None
-    if vertex_blocks is not None:
-        # Reuse the (block, element) pairs of the sampling pass.
-        origins = grid.block_lo(blocks)
-        fast = getattr(model.root, "evaluate_in_blocks", None)
-        if fast is not None:
-            # Normals alone need no float64 (about 1e-5 of a unit vector);
-            # curvatures from the same gradients get full precision.
-            dtype = np.float64 if curvature else np.float32
-
-            def evaluate(p, rows):
-                return fast(p, vertex_blocks[rows], origins, grid.h, BLOCK + 1, dtype=dtype, values=False)
-        fast_acc = getattr(model.root, "accumulate_attributes_in_blocks", None)
-        if fast_acc is not None:
-            def accumulate(p, acc):
-                fast_acc(p, acc, vertex_blocks, origins, grid.h, BLOCK + 1)
-    _vertex_data(model, mesh, attributes, curvature, evaluate, accumulate)
+    mesh = Mesh(grid.to_world(lat), faces.astype(np.int64, copy=False))
+    _vertex_data(model, mesh, attributes, curvature)
     stats["seconds_attributes"] = time.perf_counter() - t0
     return _finish(mesh, stats, backend, h, t_start)
+
+
+def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame=None, details=False):
+    """NumPy marching cubes of sampled blocks, then the per-vertex data.
+
+    ``frame`` (lattice index of lattice point 0, a multiple of ``BLOCK``;
+    default ``grid.g0``) says in which frame ``blocks`` are given. Returns
+    ``(mesh, extraction)``; the :class:`.marching.Extraction` holds the
+    vertices' lattice edges and the faces' blocks only with ``details``.
+    """
+    t0 = time.perf_counter()
+    if details:
+        ex = extract_blocks(values, blocks, BLOCK, details=True)
+    else:
+        v, f, vb = extract_blocks(values, blocks, BLOCK, return_blocks=True)
+        ex = Extraction(v, f, vb, None, None)
+    stats["seconds_extract"] = time.perf_counter() - t0
+    frame = grid.g0 if frame is None else frame
+    t0 = time.perf_counter()
+    mesh = Mesh(grid.to_world(ex.vertices, frame), ex.faces)
+    evaluate = accumulate = None
+    # Reuse the (block, element) pairs of the sampling pass.
+    origins = grid.block_lo(blocks, frame=frame)
+    fast = getattr(model.root, "evaluate_in_blocks", None)
+    if fast is not None:
+        # Normals alone need no float64 (about 1e-5 of a unit vector);
+        # curvatures from the same gradients get full precision.
+        dtype = np.float64 if curvature else np.float32
+
+        def evaluate(p, rows):
+            return fast(p, ex.vertex_blocks[rows], origins, grid.h, BLOCK + 1, dtype=dtype, values=False)
+    fast_acc = getattr(model.root, "accumulate_attributes_in_blocks", None)
+    if fast_acc is not None:
+        def accumulate(p, acc):
+            fast_acc(p, acc, ex.vertex_blocks, origins, grid.h, BLOCK + 1)
+    _vertex_data(model, mesh, attributes, curvature, evaluate, accumulate)
+    stats["seconds_attributes"] = time.perf_counter() - t0
+    return mesh, ex
 
 
 def _finish(mesh, stats, backend, h, t_start):
@@ -263,18 +283,23 @@ class Lattice:
         self.clip = box
         pad = box.grown(self.h)
         self.g0 = np.floor(pad.lo / self.h - 0.5).astype(np.int64)
+        # Blocks sit on one world-anchored grid (lattice index multiple of
+        # BLOCK), whatever the bounds: after an edit that moves the bounds
+        # a block keeps its samples, which lets remesh.Remesher reuse it.
+        self.g0 -= self.g0 % BLOCK
         g1 = np.ceil(pad.hi / self.h - 0.5).astype(np.int64)
         self.shape = np.maximum(g1 - self.g0, 1)  # cells per axis
         self.nblocks = -(-self.shape // BLOCK)
 
-    def to_world(self, lattice_points):
+    def to_world(self, lattice_points, frame=None):
+        """World positions of points in lattice units (``frame``: index of point 0, default ``g0``)."""
         out = np.array(lattice_points, dtype=np.float64)  # a copy: the input is kept
-        out += self.g0 + 0.5
+        out += (self.g0 if frame is None else frame) + 0.5
         out *= self.h
         return out
 
-    def block_lo(self, coords, size=BLOCK):
-        return ((np.asarray(coords) * size + self.g0) + 0.5) * self.h
+    def block_lo(self, coords, size=BLOCK, frame=None):
+        return ((np.asarray(coords) * size + (self.g0 if frame is None else frame)) + 0.5) * self.h
 
     def check_size(self, budget):
         if np.any(self.shape > MAX_SIDE) or not np.all(np.isfinite(self.shape)):
@@ -346,15 +371,16 @@ class Lattice:
             raise self._refuse(need, budget, f" for {len(coords)} surface blocks")
         return coords.astype(np.int64), inside
 
-    def sample(self, model, blocks, clamp=True):
+    def sample(self, model, blocks, clamp=True, frame=None):
         """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points."""
         n = BLOCK + 1
         root, T = model.root, model.threshold
+        g0 = self.g0 if frame is None else frame
         fast = getattr(root, "block_values", None)
         if fast is not None:
             # Lattice coordinates are formed from integers the same way in
             # every block, so shared face samples are bitwise identical.
-            vals = fast(self.block_lo(blocks), self.h, n)
+            vals = fast(self.block_lo(blocks, frame=g0), self.h, n)
         else:
             vals = np.empty((len(blocks), n, n, n), dtype=np.float32)
             ramp = np.arange(n)
@@ -362,17 +388,17 @@ class Lattice:
             chunk = max(1, 200_000 // n**3)
             for s in range(0, len(blocks), chunk):
                 g = (blocks[s:s + chunk, None, :] * BLOCK + local[None]).reshape(-1, 3)
-                pts = (g + self.g0 + 0.5) * self.h
+                pts = (g + g0 + 0.5) * self.h
                 vals[s:s + chunk] = root.values(pts).reshape(-1, n, n, n)
         vals -= np.float32(T)
         if clamp:
-            self._clamp_outside(vals, blocks)
+            self._clamp_outside(vals, blocks, g0)
         return vals
 
-    def _clamp_outside(self, vals, blocks):
+    def _clamp_outside(self, vals, blocks, frame=None):
         """Make samples outside the domain box outside (``<= 0``): closes cuts."""
         n = BLOCK + 1
-        lo = self.block_lo(blocks)
+        lo = self.block_lo(blocks, frame=frame)
         hi = lo + BLOCK * self.h
         cut = np.flatnonzero(~np.all((lo >= self.clip.lo) & (hi <= self.clip.hi), axis=1))
         if len(cut) == 0:

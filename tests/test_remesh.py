@@ -1,0 +1,153 @@
+"""Incremental re-meshing (implicit_addon.remesh): same surface as a full polygonize."""
+
+import numpy as np
+import pytest
+
+from implicit_addon import Ball, Balls, BudgetError, Model, ModelError, Segment, Sum, analyze
+from implicit_addon.polygonize import polygonize
+from implicit_addon.remesh import Remesher
+
+
+def canonical(mesh):
+    """Vertices sorted lexicographically; faces renumbered, rotated to start at their
+    smallest index (orientation kept) and sorted; and the vertex order used."""
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    order = np.lexsort(v.T[::-1])
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    ff = inv[f]
+    r = np.argmin(ff, axis=1)
+    ff = np.stack([ff[np.arange(len(ff)), (r + i) % 3] for i in range(3)], axis=1)
+    return v[order], ff[np.lexsort(ff.T[::-1])], order
+
+
+def assert_same_mesh(a, b, normal_tol=1e-5):
+    va, fa, oa = canonical(a)
+    vb, fb, ob = canonical(b)
+    assert va.shape == vb.shape, "vertex counts differ"
+    assert np.abs(va - vb).max(initial=0.0) < 1e-12
+    assert np.array_equal(fa, fb)
+    assert np.abs(a.normals[oa] - b.normals[ob]).max(initial=0.0) < normal_tol
+    assert set(a.vertex_attributes) == set(b.vertex_attributes)
+    for name in b.vertex_attributes:
+        assert np.array_equal(a.vertex_attributes[name][oa], b.vertex_attributes[name][ob]), name
+    fa_mat = a.face_attributes.get("material")
+    if fa_mat is not None:  # per-face material: compare as a multiset per sorted face
+        assert np.array_equal(np.sort(fa_mat), np.sort(b.face_attributes["material"]))
+
+
+def random_balls(rng, n=40, ellipsoids=False):
+    c = rng.uniform(-3, 3, (n, 3))
+    r = rng.uniform(0.8, 1.6, n)
+    w = rng.uniform(0.5, 2.0, n)
+    col = rng.uniform(0, 1, (n, 4))
+    mat = rng.integers(0, 3, n)
+    mats = np.array([np.diag(rng.uniform(0.6, 1.5, 3)) for _ in range(n)]) if ellipsoids else None
+    return c, r, w, col, mat, mats
+
+
+@pytest.mark.parametrize("ellipsoids, bounds, wrap", [
+    (False, None, False),
+    (True, None, True),
+    # a box cutting the blobs: capped walls and vertices on edges of inactive blocks
+    (False, ([-2.5, -2.0, -3.5], [2.2, 3.1, 1.7]), True),
+])
+def test_edits_give_the_full_polygonize(ellipsoids, bounds, wrap):
+    rng = np.random.default_rng(5)
+    c, r, w, col, mat, mats = random_balls(rng, ellipsoids=ellipsoids)
+    rm = Remesher()
+    paths = []
+    for step in range(12):
+        k = rng.integers(len(c), size=1 + step % 2)
+        kind = step % 4
+        if kind == 0:
+            c[k] += rng.normal(0, 0.4, (len(k), 3))
+        elif kind == 1:
+            r[k] *= rng.uniform(0.8, 1.2, len(k))
+        elif kind == 2:
+            w[k] *= rng.uniform(0.7, 1.3, len(k))
+        else:
+            col[k] = rng.uniform(0, 1, (len(k), 4))
+            mat[k] = (mat[k] + 1) % 3
+        balls = Balls(c, r, w, matrices=mats, colors=col, materials=mat)
+        model = Model(Sum([balls]) if wrap else balls, 0.5)
+        a = rm.polygonize(model, voxel_size=0.09, bounds=bounds)
+        b = polygonize(model, voxel_size=0.09, bounds=bounds)
+        assert_same_mesh(a, b)
+        paths.append(a.stats["remesh"])
+    assert paths[0] == "full" and paths[1:].count("incremental") >= 10, paths
+
+
+def test_a_nudge_redoes_few_blocks_and_keeps_the_topology():
+    # Two separate blobs and a torus-like ring of balls: move one blob a little.
+    ring = [[2.0 * np.cos(t), 2.0 * np.sin(t), 0.0] for t in np.linspace(0, 2 * np.pi, 16, endpoint=False)]
+    c = np.array(ring + [[7.0, 0.0, 0.0], [-7.0, 0.0, 0.0]])
+    r = np.array([1.0] * 16 + [1.0, 1.0])
+    rm = Remesher()
+    rm.polygonize(Model(Balls(c, r, 2.0), 0.6), voxel_size=0.08, attributes=False)
+    c2 = c.copy()
+    c2[16, 0] += 0.03
+    a = rm.polygonize(Model(Balls(c2, r, 2.0), 0.6), voxel_size=0.08, attributes=False)
+    assert a.stats["remesh"] == "incremental"
+    assert a.stats["remeshed_blocks"] < 0.25 * a.stats["active_blocks"]
+    info = analyze(a)
+    # three closed components, total genus 1 (two spheres and a torus): chi = 2 + 2 + 0
+    assert info["components"] == 3 and info["watertight"] and info["euler_characteristic"] == 4
+    assert info["genus"] == 1 and info["consistently_oriented"]
+    # the moved blob is still a sphere of Blender's radius R sqrt(1 - (T/s)^(1/3))
+    blob = a.vertices[a.vertices[:, 0] > 5.0]
+    radius = np.sqrt(1 - (0.6 / 2.0) ** (1 / 3))
+    assert np.abs(np.linalg.norm(blob - c2[16], axis=1) - radius).max() < 0.1 * 0.08
+    assert_same_mesh(a, polygonize(Model(Balls(c2, r, 2.0), 0.6), voxel_size=0.08, attributes=False))
+
+
+def test_unchanged_model_returns_the_same_surface():
+    m = Model(Balls([[0, 0, 0], [1.2, 0, 0]], [1.0, 1.0], 2.0), 0.6)
+    rm = Remesher()
+    first = rm.polygonize(m, voxel_size=0.1)
+    again = rm.polygonize(Model(Balls([[0, 0, 0], [1.2, 0, 0]], [1.0, 1.0], 2.0), 0.6), voxel_size=0.1)
+    assert again.stats["remesh"] == "unchanged"
+    assert np.array_equal(again.vertices, first.vertices) and np.array_equal(again.faces, first.faces)
+
+
+def test_returned_arrays_are_read_only():
+    m = Model(Balls([[0, 0, 0]], [1.0], 2.0), 0.6)
+    mesh = Remesher().polygonize(m, voxel_size=0.1)
+    with pytest.raises(ValueError):
+        mesh.vertices[0, 0] = 5.0
+    with pytest.raises(ValueError):
+        mesh.faces[0, 0] = 0
+
+
+@pytest.mark.parametrize("change, reason", [
+    (lambda c, r: (Model(Balls(c, r, 2.0), 0.5), {}), "threshold"),
+    (lambda c, r: (Model(Balls(c[:-1], r[:-1], 2.0), 0.6), {}), "ball count"),
+    (lambda c, r: (Model(Balls(c, r, 2.0), 0.6), {"voxel_size": 0.11}), "voxel size"),
+    (lambda c, r: (Model(Balls(c, r, 2.0, kernel="wyvill"), 0.6), {}), "kernel"),
+    (lambda c, r: (Model(Balls(c, r, 2.0) + Segment([0, 0, 0], [1, 0, 0], radius=0.5), 0.6), {}), "root"),
+    (lambda c, r: (Model(Balls(c, r, 2.0), 0.6), {"mesher": "skimage"}), "mesher"),
+    (lambda c, r: (Model(Balls(c + 0.05, r, 2.0), 0.6), {}), "most blocks"),
+])
+def test_what_cannot_be_local_takes_the_full_path(change, reason):
+    rng = np.random.default_rng(2)
+    c, r = rng.uniform(-2, 2, (12, 3)), rng.uniform(0.8, 1.2, 12)
+    rm = Remesher()
+    rm.polygonize(Model(Balls(c, r, 2.0), 0.6), voxel_size=0.1)
+    model, kw = change(c, r)
+    kw = {"voxel_size": 0.1, **kw}
+    mesh = rm.polygonize(model, **kw)
+    assert mesh.stats["remesh"] == "full"
+    assert reason in mesh.stats["remesh_reason"]
+    assert_same_mesh(mesh, polygonize(model, **kw))
+
+
+def test_errors_are_those_of_polygonize():
+    rm = Remesher()
+    rm.polygonize(Model(Ball(radius=1.0), 0.5), voxel_size=0.1)
+    with pytest.raises(ModelError, match="voxel_size"):
+        rm.polygonize(Model(Ball(radius=1.0), 0.5), voxel_size=-1.0)
+    with pytest.raises(BudgetError):
+        rm.polygonize(Model(Ball(radius=1.0), 0.5), voxel_size=1e-7)
+    # and the next call still gives the right surface
+    model = Model(Ball(center=(0.05, 0, 0), radius=1.0), 0.5)
+    assert_same_mesh(rm.polygonize(model, voxel_size=0.1), polygonize(model, voxel_size=0.1))
