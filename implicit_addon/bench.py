@@ -24,10 +24,18 @@ native
 naive
     The whole dense lattice in NumPy (each ball added into its support
     sub-box) and one ``skimage.measure.marching_cubes`` call.
+edit, edit e2e
+    The edit an artist makes (ball scenes): move ball 0 by half a voxel
+    (alternately +x and -x) and re-mesh with a :class:`.remesh.Remesher`,
+    which redoes only the blocks the ball reaches; "edit e2e" adds the
+    Blender write. Native re-tessellates the whole metaball on any nudge,
+    so its column is the time of the same edit in Blender.
 
 Each row prints median and min seconds, the ratios e2e/native and
-ours/naive, and the correctness gate: symmetric mean distance between our
-surface and Blender's below a quarter voxel and vertex counts within 3 %.
+ours/naive, and two correctness gates: symmetric mean distance between our
+surface and Blender's below a quarter voxel and vertex counts within 3 %;
+and "edit = full": the last edit's mesh has the vertices and triangles of
+a from-scratch polygonize of the same model.
 
 This is the one engine module that talks to Blender: it imports ``bpy``
 lazily, only when run, to measure Blender itself; nothing else in
@@ -45,6 +53,7 @@ import numpy as np
 from .balls import Balls
 from .field import Model
 from .polygonize import polygonize
+from .remesh import Remesher
 from .spatial import candidate_pairs
 
 THRESHOLD = 0.6
@@ -277,23 +286,64 @@ def _stats(ts):
     return float(np.median(ts)), float(np.min(ts))
 
 
+def nudged(balls, k, h):
+    """Ball scene ``balls`` with ball 0 moved by ``k`` half-voxels along x."""
+    centers, radii = balls
+    c = np.array(centers, dtype=np.float64)
+    c[0, 0] += 0.5 * k * h
+    return Model(Balls(c, radii, STIFFNESS, kernel="blender"), THRESHOLD, name="nudged")
+
+
+def same_mesh(a, b):
+    """Same vertex positions (to 1e-9 of the model size) and the same triangles."""
+    if a.vertices.shape != b.vertices.shape or a.faces.shape != b.faces.shape:
+        return False
+    keys = []
+    for m in (a, b):
+        order = np.lexsort(np.asarray(m.vertices).T[::-1])
+        inv = np.empty_like(order)
+        inv[order] = np.arange(len(order))
+        f = np.sort(inv[m.faces], axis=1)
+        keys.append((m.vertices[order], f[np.lexsort(f.T[::-1])]))
+    (va, fa), (vb, fb) = keys
+    scale = float(np.abs(va).max(initial=1.0))
+    return bool(np.abs(va - vb).max(initial=0.0) <= 1e-9 * scale and np.array_equal(fa, fb))
+
+
 def run_case(name, model, balls, res, reps, blender, mesher, out, seed=0, naive_max=256):
     box = model.bounds()
     h = float(box.size.max()) / res
-    timers = {"ours": [], "e2e": [], "native": [], "naive": []}
+    timers = {"ours": [], "e2e": [], "native": [], "naive": [], "edit": [], "edit_e2e": []}
     if blender is not None and balls is not None:
         blender.set_balls(*balls, h)
     row = {"scene": name, "res": res, "voxel": h}
-    mesh = None
+    mesh = edit = None
+    remesher = Remesher() if balls is not None else None
+    if remesher is not None:
+        remesher.polygonize(nudged(balls, 0, h), voxel_size=h, mesher=mesher, attributes=False)
+    # each edit moves ball 0 to the other side: +half a voxel, -half a voxel, ...
+    moves = [nudged(balls, (-1) ** i, h) for i in range(2)] if balls is not None else []
+    step = 0
     for rep in range(reps):
         t = time.perf_counter()
         mesh = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
         timers["ours"].append(time.perf_counter() - t)
+        if remesher is not None:
+            t = time.perf_counter()
+            edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
+            timers["edit"].append(time.perf_counter() - t)
+            last, step = moves[step % 2], step + 1
         if blender is not None:
             t = time.perf_counter()
             m2 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
             blender.write(m2)
             timers["e2e"].append(time.perf_counter() - t)
+            if remesher is not None:
+                t = time.perf_counter()
+                edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
+                blender.write(edit)
+                timers["edit_e2e"].append(time.perf_counter() - t)
+                last, step = moves[step % 2], step + 1
             if balls is not None:
                 t = time.perf_counter()
                 nv, nverts, nfaces = blender.native(keep=rep == 0)
@@ -312,6 +362,10 @@ def run_case(name, model, balls, res, reps, blender, mesher, out, seed=0, naive_
         row[k] = _stats(ts)
     row["vertices"] = len(mesh.vertices)
     row["mesher"] = mesh.stats["mesher"]
+    if edit is not None:
+        row["edit_path"] = edit.stats.get("remesh")
+        row["edit_blocks"] = (edit.stats.get("remeshed_blocks"), edit.stats.get("active_blocks"))
+        row["edit_gate"] = same_mesh(edit, polygonize(last, voxel_size=h, mesher=mesher, attributes=False))
     if blender is not None:
         w = blender.write_addon(mesh)
         row["addon_writer"] = None if w is None else (w, w)
@@ -338,8 +392,19 @@ def _ratio(a, b):
 
 
 HEADER = ("| scene | res | verts | ours ms (med / min) | e2e ms | native ms | naive ms "
-          "| e2e/native | ours/native | ours/naive | add-on writer ms | dist (vox) "
-          "| verts vs native | gate |")
+          "| e2e/native | ours/native | ours/naive | edit ms | edit e2e ms | edit e2e/native "
+          "| redone blocks | add-on writer ms | dist (vox) | verts vs native | gate | edit = full |")
+
+
+def _pass(gate):
+    return "—" if gate is None else ("PASS" if gate else "FAIL")
+
+
+def _blocks(row):
+    b = row.get("edit_blocks")
+    if not b or b[0] is None:
+        return "—" if not row.get("edit_path") else row["edit_path"]
+    return f"{b[0]} of {b[1]}"
 
 
 def _print_row(row, out):
@@ -351,10 +416,13 @@ def _print_row(row, out):
         f"| {row['scene']} | {row['res']}³ | {row['vertices']} | {_fmt(row['ours'])} | {_fmt(row['e2e'])} "
         f"| {_fmt(row['native'])} | {_fmt(row['naive'])} | {_ratio(row['e2e'], row['native'])} "
         f"| {_ratio(row['ours'], row['native'])} | {_ratio(row['ours'], row['naive'])} "
+        f"| {_fmt(row['edit'])} | {_fmt(row['edit_e2e'])} | {_ratio(row['edit_e2e'], row['native'])} "
+        f"| {_blocks(row)} "
         f"| {aw} "
         f"| {'—' if dist is None else f'{dist:.3f}'} "
         f"| {'—' if vr is None else f'{100 * (vr - 1):+.2f} %'} "
-        f"| {'—' if gate is None else ('PASS' if gate else 'FAIL')} |",
+        f"| {'—' if gate is None else ('PASS' if gate else 'FAIL')} "
+        f"| {_pass(row.get('edit_gate'))} |",
         file=out, flush=True,
     )
 
@@ -399,7 +467,7 @@ def main(argv=None):
         for res in resolutions:
             rows.append(run_case("skeleton", model, None, res, args.reps, blender, args.mesher, out,
                                  args.seed, min(args.naive_max, 128)))
-    failed = [r for r in rows if r.get("gate") is False]
+    failed = [r for r in rows if r.get("gate") is False or r.get("edit_gate") is False]
     if failed:
         print(f"# correctness gate FAILED for {len(failed)} case(s)", file=out)
     return 0

@@ -54,19 +54,28 @@ MAX_DIRTY_FRACTION = 0.5
 
 @dataclass
 class _State:
+    """What a run leaves for the next one.
+
+    Blocks live in rows that keep their index from run to run (a dirty
+    block's row is freed, new blocks take free rows), so faces and vertices
+    can name their block by row without renumbering after an edit.
+    """
+
     settings: tuple
     signature: tuple
     balls: dict
     anchor: np.ndarray  # lattice index of the frame's point 0 (multiple of BLOCK)
-    block_keys: np.ndarray  # (B,) sorted
-    blocks: np.ndarray  # (B, 3) block coords in the anchor frame, in key order
-    values: np.ndarray  # (B, n, n, n) samples, in key order
+    blocks: np.ndarray  # (rows, 3) block coords in the anchor frame
+    values: np.ndarray  # (rows, n, n, n) samples
+    alive: np.ndarray  # (rows,) which rows hold an active block
+    keys: np.ndarray  # (B,) sorted keys of the active blocks
+    key_rows: np.ndarray  # (B,) row of each key
     mesh: Mesh
-    face_block: np.ndarray  # (F,) row of ``blocks`` whose cell made the face
+    face_block: np.ndarray  # (F,) row of the block whose cell made the face
     # The vertex index: made on first use (an animation that re-meshes
     # everything each frame never needs it), from ``vertex_edges``.
     vertex_edges: np.ndarray = None  # (V, 4) lattice edges (anchor frame points + axis)
-    vertex_owner: np.ndarray = None  # (V,) row of ``blocks`` owning the vertex's edge, -1 if not active
+    vertex_owner: np.ndarray = None  # (V,) row of the block owning the vertex's edge, -1 if not active
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
     sorted_keys: np.ndarray = None  # vertex_keys, sorted
     sorted_ids: np.ndarray = None  # vertex of each sorted key
@@ -76,9 +85,23 @@ class _State:
             self.vertex_keys = _edge_keys(self.vertex_edges)
             self.sorted_ids = np.argsort(self.vertex_keys, kind="stable")
             self.sorted_keys = self.vertex_keys[self.sorted_ids]
-            self.vertex_owner = _owner_rows(self.block_keys, self.vertex_edges)
+            self.vertex_owner = self.row_of(self.vertex_edges[:, :3] // BLOCK)
             self.vertex_edges = None
         return self
+
+    def row_of(self, blocks):
+        """Row of each block (anchor frame coords), -1 if it is not active."""
+        k = _block_keys(blocks)
+        if len(self.keys) == 0:
+            return np.full(len(k), -1, dtype=np.int64)
+        at = np.minimum(np.searchsorted(self.keys, k), len(self.keys) - 1)
+        return np.where(self.keys[at] == k, self.key_rows[at], -1)
+
+    def reindex(self):
+        rows = np.flatnonzero(self.alive)
+        k = _block_keys(self.blocks[rows])
+        order = np.argsort(k)
+        self.keys, self.key_rows = k[order], rows[order]
 
 
 class Remesher:
@@ -192,7 +215,7 @@ def _mismatch(old, settings, signature, grid):
     rel = grid.g0 - old.anchor
     if np.any(np.abs(rel) + grid.shape > OFFSET - 2 * BLOCK):
         return "the model moved too far from where it was first meshed"
-    if len(old.block_keys) == 0:
+    if len(old.keys) == 0:
         return "the previous mesh was empty"
     return ""
 
@@ -214,13 +237,9 @@ def _full(model, grid, bounds, attributes, curvature, budget, settings, signatur
         mesh = Mesh.empty()
         edges, face_block = np.zeros((0, 4), np.int64), np.zeros(0, np.int64)
     mesh.stats.update(stats)
-    anchor = grid.g0.copy()
-    keys = _block_keys(blocks)
-    order = np.argsort(keys)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(len(order))
-    state = _State(settings, signature, _arrays(_balls_of(model)), anchor, keys[order], blocks[order],
-                   values[order], mesh, rank[face_block], vertex_edges=edges)
+    state = _State(settings, signature, _arrays(_balls_of(model)), grid.g0.copy(), blocks, values,
+                   np.ones(len(blocks), dtype=bool), None, None, mesh, face_block, vertex_edges=edges)
+    state.reindex()
     _freeze(mesh)
     return mesh, state
 
@@ -235,112 +254,167 @@ def _incremental(old, model, grid, bounds, balls, attributes, curvature, budget)
         changed |= (a != v).reshape(len(v), -1).any(axis=1)
     if not changed.any():
         mesh = _copy_mesh(old.mesh)
-        mesh.stats.update(remesh="unchanged", active_blocks=len(old.block_keys))
-        return mesh, _replace_mesh(old, mesh), ""
+        mesh.stats.update(remesh="unchanged", active_blocks=len(old.keys))
+        old.mesh = mesh
+        return mesh, old, ""
     frame = old.anchor
     shift = (grid.g0 - frame) // BLOCK  # this run's blocks, in the anchor frame
-    dirty_boxes = _dirty_boxes(old.balls, new, changed, balls, grid.h, frame)
+    dirty = _Dirty(old.balls, new, changed, balls, grid.h, frame)
 
     # Clean blocks keep their field, so they stay active exactly where they
-    # were; only blocks in the dirty ranges are culled again.
+    # were; only the dirty blocks are culled again, and take free rows.
     t0 = time.perf_counter()
-    dirty_old = _in_boxes(old.blocks, dirty_boxes)
-    candidates = _blocks_in(dirty_boxes, grid, shift)
-    if len(candidates) > MAX_DIRTY_FRACTION * max(len(old.blocks), 1) * 2:
+    live = old.key_rows
+    dirty_rows = live[dirty.contains(old.blocks[live])]
+    candidates = dirty.candidates(grid, shift)
+    if len(candidates) > 2 * MAX_DIRTY_FRACTION * max(len(live), 1):
         return None, None, "the edit touches most blocks"
     found = candidates[_straddles(model, grid, candidates - shift)]
-    blocks = np.concatenate([old.blocks[~dirty_old], found])
-    keys = _block_keys(blocks)
-    order = np.argsort(keys)
-    keys, blocks = keys[order], blocks[order]
-    dirty_new = _in_boxes(blocks, dirty_boxes)
-    stats.update(active_blocks=len(blocks), seconds_cull=time.perf_counter() - t0)
-    if dirty_new.sum() > MAX_DIRTY_FRACTION * max(len(blocks), 1):
+    if len(found) > MAX_DIRTY_FRACTION * max(len(live) - len(dirty_rows) + len(found), 1):
         return None, None, "the edit touches most blocks"
-    redo = dirty_new.copy()
-    for off in CORNER_OFFSETS[1:]:
-        redo |= _in_boxes(blocks + off, dirty_boxes)
-    stats.update(dirty_blocks=int(dirty_new.sum()), remeshed_blocks=int(redo.sum()))
+    dropped = np.zeros(len(old.alive), dtype=bool)
+    dropped[dirty_rows] = True
+    state = _State(old.settings, old.signature, new, frame, old.blocks, old.values, old.alive, None, None,
+                   None, None)
+    state.alive[dirty_rows] = False
+    free = np.flatnonzero(~state.alive)
+    if len(found) > len(free):  # grow by a quarter at least, so growing stays rare
+        extra = max(len(found) - len(free), len(state.alive) // 4)
+        state.blocks = np.concatenate([state.blocks, np.zeros((extra, 3), np.int64)])
+        state.values = np.concatenate([state.values, np.empty((extra,) + state.values.shape[1:],
+                                                              state.values.dtype)])
+        state.alive = np.concatenate([state.alive, np.zeros(extra, bool)])
+        dropped = np.concatenate([dropped, np.zeros(extra, bool)])
+        free = np.flatnonzero(~state.alive)
+    fresh = free[:len(found)]
+    state.blocks[fresh] = found
+    state.alive[fresh] = True
+    state.reindex()
+    stats.update(active_blocks=len(state.keys), dirty_blocks=len(fresh),
+                 seconds_cull=time.perf_counter() - t0)
 
-    # Samples: fresh for dirty blocks, kept for the rest.
     t0 = time.perf_counter()
-    values = np.empty((len(blocks),) + old.values.shape[1:], dtype=old.values.dtype)
-    clean_rows = np.flatnonzero(~dirty_new)
-    values[clean_rows] = old.values[np.searchsorted(old.block_keys, keys[clean_rows])]
-    fresh = np.flatnonzero(dirty_new)
     if len(fresh):
-        values[fresh] = grid.sample(model, blocks[fresh] - shift, clamp=bounds is not None)
+        state.values[fresh] = grid.sample(model, found - shift, clamp=bounds is not None)
     stats["seconds_sample"] = time.perf_counter() - t0
 
-    # Re-extract the redo blocks; vertices on clean-owned edges are the old ones.
+    # Re-extract the dirty blocks and those just below them (their cells use
+    # vertices the dirty ones own); vertices on clean-owned edges are the old ones.
     t0 = time.perf_counter()
     old.index()
-    rows = np.flatnonzero(redo)
-    ex = extract_blocks(values[rows], blocks[rows], BLOCK, details=True)
-    owner_dirty = _in_boxes(ex.vertex_edges[:, :3] // BLOCK, dirty_boxes)
+    live = state.key_rows
+    near = live[np.all((state.blocks[live] >= dirty.lo.min(axis=0) - 1)
+                       & (state.blocks[live] <= dirty.hi.max(axis=0)), axis=1)]
+    redo = np.zeros(len(near), dtype=bool)
+    for off in CORNER_OFFSETS:
+        redo |= dirty.contains(state.blocks[near] + off)
+    rows = near[redo]
+    stats["remeshed_blocks"] = len(rows)
+    ex = extract_blocks(state.values[rows], state.blocks[rows], BLOCK, details=True)
+    owner_dirty = dirty.contains(ex.vertex_edges[:, :3] // BLOCK)
     ekeys = _edge_keys(ex.vertex_edges)
-    at = np.minimum(np.searchsorted(old.sorted_keys, ekeys), max(len(old.sorted_keys) - 1, 0))
-    found = (~owner_dirty) & (old.sorted_keys[at] == ekeys) if len(old.sorted_keys) else ~owner_dirty & False
-    reuse = np.where(found, old.sorted_ids[at] if len(old.sorted_ids) else 0, -1)
+    reuse = np.full(len(ekeys), -1, dtype=np.int64)
+    if len(old.sorted_keys):
+        at = np.minimum(np.searchsorted(old.sorted_keys, ekeys), len(old.sorted_keys) - 1)
+        hit = ~owner_dirty & (old.sorted_keys[at] == ekeys)
+        reuse[hit] = old.sorted_ids[at[hit]]
 
-    # Splice: old vertices not owned by dirty blocks, old faces not made by redone ones.
-    keep_v = _kept_vertices(old, dirty_old, dirty_boxes)
-    drop_block = dirty_old.copy()
-    drop_block[np.searchsorted(old.block_keys, keys[rows][np.isin(keys[rows], old.block_keys)])] = True
-    keep_f = ~drop_block[old.face_block]
-    n_keep = int(keep_v.sum())
-    old_to_new = np.full(len(old.mesh.vertices), -1, dtype=np.int64)
-    old_to_new[keep_v] = np.arange(n_keep)
+    # Splice: old vertices not owned by dirty blocks, old faces not made by
+    # redone blocks; new ones take the dropped ones' places (_Slots).
+    keep_v = _kept_vertices(old, dropped, dirty)
+    dropped[rows] = True
+    keep_f = ~dropped[old.face_block]
     is_new = reuse < 0
+    sv = _Slots(keep_v, int(is_new.sum()))
     r_to_new = np.empty(len(ex.vertices), dtype=np.int64)
-    r_to_new[is_new] = n_keep + np.arange(int(is_new.sum()))
-    r_to_new[~is_new] = old_to_new[reuse[~is_new]]
-    if len(r_to_new) and r_to_new.min() < 0:
-        return None, None, "a reused vertex was dropped"
-    kept_faces = old_to_new[old.mesh.faces[keep_f]]
-    if len(kept_faces) and kept_faces.min() < 0:
-        return None, None, "a kept face lost a vertex"
-    faces = np.concatenate([kept_faces, r_to_new[ex.faces]])
+    r_to_new[is_new] = sv.new
+    r_to_new[~is_new] = sv.renumber(reuse[~is_new])
+    sf = _Slots(keep_f, len(ex.faces))
+    new_faces = r_to_new[ex.faces]
+    faces = sv.renumber(sf.place(old.mesh.faces, new_faces))
+    if (len(r_to_new) and r_to_new.min() < 0) or faces is None:
+        return None, None, "a kept face or vertex lost its vertex (internal check)"
     stats["seconds_extract"] = time.perf_counter() - t0
 
     # Per-vertex data of the new vertices only (the kept ones read clean blocks).
     t0 = time.perf_counter()
     fresh_mesh = Mesh(grid.to_world(ex.vertices[is_new], frame), np.zeros((0, 3), np.int64))
-    _new_vertex_data(model, balls, grid, fresh_mesh, rows, fresh, ex.vertex_blocks[is_new],
-                     blocks - shift, attributes, curvature)
+    made_by = rows[ex.vertex_blocks[is_new]]
+    _new_vertex_data(model, balls, grid, fresh_mesh, made_by, fresh, state.blocks - shift, attributes,
+                     curvature)
     om = old.mesh
-    mesh = Mesh(np.concatenate([om.vertices[keep_v], fresh_mesh.vertices]), faces,
-                np.concatenate([om.normals[keep_v], fresh_mesh.normals]))
+    mesh = Mesh(sv.place(om.vertices, fresh_mesh.vertices), faces, sv.place(om.normals, fresh_mesh.normals))
     for name, a in om.vertex_attributes.items():
         extra = fresh_mesh.vertex_attributes.get(name)
         if extra is None:  # no new vertex
             extra = np.zeros((0,) + a.shape[1:], dtype=a.dtype)
-        mesh.vertex_attributes[name] = np.concatenate([a[keep_v], extra])
+        mesh.vertex_attributes[name] = sv.place(a, extra)
     mesh.element_names = list(fresh_mesh.element_names or om.element_names)
     if attributes:
-        m = mesh.vertex_attributes["material"][faces]
-        mesh.face_attributes["material"] = np.where(m[:, 1] == m[:, 2], m[:, 1], m[:, 0])
+        m = mesh.vertex_attributes["material"][new_faces]
+        mesh.face_attributes["material"] = sf.place(om.face_attributes["material"],
+                                                    np.where(m[:, 1] == m[:, 2], m[:, 1], m[:, 0]))
     stats["seconds_attributes"] = time.perf_counter() - t0
     stats.update(remesh="incremental", remesh_reason="")
     mesh.stats.update(stats)
 
-    # The next call's state, blocks in key order.
-    old_rank = np.full(len(old.block_keys), -1, dtype=np.int64)
-    kept_blocks = ~dirty_old
-    old_rank[kept_blocks] = np.searchsorted(keys, old.block_keys[kept_blocks])
-    face_block = np.concatenate([old_rank[old.face_block[keep_f]], rows[ex.face_blocks]])
-    new_edges = ex.vertex_edges[is_new]
-    owner = np.full(n_keep, -1, dtype=np.int64)
-    kept_owner = old.vertex_owner[keep_v]
-    owned = kept_owner >= 0
-    owner[owned] = old_rank[kept_owner[owned]]
-    owner = np.concatenate([owner, _owner_rows(keys, new_edges)])
-    vkeys = np.concatenate([old.vertex_keys[keep_v], ekeys[is_new]])
-    sorted_keys, sorted_ids = _merge_sorted(old, keep_v, old_to_new, ekeys[is_new], n_keep)
-    state = _State(old.settings, old.signature, new, frame, keys, blocks, values, mesh, face_block,
-                   vertex_owner=owner, vertex_keys=vkeys, sorted_keys=sorted_keys, sorted_ids=sorted_ids)
+    state.mesh = mesh
+    state.face_block = sf.place(old.face_block, rows[ex.face_blocks])
+    state.vertex_owner = sv.place(old.vertex_owner, state.row_of(ex.vertex_edges[is_new, :3] // BLOCK))
+    state.vertex_keys = sv.place(old.vertex_keys, ekeys[is_new])
+    state.sorted_keys, state.sorted_ids = _merge_sorted(old, keep_v, sv, ekeys[is_new])
     _freeze(mesh)
     return mesh, state, ""
+
+
+class _Slots:
+    """Where rows go when the ``keep`` rows of an array stay and ``n_new`` rows come.
+
+    The result has ``size = kept + n_new`` rows. Kept rows keep their
+    index, except kept rows past the new end, which move into holes; the
+    new rows fill the other holes (and are appended if there are not
+    enough). So a splice is one copy plus writes proportional to the edit,
+    and the few moved indices are renumbered with :meth:`renumber`.
+    """
+
+    def __init__(self, keep, n_new):
+        n_old = len(keep)
+        self.n_old = n_old
+        holes = np.flatnonzero(~keep)
+        self.size = n_old - len(holes) + int(n_new)
+        front = holes[holes < self.size]
+        self.src = np.flatnonzero(keep[self.size:]) + self.size  # kept rows past the end
+        if n_new >= len(front):
+            self.new = np.concatenate([front, np.arange(n_old, self.size)])
+            self.dst = front[:0]
+        else:
+            self.new, self.dst = front[:n_new], front[n_new:]
+        assert len(self.src) == len(self.dst)
+        self.copy = min(n_old, self.size)
+
+    def place(self, old, new):
+        out = np.empty((self.size,) + old.shape[1:], dtype=np.result_type(old, new))
+        out[:self.copy] = old[:self.copy]
+        out[self.new] = new
+        out[self.dst] = old[self.src]
+        return out
+
+    def renumber(self, ids):
+        """Old indices of kept rows -> their indices after :meth:`place` (moved ones change).
+
+        None if an index named a dropped row past the new end.
+        """
+        if len(self.src) == 0:
+            return ids
+        tail = np.full(self.n_old - self.size, -1, dtype=np.int64)
+        tail[self.src - self.size] = self.dst
+        ids = np.array(ids, copy=True)
+        big = ids >= self.size
+        moved = tail[ids[big] - self.size]
+        if len(moved) and moved.min() < 0:
+            return None  # a kept row pointed at a dropped one
+        ids[big] = moved
+        return ids
 
 
 # -- helpers ------------------------------------------------------------------------
@@ -364,21 +438,12 @@ def _key_points(keys):
     return np.stack([p // _SPAN, p % _SPAN, z], axis=1) - OFFSET
 
 
-def _owner_rows(block_keys, edges):
-    """Row of ``block_keys`` (sorted) owning each vertex's lattice edge, -1 if none."""
-    owner_keys = _block_keys(edges[:, :3] // BLOCK)
-    if len(block_keys) == 0:
-        return np.full(len(owner_keys), -1, dtype=np.int64)
-    at = np.minimum(np.searchsorted(block_keys, owner_keys), len(block_keys) - 1)
-    return np.where(block_keys[at] == owner_keys, at, -1)
-
-
-def _merge_sorted(old, keep_v, old_to_new, new_keys, n_keep):
+def _merge_sorted(old, keep_v, slots, new_keys):
     """Sorted edge keys of the spliced mesh, from the old sorted ones (no full sort)."""
     alive = keep_v[old.sorted_ids]
-    ka, ia = old.sorted_keys[alive], old_to_new[old.sorted_ids[alive]]
+    ka, ia = old.sorted_keys[alive], slots.renumber(old.sorted_ids[alive])
     order = np.argsort(new_keys, kind="stable")
-    kb, ib = new_keys[order], n_keep + order
+    kb, ib = new_keys[order], slots.new[order]
     at = np.searchsorted(ka, kb) + np.arange(len(kb))
     keys = np.empty(len(ka) + len(kb), dtype=np.int64)
     ids = np.empty(len(keys), dtype=np.int64)
@@ -387,21 +452,6 @@ def _merge_sorted(old, keep_v, old_to_new, new_keys, n_keep):
     keys[at], ids[at] = kb, ib
     keys[rest], ids[rest] = ka, ia
     return keys, ids
-
-
-def _blocks_in(boxes, grid, shift):
-    """Blocks (anchor frame) in the union of block ranges, within this run's lattice."""
-    lo_lim, hi_lim = shift, shift + grid.nblocks - 1
-    parts = []
-    for lo, hi in boxes:
-        lo, hi = np.maximum(lo, lo_lim), np.minimum(hi, hi_lim)
-        if np.any(hi < lo):
-            continue
-        axes = [np.arange(a, b + 1) for a, b in zip(lo, hi)]
-        parts.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
-    if not parts:
-        return np.zeros((0, 3), dtype=np.int64)
-    return np.unique(np.concatenate(parts), axis=0)
 
 
 def _straddles(model, grid, coords):
@@ -420,17 +470,18 @@ def _straddles(model, grid, coords):
     return meets & (keep | (full & ~within))
 
 
-def _new_vertex_data(model, balls, grid, mesh, rows, fresh, made_by, blocks, attributes, curvature):
+def _new_vertex_data(model, balls, grid, mesh, made_by, fresh, blocks, attributes, curvature):
     """Normals and attributes of new vertices, from the pairs of this run's sampling.
 
-    ``made_by`` is the row of ``rows`` (the re-extracted blocks) that made
-    each vertex; those made by a freshly sampled block reuse its (block,
-    ball) pairs (:meth:`.balls.Balls.evaluate_in_blocks`), the rare others
-    (a domain-boundary edge next to a clean block) the general evaluation.
+    ``made_by`` is the block row that made each vertex; those made by a
+    freshly sampled block (rows ``fresh``, in sampling order) reuse its
+    (block, ball) pairs (:meth:`.balls.Balls.evaluate_in_blocks`), the rare
+    others (a domain-boundary edge next to a clean block) the general
+    evaluation. ``blocks``: every row's block in this run's frame.
     """
-    slot = np.full(int(rows.max()) + 1 if len(rows) else 0, -1, dtype=np.int64)
+    slot = np.full(len(blocks), -1, dtype=np.int64)
     slot[fresh] = np.arange(len(fresh))
-    point_block = slot[rows[made_by]] if len(made_by) else np.zeros(0, np.int64)
+    point_block = slot[made_by] if len(made_by) else np.zeros(0, np.int64)
     if len(made_by) == 0 or np.any(point_block < 0) or curvature:
         _vertex_data(model, mesh, attributes, curvature)
         return
@@ -446,40 +497,64 @@ def _new_vertex_data(model, balls, grid, mesh, rows, fresh, made_by, blocks, att
     _vertex_data(model, mesh, attributes, curvature, evaluate, accumulate)
 
 
-def _kept_vertices(old, dirty_old, dirty_boxes):
+def _kept_vertices(old, dropped, dirty):
     keep = np.ones(len(old.vertex_owner), dtype=bool)
     owned = old.vertex_owner >= 0
-    keep[owned] = ~dirty_old[old.vertex_owner[owned]]
+    keep[owned] = ~dropped[old.vertex_owner[owned]]
     stray = np.flatnonzero(~owned)  # on edges of blocks that were not active (domain boundary)
     if len(stray):
-        keep[stray] = ~_in_boxes(_key_points(old.vertex_keys[stray]) // BLOCK, dirty_boxes)
+        keep[stray] = ~dirty.contains(_key_points(old.vertex_keys[stray]) // BLOCK)
     return keep
 
 
-def _dirty_boxes(old, new, changed, balls, h, frame):
-    """Block ranges (anchor frame, inclusive) that a changed ball reaches, before or after."""
-    out = []
-    for arrays in (old, new):
-        rho = arrays["radii"][changed] * balls.kernel.support
-        if "linear" in arrays:  # an ellipsoid's box: rho * |row j of its linear map|
-            half = rho[:, None] * np.linalg.norm(arrays["linear"][changed].reshape(-1, 3, 3), axis=2)
-        else:
-            half = np.repeat(rho[:, None], 3, axis=1)
-        lo, hi = arrays["centers"][changed] - half, arrays["centers"][changed] + half
-        pad = 1e-3 * (hi - lo) + h  # the pairing margin of Balls.block_values, and a voxel
-        g_lo = np.floor((lo - pad) / h - 0.5).astype(np.int64) - frame
-        g_hi = np.ceil((hi + pad) / h - 0.5).astype(np.int64) - frame
-        # a lattice point on a block face belongs to the blocks on both sides
-        out.append(np.stack([(g_lo - 1) // BLOCK, g_hi // BLOCK], axis=1))
-    return np.concatenate(out)
+class _Dirty:
+    """The blocks an edit can change: those a changed ball's support reaches, before or after.
 
+    Each changed ball gives a sphere (its support radius; for an ellipsoid
+    its largest semi-axis) grown by a voxel, in lattice units of the anchor
+    frame; a block is dirty when its box of lattice points meets a sphere.
+    ``Balls.block_values`` pairs a ball with a block only on that test (with
+    a 0.2 % margin), so a clean block's samples do not change, nor do the
+    normals and colors of its vertices.
+    """
 
-def _in_boxes(blocks, boxes):
-    blocks = np.asarray(blocks)
-    hit = np.zeros(len(blocks), dtype=bool)
-    for lo, hi in boxes:
-        hit |= np.all((blocks >= lo) & (blocks <= hi), axis=1)
-    return hit
+    def __init__(self, old, new, changed, balls, h, frame):
+        centers, radii = [], []
+        for arrays in (old, new):
+            rho = arrays["radii"][changed] * balls.kernel.support
+            if "linear" in arrays:
+                rho = rho * np.linalg.norm(arrays["linear"][changed].reshape(-1, 3, 3), ord=2, axis=(1, 2))
+            centers.append(arrays["centers"][changed] / h - 0.5 - frame)
+            radii.append(rho * 1.002 / h + 1.0)
+        self.centers = np.concatenate(centers)
+        self.radii = np.concatenate(radii)
+        self.lo = np.floor(self.centers - self.radii[:, None]).astype(np.int64) // BLOCK - 1
+        self.hi = np.ceil(self.centers + self.radii[:, None]).astype(np.int64) // BLOCK
+
+    def contains(self, blocks):
+        blocks = np.asarray(blocks, dtype=np.int64).reshape(-1, 3)
+        hit = np.zeros(len(blocks), dtype=bool)
+        lo = blocks * BLOCK
+        for c, r, blo, bhi in zip(self.centers, self.radii, self.lo, self.hi):
+            near = np.flatnonzero(np.all((blocks >= blo) & (blocks <= bhi), axis=1))
+            d = np.maximum(np.maximum(lo[near] - c, c - (lo[near] + BLOCK)), 0.0)
+            hit[near[np.einsum("ij,ij->i", d, d) <= r * r]] = True
+        return hit
+
+    def candidates(self, grid, shift):
+        """Dirty blocks (anchor frame) within this run's lattice."""
+        lo_lim, hi_lim = shift, shift + grid.nblocks - 1
+        parts = []
+        for lo, hi in zip(self.lo, self.hi):
+            lo, hi = np.maximum(lo, lo_lim), np.minimum(hi, hi_lim)
+            if np.any(hi < lo):
+                continue
+            axes = [np.arange(a, b + 1) for a, b in zip(lo, hi)]
+            parts.append(np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3))
+        if not parts:
+            return np.zeros((0, 3), dtype=np.int64)
+        blocks = np.unique(np.concatenate(parts), axis=0)
+        return blocks[self.contains(blocks)]
 
 
 def _freeze(mesh):
@@ -495,6 +570,3 @@ def _copy_mesh(mesh):
     return out
 
 
-def _replace_mesh(state, mesh):
-    state.mesh = mesh
-    return state

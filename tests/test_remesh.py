@@ -30,7 +30,11 @@ def assert_same_mesh(a, b, normal_tol=1e-5):
     assert np.abs(a.normals[oa] - b.normals[ob]).max(initial=0.0) < normal_tol
     assert set(a.vertex_attributes) == set(b.vertex_attributes)
     for name in b.vertex_attributes:
-        assert np.array_equal(a.vertex_attributes[name][oa], b.vertex_attributes[name][ob]), name
+        x, y = a.vertex_attributes[name][oa], b.vertex_attributes[name][ob]
+        if np.issubdtype(y.dtype, np.floating):  # blends summed in another block order: rounding
+            assert np.abs(x - y).max(initial=0.0) < 1e-12, name
+        else:
+            assert np.array_equal(x, y), name
     fa_mat = a.face_attributes.get("material")
     if fa_mat is not None:  # per-face material: compare as a multiset per sorted face
         assert np.array_equal(np.sort(fa_mat), np.sort(b.face_attributes["material"]))
@@ -151,3 +155,43 @@ def test_errors_are_those_of_polygonize():
     # and the next call still gives the right surface
     model = Model(Ball(center=(0.05, 0, 0), radius=1.0), 0.5)
     assert_same_mesh(rm.polygonize(model, voxel_size=0.1), polygonize(model, voxel_size=0.1))
+
+
+def test_a_ball_dragged_out_of_the_first_bounds():
+    # the lattice grows (and its origin moves) as the ball leaves: blocks keep their place
+    cluster = [[0.0, 0, 0], [1.2, 0, 0], [0, 1.3, 0], [0.4, 0.3, 1.1]]
+    c = np.array(cluster + [[3.0 * i, -3.0, 0] for i in range(6)])
+    r = np.full(len(c), 1.0)
+    rm = Remesher()
+    for step in range(8):
+        c = c.copy()
+        c[0] += [-0.7, -0.4, -0.3]
+        model = Model(Balls(c, r, 2.0), 0.6)
+        a = rm.polygonize(model, voxel_size=0.1)
+        assert_same_mesh(a, polygonize(model, voxel_size=0.1))
+        if step:
+            assert a.stats["remesh"] == "incremental", a.stats["remesh_reason"]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_slots_keep_rows_and_place_new_ones(seed):
+    from implicit_addon.remesh import _Slots
+
+    rng = np.random.default_rng(seed)
+    n_old = int(rng.integers(0, 40))
+    keep = rng.random(n_old) < rng.random()
+    n_new = int(rng.integers(0, 30))
+    old = np.arange(n_old) * 10
+    new = -1 - np.arange(n_new)
+    s = _Slots(keep, n_new)
+    out = s.place(old, new)
+    # exactly the kept rows and the new rows, once each
+    assert sorted(out.tolist()) == sorted(old[keep].tolist() + new.tolist())
+    assert np.array_equal(out[s.new], new)
+    # renumber sends each kept row's old index to where its value went
+    kept = np.flatnonzero(keep)
+    assert np.array_equal(out[s.renumber(kept)], old[kept])
+    dropped_tail = np.flatnonzero(~keep)
+    dropped_tail = dropped_tail[dropped_tail >= s.size]
+    if len(dropped_tail) and len(s.src):
+        assert s.renumber(dropped_tail) is None
