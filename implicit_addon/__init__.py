@@ -44,6 +44,7 @@ from .kernels import KERNELS, Kernel, make_kernel
 from .mesh import Mesh
 from .morph import Morph, morph
 from .polygonize import available_meshers, polygonize
+from .remesh import Remesher
 from .scene import dump_scene, load_scene, save_scene, scene_from_dict, scene_to_dict
 from .skeletons import BoxSkeleton, Curve, Polyline, Rectangle, Ring, Segment, Triangle, TriangleMesh
 from .warps import Bend, FreeFormDeformation, Taper, Transform, Twist, bend, ffd, taper, transform, twist
@@ -66,6 +67,6 @@ __all__ = [
     "Transform", "Twist", "Taper", "Bend", "FreeFormDeformation",
     "transform", "twist", "taper", "bend", "ffd",
     # meshing and scenes
-    "polygonize", "available_meshers", "analyze",
+    "polygonize", "Remesher", "available_meshers", "analyze",
     "load_scene", "save_scene", "dump_scene", "scene_from_dict", "scene_to_dict",
 ]

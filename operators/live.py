@@ -67,6 +67,28 @@ def _polygonize():
     return polygonize
 
 
+#: model name -> Remesher: viewport edits re-mesh only the blocks they touch
+#: (implicit_addon.remesh); renders always mesh from scratch. A Remesher only
+#: diffs the engine model against its own last run, so a stale one (after an
+#: undo, a rename) is never wrong, merely slower once.
+_remeshers = {}
+
+
+def _remesher(name):
+    from ..implicit_addon.remesh import Remesher
+
+    if name not in _remeshers:
+        for gone in [n for n in _remeshers if n not in bpy.data.objects]:
+            del _remeshers[gone]  # deleted models: free their state
+        _remeshers[name] = Remesher()
+    return _remeshers[name]
+
+
+def forget_remeshers():
+    """Drop every model's incremental state (file load, undo, unregister)."""
+    _remeshers.clear()
+
+
 def _canonical(v):
     """JSON-able digest of a scene dict value.
 
@@ -131,6 +153,15 @@ def _record(ms, error="", seconds=0.0, mesh=None, elements=0):
         ms.last_faces = mesh.face_count
         ms.last_elements = elements
         ms.last_mesher = str(mesh.stats.get("mesher", ""))
+        ms.last_remesh = remesh_summary(mesh.stats)
+
+
+def remesh_summary(stats):
+    """``"incremental: 165 of 1632 blocks"``, ``"full"``, ... for the panel ("" for a render)."""
+    path = stats.get("remesh", "")
+    if path == "incremental":
+        return f"incremental: {stats.get('remeshed_blocks', 0)} of {stats.get('active_blocks', 0)} blocks"
+    return str(path)
 
 
 def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
@@ -153,7 +184,8 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None):
         kwargs = sfb.polygonize_settings(model, render, depsgraph)
         if kwargs["bounds"] is None and scene.model.bounds() is None:
             kwargs["bounds"] = fallback_bounds(scene.model, model.evaluated_get(depsgraph).implicit.model)
-        mesh = _polygonize()(scene.model, attributes=True, **kwargs)
+        mesher = _polygonize() if render else _remesher(model.name).polygonize
+        mesh = mesher(scene.model, attributes=True, **kwargs)
     except ModelError as e:
         e.scene_dict = meshed  # its paths are those of the packed tree
         raise
@@ -399,6 +431,7 @@ def on_load_post(*_args):
     _members.clear()
     _conflicts.clear()
     last_scene.clear()
+    forget_remeshers()
     for m in sfb.model_objects():
         queue(m)
     if bpy.app.background:
@@ -488,3 +521,4 @@ def unregister():
     _members.clear()
     _conflicts.clear()
     last_scene.clear()
+    forget_remeshers()

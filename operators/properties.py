@@ -196,6 +196,11 @@ class ImplicitModelSettings(bpy.types.PropertyGroup):
     last_faces: IntProperty(name="Faces", default=0)
     last_elements: IntProperty(name="Elements", default=0)
     last_mesher: StringProperty(name="Mesher Used", default="")
+    last_remesh: StringProperty(
+        name="Last Re-mesh", default="",
+        description="How the last viewport update re-meshed: incremental (only the blocks the edit "
+                    "touched), full, or unchanged",
+    )
 
 
 class ImplicitSourceSettings(bpy.types.PropertyGroup):

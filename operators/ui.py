@@ -103,6 +103,8 @@ def draw_stats(layout, model):
     box.label(text=f"{ms.last_vertices:,} vertices, {ms.last_faces:,} faces", icon="MESH_DATA")
     box.label(text=f"{ms.last_elements:,} elements, {ms.last_seconds * 1000:.0f} ms"
               + (f" ({ms.last_mesher})" if ms.last_mesher else ""), icon="TIME")
+    if ms.last_remesh.startswith("incremental"):
+        box.label(text=f"Re-meshed {ms.last_remesh[len('incremental: '):]}", icon="MOD_REMESH")
 
 
 def _wrap(text, width):

@@ -197,6 +197,42 @@ def test_moving_the_empty_moves_the_mesh_live(scene):
     assert model.implicit.model.last_seconds == n
 
 
+def test_dragging_one_of_many_empties_remeshes_only_near_it(scene):
+    """The viewport path re-meshes incrementally (implicit_addon.remesh) and
+    writes exactly the surface a from-scratch polygonize gives."""
+    from implicit_modeling.implicit_addon.polygonize import polygonize
+    from implicit_modeling.operators import live
+    from implicit_modeling.operators import scene_from_blender as sfb
+
+    model = new_model(voxel=0.08)
+    rng = np.random.default_rng(3)
+    balls = [add_empty(model, f"Ball{i}", location=tuple(rng.uniform(-3, 3, 3)), radius=1.0, kernel="BLENDER",
+                       weight=2.0) for i in range(30)]
+    bpy.context.view_layer.update()
+    ms = model.implicit.model
+    assert ms.last_remesh == "full" and ms.last_error == ""
+    for _ in range(3):
+        balls[0].location.x += 0.05
+        bpy.context.view_layer.update()
+        assert ms.last_error == ""
+        assert ms.last_remesh.startswith("incremental: "), ms.last_remesh
+        done, total = (int(x) for x in ms.last_remesh.split(": ")[1].split(" blocks")[0].split(" of "))
+        assert 0 < done < 0.3 * total
+    # what Blender shows is the full polygonize of the same scene
+    dg = bpy.context.evaluated_depsgraph_get()
+    d = sfb.scene_dict_for(model, dg)
+    engine = sfb.model_from_scene_dict(dict(d, root=sfb.pack_balls(d["root"])))
+    ref = polygonize(engine.model, attributes=False, **sfb.polygonize_settings(model, False, dg))
+    got = verts(model)
+    assert got.shape == ref.vertices.shape
+    key = np.lexsort(got.T[::-1]), np.lexsort(ref.vertices.T[::-1])
+    assert np.abs(got[key[0]] - ref.vertices[key[1]]).max() < 1e-5  # float32 in Blender
+    assert len(model.data.polygons) == len(ref.faces) and components(model) >= 1
+    assert ms.last_vertices == len(ref.vertices)
+    # a render-time mesh is always from scratch
+    assert live.remesh_summary(polygonize(engine.model, voxel_size=0.08).stats) == ""
+
+
 def test_manual_mode_waits_for_update(scene):
     model = new_model(voxel=VOXEL)
     ball = add_empty(model, "Ball")
