@@ -143,13 +143,19 @@ def test_python_api_example_runs(tmp_path):
     blocks = fenced_blocks(read(os.path.join(DOCS, "python-api.md")), "python")
     assert blocks, "docs/python-api.md has no python example"
     env = dict(os.environ, PYTHONPATH=ROOT)
+    results = []
     for code in blocks:
         result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env,
                                 capture_output=True, text=True, timeout=300)
         assert result.returncode == 0, result.stderr[-3000:]
-    values = result.stdout.splitlines()[0]
+        results.append(result.stdout)
+    values = results[0].splitlines()[0]  # the complete script
     assert values.strip("[] ").split()[0].startswith("1."), values  # on the skeleton F = w k(0) = 1
     assert (tmp_path / "body.ply").stat().st_size > 10000
+    remesh = [out for code, out in zip(blocks, results) if "Remesher" in code]
+    assert remesh, "the Remesher example is missing"
+    path, done, _, total = remesh[0].split()[:4]
+    assert path == "incremental" and 0 < int(done) < 0.5 * int(total), remesh[0]
 
 
 def test_kernel_plots_are_drawn_from_the_kernels(tmp_path):
