@@ -330,8 +330,6 @@ class Lattice:
 
         Returns ``(active (B, 3) int64, inside list of (lo_g, hi_g) lattice ranges)``.
         """
-        root, T = model.root, model.threshold
-        eps = 1e-5 * (abs(T) + 1.0)
         level = self.levels()
         per = np.ceil(self.nblocks / 2**level).astype(np.int64)
         coords = np.stack(np.meshgrid(*[np.arange(n) for n in per], indexing="ij"), -1).reshape(-1, 3)
@@ -339,17 +337,7 @@ class Lattice:
         sample_bytes = (BLOCK + 1) ** 3 * BYTES_PER_SAMPLE
         while True:
             size = BLOCK * 2**level
-            lo = self.block_lo(coords, size)
-            hi = lo + size * self.h
-            fmin, fmax = root.interval(lo, hi)
-            keep = (fmax >= T - eps) & (fmin <= T + eps)
-            full = fmin > T + eps
-            # Samples outside the domain box count as outside, so a block the
-            # box cuts through holds the cap; one wholly outside holds nothing.
-            meets = np.all((lo <= self.clip.hi) & (hi >= self.clip.lo), axis=1)
-            within = np.all((lo >= self.clip.lo) & (hi <= self.clip.hi), axis=1)
-            keep = meets & (keep | (full & ~within))
-            full &= within
+            keep, full = self.classify(model, coords, size)
             if full.any():
                 inside.append((coords[full] * size, coords[full] * size + size))
             coords = coords[keep]
@@ -370,6 +358,27 @@ class Lattice:
         if need > budget:
             raise self._refuse(need, budget, f" for {len(coords)} surface blocks")
         return coords.astype(np.int64), inside
+
+    def classify(self, model, coords, size=BLOCK, frame=None):
+        """Interval test of blocks of ``size`` cells: ``(may hold surface, wholly inside)``.
+
+        A block is kept when ``root.interval`` over its box does not rule
+        out ``F = T``; "inside" blocks (``F > T`` throughout, within the
+        domain box) are reported for backends that fill them.
+        """
+        T = model.threshold
+        eps = 1e-5 * (abs(T) + 1.0)
+        lo = self.block_lo(coords, size, frame=frame)
+        hi = lo + size * self.h
+        fmin, fmax = model.root.interval(lo, hi)
+        keep = (fmax >= T - eps) & (fmin <= T + eps)
+        full = fmin > T + eps
+        # Samples outside the domain box count as outside, so a block the
+        # box cuts through holds the cap; one wholly outside holds nothing.
+        meets = np.all((lo <= self.clip.hi) & (hi >= self.clip.lo), axis=1)
+        within = np.all((lo >= self.clip.lo) & (hi <= self.clip.hi), axis=1)
+        keep = meets & (keep | (full & ~within))
+        return keep, full & within
 
     def sample(self, model, blocks, clamp=True, frame=None):
         """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points."""

@@ -269,7 +269,7 @@ def _incremental(old, model, grid, bounds, balls, attributes, curvature, budget)
     candidates = dirty.candidates(grid, shift)
     if len(candidates) > 2 * MAX_DIRTY_FRACTION * max(len(live), 1):
         return None, None, "the edit touches most blocks"
-    found = candidates[_straddles(model, grid, candidates - shift)]
+    found = candidates[grid.classify(model, candidates - shift)[0]] if len(candidates) else candidates
     if len(found) > MAX_DIRTY_FRACTION * max(len(live) - len(dirty_rows) + len(found), 1):
         return None, None, "the edit touches most blocks"
     dropped = np.zeros(len(old.alive), dtype=bool)
@@ -452,22 +452,6 @@ def _merge_sorted(old, keep_v, slots, new_keys):
     keys[at], ids[at] = kb, ib
     keys[rest], ids[rest] = ka, ia
     return keys, ids
-
-
-def _straddles(model, grid, coords):
-    """Level-0 test of :meth:`.polygonize.Lattice.cull` on blocks (this run's frame)."""
-    if len(coords) == 0:
-        return np.zeros(0, dtype=bool)
-    T = model.threshold
-    eps = 1e-5 * (abs(T) + 1.0)
-    lo = grid.block_lo(coords)
-    hi = lo + BLOCK * grid.h
-    fmin, fmax = model.root.interval(lo, hi)
-    keep = (fmax >= T - eps) & (fmin <= T + eps)
-    full = fmin > T + eps
-    meets = np.all((lo <= grid.clip.hi) & (hi >= grid.clip.lo), axis=1)
-    within = np.all((lo >= grid.clip.lo) & (hi <= grid.clip.hi), axis=1)
-    return meets & (keep | (full & ~within))
 
 
 def _new_vertex_data(model, balls, grid, mesh, made_by, fresh, blocks, attributes, curvature):
