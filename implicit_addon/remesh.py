@@ -17,12 +17,17 @@ mesh. The mesh is the one :func:`.polygonize.polygonize` makes from scratch:
 the same vertices (to the last bit, or within float rounding of the
 lattice frame: 1e-15) and the same triangles, in another order.
 
+The model is a ``Balls`` node, or a ``Sum`` of nodes with at least one
+``Balls`` among them (the add-on's point blobs beside its skeletons): the
+sum's other children must be unchanged (compared by their scene
+serialization), and the field then changes only where the balls' does.
 Anything it cannot show to be local takes the full path and says why in
-``mesh.stats["remesh_reason"]``: a root other than one ``Balls`` node (or a
-sum of one), a changed threshold, kernel, voxel size, meshing box, ball
-count or names, a mesher other than NumPy, or an edit touching most blocks.
+``mesh.stats["remesh_reason"]``: another root, a changed threshold, kernel,
+voxel size, meshing box, ball count or names, a changed non-ball child, a
+mesher other than NumPy, or an edit touching most blocks.
 """
 
+import json
 import time
 from dataclasses import dataclass
 
@@ -63,7 +68,7 @@ class _State:
 
     settings: tuple
     signature: tuple
-    balls: dict
+    balls: list  # per Balls part: its per-ball arrays (_arrays)
     anchor: np.ndarray  # lattice index of the frame's point 0 (multiple of BLOCK)
     blocks: np.ndarray  # (rows, 3) block coords in the anchor frame
     values: np.ndarray  # (rows, n, n, n) samples
@@ -142,9 +147,9 @@ class Remesher:
         h = _voxel(box, voxel_size, resolution)
         grid = Lattice(box, h)
         grid.check_size(budget)
-        balls = _balls_of(model)
+        parts = _parts(model)
         settings = (h, _bounds_key(bounds), float(model.threshold), bool(attributes), bool(curvature), budget)
-        signature = _signature(balls)
+        signature = _signature(model, parts)
         old = self._state
         self._state = None  # a failure below must not leave a stale state
         reason = _mismatch(old, settings, signature, grid)
@@ -152,7 +157,7 @@ class Remesher:
             mesh, state = _full(model, grid, bounds, attributes, curvature, budget, settings, signature)
             mesh.stats.update(remesh="full", remesh_reason=reason)
         else:
-            mesh, state, reason = _incremental(old, model, grid, bounds, balls, attributes, curvature, budget)
+            mesh, state, reason = _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
             if state is None:
                 mesh, state = _full(model, grid, bounds, attributes, curvature, budget, settings, signature)
                 mesh.stats.update(remesh="full", remesh_reason=reason)
@@ -162,11 +167,22 @@ class Remesher:
 
 # -- eligibility ----------------------------------------------------------------
 
-def _balls_of(model):
+def _parts(model):
+    """``(balls, others)``: the ``Balls`` nodes the diff covers and the other nodes.
+
+    The root is one ``Balls`` node, or a ``Sum`` of nodes of which at least
+    one is a ``Balls`` (the add-on packs a model's point blobs into one such
+    node beside its skeletons). Each part is ``(child index, node)``. None
+    for any other root.
+    """
     root = model.root
-    if isinstance(root, Sum) and len(root.children) == 1:
-        root = root.children[0]
-    return root if isinstance(root, Balls) else None
+    if isinstance(root, Balls):
+        return [(0, root)], []
+    if not isinstance(root, Sum):
+        return None
+    balls = [(i, c) for i, c in enumerate(root.children) if isinstance(c, Balls)]
+    others = [(i, c) for i, c in enumerate(root.children) if not isinstance(c, Balls)]
+    return (balls, others) if balls else None
 
 
 def _unsupported(model, mesher, adaptivity, budget):
@@ -176,8 +192,8 @@ def _unsupported(model, mesher, adaptivity, budget):
         return "adaptivity"
     if budget <= 0:
         return "budget"
-    if _balls_of(model) is None:
-        return "the root is not a Balls node (or a sum of one)"
+    if _parts(model) is None:
+        return "the root is not a Balls node or a sum with one"
     return ""
 
 
@@ -191,18 +207,29 @@ def _bounds_key(bounds):
         return ("invalid", repr(bounds))
 
 
-def _signature(balls):
-    k = balls.kernel
-    return (type(balls).__name__, k.name, repr(sorted(k.params().items())), float(balls.iso),
-            len(balls.centers), balls.linear is None, tuple(balls.names))
+def _signature(model, parts):
+    """Everything but the balls' per-ball values: equal signatures, same structure."""
+    balls, others = parts
+    out = [type(model.root).__name__, len(balls) + len(others)]
+    for i, b in balls:
+        k = b.kernel
+        out.append((i, type(b).__name__, k.name, repr(sorted(k.params().items())), float(b.iso),
+                    len(b.centers), b.linear is None, tuple(b.names)))
+    for i, node in others:  # the scene serialization is exact (floats by repr)
+        out.append((i, json.dumps(node.to_dict(), sort_keys=True, default=repr)))
+    return tuple(out)
 
 
-def _arrays(balls):
-    out = {"centers": balls.centers, "radii": balls.radii, "weights": balls.weights,
-           "colors": balls.colors, "materials": balls.materials}
-    if balls.linear is not None:
-        out["linear"] = balls.linear.reshape(len(balls.centers), -1)
-    return {k: np.array(v, copy=True) for k, v in out.items()}
+def _arrays(parts):
+    """Per ``Balls`` part, copies of the per-ball values an edit may change."""
+    out = []
+    for _, b in parts[0]:
+        d = {"centers": b.centers, "radii": b.radii, "weights": b.weights,
+             "colors": b.colors, "materials": b.materials}
+        if b.linear is not None:
+            d["linear"] = b.linear.reshape(len(b.centers), -1)
+        out.append({k: np.array(v, copy=True) for k, v in d.items()})
+    return out
 
 
 def _mismatch(old, settings, signature, grid):
@@ -211,7 +238,7 @@ def _mismatch(old, settings, signature, grid):
     if old.settings != settings:
         return "voxel size, meshing box, threshold or outputs changed"
     if old.signature != signature:
-        return "kernel, ball count or names changed"
+        return "the model's structure changed (a kernel, the ball count or names, a non-ball part)"
     rel = grid.g0 - old.anchor
     if np.any(np.abs(rel) + grid.shape > OFFSET - 2 * BLOCK):
         return "the model moved too far from where it was first meshed"
@@ -237,29 +264,32 @@ def _full(model, grid, bounds, attributes, curvature, budget, settings, signatur
         mesh = Mesh.empty()
         edges, face_block = np.zeros((0, 4), np.int64), np.zeros(0, np.int64)
     mesh.stats.update(stats)
-    state = _State(settings, signature, _arrays(_balls_of(model)), grid.g0.copy(), blocks, values,
+    state = _State(settings, signature, _arrays(_parts(model)), grid.g0.copy(), blocks, values,
                    np.ones(len(blocks), dtype=bool), None, None, mesh, face_block, vertex_edges=edges)
     state.reindex()
     _freeze(mesh)
     return mesh, state
 
 
-def _incremental(old, model, grid, bounds, balls, attributes, curvature, budget):
+def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget):
     """``(mesh, state, "")``, or ``(None, None, reason)`` for the full path."""
     stats = {}
-    new = _arrays(balls)
-    changed = np.zeros(len(balls.centers), dtype=bool)
-    for k, v in new.items():
-        a = old.balls[k]
-        changed |= (a != v).reshape(len(v), -1).any(axis=1)
-    if not changed.any():
+    new = _arrays(parts)
+    changed = []
+    for before, after in zip(old.balls, new):
+        c = np.zeros(len(after["centers"]), dtype=bool)
+        for k, v in after.items():
+            c |= (before[k] != v).reshape(len(v), -1).any(axis=1)
+        changed.append(c)
+    if not any(c.any() for c in changed):
         mesh = _copy_mesh(old.mesh)
         mesh.stats.update(remesh="unchanged", active_blocks=len(old.keys))
         old.mesh = mesh
         return mesh, old, ""
     frame = old.anchor
     shift = (grid.g0 - frame) // BLOCK  # this run's blocks, in the anchor frame
-    dirty = _Dirty(old.balls, new, changed, balls, grid.h, frame)
+    dirty = _Dirty([(a, b, c, node) for a, b, c, (_, node) in zip(old.balls, new, changed, parts[0])],
+                   grid.h, frame)
 
     # Clean blocks keep their field, so they stay active exactly where they
     # were; only the dirty blocks are culled again, and take free rows.
@@ -340,7 +370,8 @@ def _incremental(old, model, grid, bounds, balls, attributes, curvature, budget)
     t0 = time.perf_counter()
     fresh_mesh = Mesh(grid.to_world(ex.vertices[is_new], frame), np.zeros((0, 3), np.int64))
     made_by = rows[ex.vertex_blocks[is_new]]
-    _new_vertex_data(model, balls, grid, fresh_mesh, made_by, fresh, state.blocks - shift, attributes,
+    only = parts[0][0][1] if model.root is parts[0][0][1] else None
+    _new_vertex_data(model, only, grid, fresh_mesh, made_by, fresh, state.blocks - shift, attributes,
                      curvature)
     om = old.mesh
     mesh = Mesh(sv.place(om.vertices, fresh_mesh.vertices), faces, sv.place(om.normals, fresh_mesh.normals))
@@ -461,12 +492,13 @@ def _new_vertex_data(model, balls, grid, mesh, made_by, fresh, blocks, attribute
     freshly sampled block (rows ``fresh``, in sampling order) reuse its
     (block, ball) pairs (:meth:`.balls.Balls.evaluate_in_blocks`), the rare
     others (a domain-boundary edge next to a clean block) the general
-    evaluation. ``blocks``: every row's block in this run's frame.
+    evaluation, as does any model whose root is not that one ``balls`` node.
+    ``blocks``: every row's block in this run's frame.
     """
     slot = np.full(len(blocks), -1, dtype=np.int64)
     slot[fresh] = np.arange(len(fresh))
     point_block = slot[made_by] if len(made_by) else np.zeros(0, np.int64)
-    if len(made_by) == 0 or np.any(point_block < 0) or curvature:
+    if balls is None or len(made_by) == 0 or np.any(point_block < 0) or curvature:
         _vertex_data(model, mesh, attributes, curvature)
         return
     origins = grid.block_lo(blocks[fresh])
@@ -502,14 +534,17 @@ class _Dirty:
     normals and colors of its vertices.
     """
 
-    def __init__(self, old, new, changed, balls, h, frame):
+    def __init__(self, parts, h, frame):
+        """``parts``: per Balls node, ``(old arrays, new arrays, changed mask, node)``."""
         centers, radii = [], []
-        for arrays in (old, new):
-            rho = arrays["radii"][changed] * balls.kernel.support
-            if "linear" in arrays:
-                rho = rho * np.linalg.norm(arrays["linear"][changed].reshape(-1, 3, 3), ord=2, axis=(1, 2))
-            centers.append(arrays["centers"][changed] / h - 0.5 - frame)
-            radii.append(rho * 1.002 / h + 1.0)
+        for old, new, changed, balls in parts:
+            for arrays in (old, new):
+                rho = arrays["radii"][changed] * balls.kernel.support
+                if "linear" in arrays:
+                    lin = arrays["linear"][changed].reshape(-1, 3, 3)
+                    rho = rho * np.linalg.norm(lin, ord=2, axis=(1, 2))  # largest semi-axis
+                centers.append(arrays["centers"][changed] / h - 0.5 - frame)
+                radii.append(rho * 1.002 / h + 1.0)
         self.centers = np.concatenate(centers)
         self.radii = np.concatenate(radii)
         self.lo = np.floor(self.centers - self.radii[:, None]).astype(np.int64) // BLOCK - 1

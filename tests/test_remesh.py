@@ -123,12 +123,16 @@ def test_returned_arrays_are_read_only():
         mesh.faces[0, 0] = 0
 
 
+ARM = Segment([0, 0, 0], [1, 0, 0], radius=0.5)
+
+
 @pytest.mark.parametrize("change, reason", [
     (lambda c, r: (Model(Balls(c, r, 2.0), 0.5), {}), "threshold"),
-    (lambda c, r: (Model(Balls(c[:-1], r[:-1], 2.0), 0.6), {}), "ball count"),
+    (lambda c, r: (Model(Balls(c[:-1], r[:-1], 2.0), 0.6), {}), "structure"),
     (lambda c, r: (Model(Balls(c, r, 2.0), 0.6), {"voxel_size": 0.11}), "voxel size"),
-    (lambda c, r: (Model(Balls(c, r, 2.0, kernel="wyvill"), 0.6), {}), "kernel"),
-    (lambda c, r: (Model(Balls(c, r, 2.0) + Segment([0, 0, 0], [1, 0, 0], radius=0.5), 0.6), {}), "root"),
+    (lambda c, r: (Model(Balls(c, r, 2.0, kernel="wyvill"), 0.6), {}), "structure"),
+    (lambda c, r: (Model(Balls(c, r, 2.0) + ARM, 0.6), {}), "structure"),
+    (lambda c, r: (Model(Balls(c, r, 2.0) - ARM, 0.6), {}), "root"),
     (lambda c, r: (Model(Balls(c, r, 2.0), 0.6), {"mesher": "skimage"}), "mesher"),
     (lambda c, r: (Model(Balls(c + 0.05, r, 2.0), 0.6), {}), "most blocks"),
 ])
@@ -195,3 +199,23 @@ def test_slots_keep_rows_and_place_new_ones(seed):
     dropped_tail = dropped_tail[dropped_tail >= s.size]
     if len(dropped_tail) and len(s.src):
         assert s.renumber(dropped_tail) is None
+
+
+def test_balls_beside_skeletons_remesh_incrementally_until_a_skeleton_changes():
+    # the add-on's shape: one sum of the packed point blobs and the skeleton sources
+    rng = np.random.default_rng(8)
+    c, r = rng.uniform(-3, 3, (25, 3)), rng.uniform(0.8, 1.3, 25)
+    arm = Segment([-3, 0, 0], [3, 0.5, 0], radius=0.6, weight=2.0)
+    rm = Remesher()
+    for step in range(4):
+        c = c.copy()
+        c[step] += 0.1
+        model = Model(Sum([Balls(c, r, 2.0, colors=[0.2, 0.5, 0.9, 1.0]), arm]), 0.6)
+        a = rm.polygonize(model, voxel_size=0.1)
+        assert a.stats["remesh"] == ("full" if step == 0 else "incremental"), a.stats["remesh_reason"]
+        assert_same_mesh(a, polygonize(model, voxel_size=0.1))
+    bent = Segment([-3, 0, 0], [3, 0.7, 0], radius=0.6, weight=2.0)
+    model = Model(Sum([Balls(c, r, 2.0, colors=[0.2, 0.5, 0.9, 1.0]), bent]), 0.6)
+    a = rm.polygonize(model, voxel_size=0.1)
+    assert a.stats["remesh"] == "full" and "non-ball part" in a.stats["remesh_reason"]
+    assert_same_mesh(a, polygonize(model, voxel_size=0.1))
