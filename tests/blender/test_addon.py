@@ -208,6 +208,8 @@ def test_dragging_one_of_many_empties_remeshes_only_near_it(scene):
     rng = np.random.default_rng(3)
     balls = [add_empty(model, f"Ball{i}", location=tuple(rng.uniform(-3, 3, 3)), radius=1.0, kernel="BLENDER",
                        weight=2.0) for i in range(30)]
+    # a skeleton source beside the blobs (the sum keeps it; edits of blobs stay incremental)
+    _source(model, "Ring", _ring_curve("Ring", radius=1.5, point_radius=1.0, n=16), radius=0.3)
     bpy.context.view_layer.update()
     ms = model.implicit.model
     assert ms.last_remesh == "full" and ms.last_error == ""
@@ -231,6 +233,12 @@ def test_dragging_one_of_many_empties_remeshes_only_near_it(scene):
     assert ms.last_vertices == len(ref.vertices)
     # a render-time mesh is always from scratch
     assert live.remesh_summary(polygonize(engine.model, voxel_size=0.08).stats) == ""
+    # editing the skeleton source re-meshes everything
+    ring = next(o for o in model.children if o.type == "CURVE")
+    ring.data.splines[0].points.foreach_set("radius", [1.5] * 16)
+    ring.data.update_tag()
+    bpy.context.view_layer.update()
+    assert ms.last_error == "" and ms.last_remesh == "full"
 
 
 def test_manual_mode_waits_for_update(scene):
