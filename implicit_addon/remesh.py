@@ -370,7 +370,8 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     t0 = time.perf_counter()
     fresh_mesh = Mesh(grid.to_world(ex.vertices[is_new], frame), np.zeros((0, 3), np.int64))
     made_by = rows[ex.vertex_blocks[is_new]]
-    only = parts[0][0][1] if model.root is parts[0][0][1] else None
+    # one Balls node (at the root or alone in a sum) is the whole field: its fast path
+    only = parts[0][0][1] if len(parts[0]) == 1 and not parts[1] else None
     _new_vertex_data(model, only, grid, fresh_mesh, made_by, fresh, state.blocks - shift, attributes,
                      curvature)
     om = old.mesh

@@ -82,8 +82,10 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
     mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
 
     mat = engine_mesh.face_attributes.get("material")
-    if mat is not None and len(mat) == len(faces):
-        mesh.polygons.foreach_set("material_index", np.asarray(mat, dtype=np.int32))
+    if mat is not None and len(mat) == len(faces) and np.any(mat):
+        # the generic attribute, in one raw copy: polygons.foreach_set("material_index")
+        # goes through a per-face RNA setter (36 ms for 200 k faces); absent means slot 0
+        write_attribute(mesh, "material_index", np.asarray(mat, dtype=np.int32), domain="FACE")
 
     attrs = dict(engine_mesh.vertex_attributes)
     attrs.update(extra_attributes or {})

@@ -932,6 +932,41 @@ def _packable_ball(d):
     return lin @ c + m[:3, 3], lin
 
 
+def _packable_balls(dicts):
+    """:func:`_packable_ball` of many dicts at once (a viewport update packs them all).
+
+    The checks are the same, vectorized; any dict the arrays cannot hold
+    (a wrong type or shape) sends the whole list through the one-by-one
+    path, which decides for each.
+    """
+    if len(dicts) < 8:
+        return [_packable_ball(d) for d in dicts]
+    try:
+        m = np.array([d.get("transform", _EYE4) for d in dicts], dtype=np.float64)
+        c = np.array([d.get("center", (0.0, 0.0, 0.0)) for d in dicts], dtype=np.float64)
+        r = np.array([float(d.get("radius", 1.0)) for d in dicts])
+        w = np.array([float(d.get("weight", 1.0)) for d in dicts])
+        col = np.array([d.get("color", (0, 0, 0, 1)) for d in dicts], dtype=np.float64)
+    except (TypeError, ValueError):
+        return [_packable_ball(d) for d in dicts]
+    n = len(dicts)
+    if m.shape != (n, 4, 4) or c.shape != (n, 3) or col.ndim != 2 or col.shape[0] != n:
+        return [_packable_ball(d) for d in dicts]
+    nums = np.concatenate([m.reshape(n, -1), c, r[:, None], w[:, None], col], axis=1)
+    lin = m[:, :3, :3]
+    ok = np.all(np.isfinite(nums), axis=1)
+    ok &= np.abs(np.where(np.isfinite(nums), nums, 0.0)).max(axis=1) <= _MAX_MAGNITUDE
+    ok &= r > 0
+    with np.errstate(invalid="ignore", over="ignore"):
+        ok &= np.abs(np.linalg.det(np.where(ok[:, None, None], lin, np.eye(3)))) >= 1e-9
+    ok &= np.all(np.abs(m[:, 3] - (0, 0, 0, 1)) <= 1e-8 + 1e-5 * np.abs([0, 0, 0, 1]), axis=1)  # np.allclose
+    centers = np.einsum("nij,nj->ni", lin, c) + m[:, :3, 3]
+    return [(centers[i], lin[i]) if ok[i] else None for i in range(n)]
+
+
+_EYE4 = np.eye(4)
+
+
 def _balls_node(members):
     """One vectorized ``balls`` node for point-blob dicts sharing a kernel."""
     first = members[0][0]
@@ -969,8 +1004,10 @@ def pack_balls(d):
     kids = [pack_balls(c) for c in d["children"]]
     if d.get("type") == "sum":
         groups, order = {}, []
-        for c in kids:
-            hit = _packable_ball(c)
+        candidates = [i for i, c in enumerate(kids) if c.get("type") == "ball" and set(c) <= _PACKABLE]
+        hits = dict(zip(candidates, _packable_balls([kids[i] for i in candidates])))
+        for i, c in enumerate(kids):
+            hit = hits.get(i)
             if hit is None:
                 order.append(c)
                 continue

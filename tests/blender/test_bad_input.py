@@ -349,3 +349,38 @@ def test_export_to_an_unwritable_place_is_refused_and_keeps_the_old_file(scene, 
         bpy.ops.implicit.export_scene(filepath=str(tmp_path / "blocked.json"))
     assert good.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["blocked.json", "scene.json"]
+
+
+def test_point_blobs_are_packed_exactly_as_one_by_one():
+    """The vectorized packing check refuses the same bad blobs as the per-blob one
+    (they stay lone ``ball`` nodes, so their errors still name their objects)."""
+    import numpy as np
+    from implicit_modeling.operators import scene_from_blender as sfb
+
+    rng = np.random.default_rng(0)
+    dicts = []
+    for i in range(60):
+        d = {"type": "ball", "name": f"b{i}", "radius": float(rng.uniform(0.5, 2)), "weight": 2.0,
+             "kernel": "blender", "color": [0.1, 0.2, 0.3, 1.0], "center": list(rng.normal(size=3))}
+        if i % 3 == 0:
+            t = np.eye(4)
+            t[:3, :3] = np.diag(rng.uniform(0.5, 2, 3))
+            t[:3, 3] = rng.normal(size=3)
+            d["transform"] = t.tolist()
+        dicts.append(d)
+    dicts[5]["radius"] = -1.0
+    dicts[7]["transform"] = np.zeros((4, 4)).tolist()  # zero scale
+    dicts[9]["center"] = [float("nan"), 0, 0]
+    dicts[11]["weight"] = 1e13
+    skew = np.eye(4)
+    skew[3, 0] = 0.5  # not an affine matrix
+    dicts[13]["transform"] = skew.tolist()
+    one = [sfb._packable_ball(d) for d in dicts]
+    many = sfb._packable_balls(dicts)
+    assert [x is None for x in one] == [y is None for y in many]
+    assert sum(x is None for x in one) == 5
+    for x, y in zip(one, many):
+        if x is not None:
+            assert np.allclose(x[0], y[0]) and np.allclose(x[1], y[1])
+    dicts[20]["center"] = [1, 2]  # a wrong shape: every blob decided one by one
+    assert sfb._packable_balls(dicts)[20] is None and len(sfb._packable_balls(dicts)) == 60
