@@ -156,8 +156,9 @@ def extract_blocks(values, block_coords, cells, return_blocks=False, details=Fal
     return_blocks : bool
         Also return, per vertex, the block whose samples made it.
     details : bool
-        Return an :class:`Extraction` (which also says which lattice edge
-        each vertex is on and which block made each face) instead of a tuple.
+        Return an :class:`Extraction` (which also says which block made
+        each face) instead of a tuple; :func:`lattice_edges` of its vertices
+        tells each vertex's lattice edge.
 
     Returns
     -------
@@ -175,8 +176,7 @@ def extract_blocks(values, block_coords, cells, return_blocks=False, details=Fal
     if return_blocks:
         empty += (np.zeros(0, np.int64),)
     if details:
-        empty = Extraction(empty[0], empty[1], np.zeros(0, np.int64), np.zeros((0, 4), np.int64),
-                           np.zeros(0, np.int64))
+        empty = Extraction(empty[0], empty[1], np.zeros(0, np.int64), np.zeros(0, np.int64))
     if nb == 0:
         return empty
     n3 = n ** 3
@@ -284,16 +284,7 @@ def extract_blocks(values, block_coords, cells, return_blocks=False, details=Fal
         verts = np.concatenate([verts, extra])
         vb = np.concatenate([vb, mb[first]])
     if details:
-        edges = np.empty((len(verts), 4), dtype=np.int64)
-        edges[:len(pos), :3] = bc[vb[:len(pos)]] * c
-        edges[:len(pos), 0] += vi
-        edges[:len(pos), 1] += vj
-        edges[:len(pos), 2] += vk
-        edges[:len(pos), 3] = va
-        if missing.any():
-            edges[len(pos):, :3] = glat[first]
-            edges[len(pos):, 3] = ma[first]
-        return Extraction(verts, faces, vb.astype(np.int64), edges, np.repeat(cb, nt).astype(np.int64))
+        return Extraction(verts, faces, vb.astype(np.int64), np.repeat(cb, nt).astype(np.int64))
     if return_blocks:
         return verts, faces, vb.astype(np.int64)
     return verts, faces
@@ -308,10 +299,24 @@ class Extraction(NamedTuple):
     """(F, 3) int64 triangles, counter-clockwise seen from outside."""
     vertex_blocks: np.ndarray
     """(V,) int64: the block (row of ``block_coords``) whose samples made each vertex."""
-    vertex_edges: np.ndarray
-    """(V, 4) int64: the lattice edge of each vertex, as its lower point (lattice units) and axis."""
     face_blocks: np.ndarray
     """(F,) int64: the block whose cell made each face."""
+
+
+def lattice_edges(vertices):
+    """The lattice edge of each vertex of an extraction: (V, 4) int64, lower point and axis.
+
+    ``vertices`` in lattice units as :func:`extract_blocks` makes them: the
+    lattice point is exact integers in float64 plus the crossing parameter
+    ``t`` in ``[0.001, 0.999]`` along the edge's axis, so the floor is the
+    point and the one fractional coordinate the axis.
+    """
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    out = np.empty((len(v), 4), dtype=np.int64)
+    point = np.floor(v)
+    out[:, :3] = point
+    out[:, 3] = np.argmax(v - point, axis=1)
+    return out
 
 
 def _neighbours(bc, sign=1):

@@ -170,15 +170,15 @@ def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame
 
     ``frame`` (lattice index of lattice point 0, a multiple of ``BLOCK``;
     default ``grid.g0``) says in which frame ``blocks`` are given. Returns
-    ``(mesh, extraction)``; the :class:`.marching.Extraction` holds the
-    vertices' lattice edges and the faces' blocks only with ``details``.
+    ``(mesh, extraction)``; the :class:`.marching.Extraction` says which
+    block made each face only with ``details``.
     """
     t0 = time.perf_counter()
     if details:
         ex = extract_blocks(values, blocks, BLOCK, details=True)
     else:
         v, f, vb = extract_blocks(values, blocks, BLOCK, return_blocks=True)
-        ex = Extraction(v, f, vb, None, None)
+        ex = Extraction(v, f, vb, None)
     stats["seconds_extract"] = time.perf_counter() - t0
     frame = grid.g0 if frame is None else frame
     t0 = time.perf_counter()

@@ -35,7 +35,7 @@ import numpy as np
 
 from .balls import Balls
 from .blends import Sum
-from .marching import CORNER_OFFSETS, extract_blocks
+from .marching import CORNER_OFFSETS, extract_blocks, lattice_edges
 from .mesh import Mesh
 from .polygonize import (
     BLOCK,
@@ -78,8 +78,8 @@ class _State:
     mesh: Mesh
     face_block: np.ndarray  # (F,) row of the block whose cell made the face
     # The vertex index: made on first use (an animation that re-meshes
-    # everything each frame never needs it), from ``vertex_edges``.
-    vertex_edges: np.ndarray = None  # (V, 4) lattice edges (anchor frame points + axis)
+    # everything each frame never needs it), from ``lattice_vertices``.
+    lattice_vertices: np.ndarray = None  # (V, 3) the vertices in lattice units (anchor frame)
     vertex_owner: np.ndarray = None  # (V,) row of the block owning the vertex's edge, -1 if not active
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
     sorted_keys: np.ndarray = None  # vertex_keys, sorted
@@ -87,11 +87,12 @@ class _State:
 
     def index(self):
         if self.vertex_keys is None:
-            self.vertex_keys = _edge_keys(self.vertex_edges)
+            edges = lattice_edges(self.lattice_vertices)
+            self.vertex_keys = _edge_keys(edges)
             self.sorted_ids = np.argsort(self.vertex_keys, kind="stable")
             self.sorted_keys = self.vertex_keys[self.sorted_ids]
-            self.vertex_owner = self.row_of(self.vertex_edges[:, :3] // BLOCK)
-            self.vertex_edges = None
+            self.vertex_owner = self.row_of(edges[:, :3] // BLOCK)
+            self.lattice_vertices = None
         return self
 
     def row_of(self, blocks):
@@ -259,13 +260,13 @@ def _full(model, grid, bounds, attributes, curvature, budget, settings, signatur
     stats["seconds_sample"] = time.perf_counter() - t0
     if len(blocks):
         mesh, ex = mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, details=True)
-        edges, face_block = ex.vertex_edges, ex.face_blocks
+        lattice, face_block = ex.vertices, ex.face_blocks
     else:
         mesh = Mesh.empty()
-        edges, face_block = np.zeros((0, 4), np.int64), np.zeros(0, np.int64)
+        lattice, face_block = np.zeros((0, 3)), np.zeros(0, np.int64)
     mesh.stats.update(stats)
     state = _State(settings, signature, _arrays(_parts(model)), grid.g0.copy(), blocks, values,
-                   np.ones(len(blocks), dtype=bool), None, None, mesh, face_block, vertex_edges=edges)
+                   np.ones(len(blocks), dtype=bool), None, None, mesh, face_block, lattice_vertices=lattice)
     state.reindex()
     _freeze(mesh)
     return mesh, state
@@ -341,8 +342,9 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     rows = near[redo]
     stats["remeshed_blocks"] = len(rows)
     ex = extract_blocks(state.values[rows], state.blocks[rows], BLOCK, details=True)
-    owner_dirty = dirty.contains(ex.vertex_edges[:, :3] // BLOCK)
-    ekeys = _edge_keys(ex.vertex_edges)
+    edges = lattice_edges(ex.vertices)
+    owner_dirty = dirty.contains(edges[:, :3] // BLOCK)
+    ekeys = _edge_keys(edges)
     reuse = np.full(len(ekeys), -1, dtype=np.int64)
     if len(old.sorted_keys):
         at = np.minimum(np.searchsorted(old.sorted_keys, ekeys), len(old.sorted_keys) - 1)
@@ -392,7 +394,7 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
 
     state.mesh = mesh
     state.face_block = sf.place(old.face_block, rows[ex.face_blocks])
-    state.vertex_owner = sv.place(old.vertex_owner, state.row_of(ex.vertex_edges[is_new, :3] // BLOCK))
+    state.vertex_owner = sv.place(old.vertex_owner, state.row_of(edges[is_new, :3] // BLOCK))
     state.vertex_keys = sv.place(old.vertex_keys, ekeys[is_new])
     state.sorted_keys, state.sorted_ids = _merge_sorted(old, keep_v, sv, ekeys[is_new])
     _freeze(mesh)
