@@ -22,6 +22,19 @@ def edges(faces):
     return e[first], count
 
 
+def corner_edges(faces):
+    """``(edges (E, 2), corner_edges (F, 3))``: each side once, and per face corner ``k``
+    the edge from corner ``k`` to ``k + 1`` (Blender's ``.corner_edge`` layout)."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        return np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
+    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * (int(f.max()) + 1) + hi
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return np.stack([lo[first], hi[first]], axis=1), inverse.reshape(-1, 3)
+
+
 def euler_characteristic(vertex_count, faces):
     """``V - E + F`` counting only vertices used by a face when ``vertex_count`` is None."""
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)

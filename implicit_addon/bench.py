@@ -179,7 +179,9 @@ def write_blender_mesh(target, mesh):
     """The fast path: counts, then ``foreach_set`` of positions and corners.
 
     ``vertices.add`` / ``loops.add`` / ``polygons.add``, ``position`` and
-    ``.corner_vert`` attributes, ``loop_start``, ``update(calc_edges=True)``;
+    ``.corner_vert`` attributes, ``loop_start``, ``update(calc_edges=True)``
+    (for a mesh that carries its edges, a remesher's after an edit: their
+    ``.edge_verts`` and ``.corner_edge`` and a plain ``update()``);
     then the field's analytic normals as Blender 5's free custom normals (a
     ``FLOAT_VECTOR`` ``custom_normal`` attribute on points: one
     ``foreach_set``, 0.3 ms per 100k vertices, exact; older Blenders derive
@@ -194,7 +196,21 @@ def write_blender_mesh(target, mesh):
     target.attributes["position"].data.foreach_set("vector", v.ravel())
     target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
     target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-    target.update(calc_edges=True)
+    if mesh.edges is not None and mesh.corner_edges is not None and len(mesh.corner_edges) == len(f):
+        # a Remesher mesh after an edit carries its edges (the add-on writer's path)
+        target.edges.add(len(mesh.edges))
+        target.attributes[".edge_verts"].data.foreach_set("value", np.asarray(mesh.edges, np.int32).ravel())
+        corner = np.asarray(mesh.corner_edges, np.int32).ravel()
+        target.attributes[".corner_edge"].data.foreach_set("value", corner)
+        target.update()
+    else:
+        target.update(calc_edges=True)
+        if "remesh" in mesh.stats and len(f):  # read them back for the next edit, as the add-on does
+            e = np.empty(len(target.edges) * 2, np.int32)
+            target.attributes[".edge_verts"].data.foreach_get("value", e)
+            ce = np.empty(f.size, np.int32)
+            target.attributes[".corner_edge"].data.foreach_get("value", ce)
+            mesh.edges, mesh.corner_edges = e.reshape(-1, 2), ce.reshape(-1, 3)
     if mesh.normals is not None and len(mesh.normals) == len(v):
         try:
             attr = target.attributes.new("custom_normal", "FLOAT_VECTOR", "POINT")

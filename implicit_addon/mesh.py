@@ -29,6 +29,14 @@ class Mesh:
         (V,) when requested, ``"velocity"`` (V, 3) when computed.
     face_attributes : dict of str -> ndarray (F, ...)
         ``"material"`` (F,) material slot per face (majority of its corners).
+    edges : ndarray (E, 2) or None
+        Each undirected side of ``faces`` once, when known (a Blender write
+        reads them back for :class:`.remesh.Remesher`, which then keeps them
+        up to date so the next write can skip rebuilding them).
+    corner_edges : ndarray (F, 3) or None
+        With ``edges``: the edge from corner ``k`` to corner ``k + 1`` of
+        each face (Blender's ``.corner_edge``). Both describe ``faces``;
+        code that makes new faces makes a new Mesh (they default to None).
     element_names : list of str
         Names indexed by ``vertex_attributes["element"]``.
     stats : dict
@@ -42,6 +50,8 @@ class Mesh:
     vertex_attributes: dict = field(default_factory=dict)
     face_attributes: dict = field(default_factory=dict)
     element_names: list = field(default_factory=list)
+    edges: np.ndarray = None
+    corner_edges: np.ndarray = None
     stats: dict = field(default_factory=dict)
 
     @classmethod

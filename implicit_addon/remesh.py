@@ -363,7 +363,7 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     r_to_new[~is_new] = sv.renumber(reuse[~is_new])
     sf = _Slots(keep_f, len(ex.faces))
     new_faces = r_to_new[ex.faces]
-    faces = sv.renumber(sf.place(old.mesh.faces, new_faces))
+    faces = sv.renumber(sf.place(old.mesh.faces, new_faces), in_place=True)
     if (len(r_to_new) and r_to_new.min() < 0) or faces is None:
         return None, None, "a kept face or vertex lost its vertex (internal check)"
     stats["seconds_extract"] = time.perf_counter() - t0
@@ -384,6 +384,9 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
             extra = np.zeros((0,) + a.shape[1:], dtype=a.dtype)
         mesh.vertex_attributes[name] = sv.place(a, extra)
     mesh.element_names = list(fresh_mesh.element_names or om.element_names)
+    topology = _splice_edges(om, keep_f, sf, sv, new_faces, sv.size)
+    if topology is not None:
+        mesh.edges, mesh.corner_edges = topology
     if attributes:
         m = mesh.vertex_attributes["material"][new_faces]
         mesh.face_attributes["material"] = sf.place(om.face_attributes["material"],
@@ -433,21 +436,25 @@ class _Slots:
         out[self.dst] = old[self.src]
         return out
 
-    def renumber(self, ids):
+    def renumber(self, ids, in_place=False):
         """Old indices of kept rows -> their indices after :meth:`place` (moved ones change).
 
-        None if an index named a dropped row past the new end.
+        ``in_place`` for an array the caller owns (a fresh :meth:`place`
+        result): only the moved entries are written. None if an index named
+        a dropped row past the new end.
         """
         if len(self.src) == 0:
             return ids
         tail = np.full(self.n_old - self.size, -1, dtype=np.int64)
         tail[self.src - self.size] = self.dst
-        ids = np.array(ids, copy=True)
-        big = ids >= self.size
-        moved = tail[ids[big] - self.size]
+        if not in_place:
+            ids = np.array(ids, copy=True)
+        flat = ids.reshape(-1)
+        big = np.flatnonzero(flat >= self.size)
+        moved = tail[flat[big] - self.size]
         if len(moved) and moved.min() < 0:
             return None  # a kept row pointed at a dropped one
-        ids[big] = moved
+        flat[big] = moved
         return ids
 
 
@@ -580,15 +587,72 @@ class _Dirty:
 
 
 def _freeze(mesh):
-    for a in [mesh.vertices, mesh.faces, mesh.normals, *mesh.vertex_attributes.values(),
-              *mesh.face_attributes.values()]:
+    for a in [mesh.vertices, mesh.faces, mesh.normals, mesh.edges, mesh.corner_edges,
+              *mesh.vertex_attributes.values(), *mesh.face_attributes.values()]:
         if isinstance(a, np.ndarray):
             a.flags.writeable = False
 
 
 def _copy_mesh(mesh):
-    out = Mesh(mesh.vertices, mesh.faces, mesh.normals, dict(mesh.vertex_attributes),
-               dict(mesh.face_attributes), list(mesh.element_names))
-    return out
+    return Mesh(mesh.vertices, mesh.faces, mesh.normals, dict(mesh.vertex_attributes),
+                dict(mesh.face_attributes), list(mesh.element_names), mesh.edges, mesh.corner_edges)
+
+
+def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):
+    """The spliced mesh's ``(edges, corner_edges)`` from the old ones, or None.
+
+    The mesh is closed (every edge on two faces), so an old edge both of
+    whose faces were dropped goes; one that lost one face is the edge a new
+    face must join; every other side of a new face pairs with another new
+    side. Sides are matched by vertex pair among those few, and the new
+    edges take the dropped ones' places (:class:`_Slots`). None (the writer
+    then rebuilds the edges) when the old mesh had no edges or a side finds
+    no partner.
+    """
+    if om.edges is None or om.corner_edges is None or len(om.corner_edges) != len(om.faces):
+        return None
+    old_e, old_ce = np.asarray(om.edges), np.asarray(om.corner_edges)  # int32 from Blender
+    sides = np.sort(old_ce[~keep_f].ravel())
+    if len(sides):
+        start = np.flatnonzero(np.r_[True, sides[1:] != sides[:-1]])
+        lost, count = sides[start], np.diff(np.r_[start, len(sides)])
+        if count.max() > 2:
+            return None
+    else:
+        lost = count = sides
+    gone, half = lost[count == 2], lost[count == 1]
+    # the vertex pairs, in the new numbering
+    a = new_faces.ravel()
+    b = new_faces[:, [1, 2, 0]].ravel()
+    half_v = sv.renumber(old_e[half].astype(np.int64), in_place=True)
+    if half_v is None:
+        return None
+    v = np.int64(n_vertices)
+    lo, hi = half_v.min(axis=1), half_v.max(axis=1)
+    keys = np.concatenate([lo * v + hi, np.minimum(a, b) * v + np.maximum(a, b)])
+    order = np.argsort(keys)
+    k = keys[order]
+    if len(k) % 2 or not np.array_equal(k[0::2], k[1::2]) or (len(k) > 2 and np.any(k[2::2] == k[1:-1:2])):
+        return None  # a side without a partner, or three on one edge
+    first = np.minimum(order[0::2], order[1::2])  # an old edge (index < n_half) first
+    second = np.maximum(order[0::2], order[1::2])
+    n_half = len(half)
+    if np.any(second < n_half):
+        return None  # two old edges on one vertex pair
+    joins = first < n_half  # a new side joining an old edge
+    keep_e = np.ones(len(old_e), dtype=bool)
+    keep_e[gone] = False
+    fresh_pairs = ~joins
+    se = _Slots(keep_e, int(fresh_pairs.sum()))
+    side_edge = np.empty(len(a), dtype=np.int64)
+    side_edge[second[joins] - n_half] = half[first[joins]]
+    side_edge[first[fresh_pairs] - n_half] = se.new
+    side_edge[second[fresh_pairs] - n_half] = se.new
+    new_edges = np.stack([a[first[fresh_pairs] - n_half], b[first[fresh_pairs] - n_half]], axis=1)
+    corner = se.renumber(sf.place(old_ce, side_edge.reshape(-1, 3).astype(old_ce.dtype)), in_place=True)
+    edges = sv.renumber(se.place(old_e, new_edges.astype(old_e.dtype)), in_place=True)
+    if corner is None or edges is None:
+        return None
+    return edges, corner
 
 

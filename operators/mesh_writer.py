@@ -97,7 +97,7 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
             mesh.color_attributes.active_color = attr
             mesh.color_attributes.render_color_index = mesh.color_attributes.active_color_index
 
-    mesh.update(calc_edges=True)
+    write_edges(mesh, engine_mesh, len(verts))
     normals = engine_mesh.normals
     if smooth:
         # faces are smooth unless "sharp_face" says otherwise (clear_geometry removed it)
@@ -106,6 +106,36 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
     else:
         write_attribute(mesh, "sharp_face", np.ones(len(faces), dtype=bool), domain="FACE")
     return mesh
+
+
+def write_edges(mesh, engine_mesh, n_vertices):
+    """Edges and ``.corner_edge`` from the engine mesh when it has them, else Blender's.
+
+    ``update(calc_edges=True)`` rebuilds every edge from the corners (about
+    15 ms per 100 k vertices); a mesh from :class:`.remesh.Remesher` after an
+    edit carries its edges, kept up to date from the last mesh, and is
+    written with two raw copies. After Blender builds them, they are read
+    back into a remesher mesh (two raw copies) for the next edit to update.
+    """
+    edges, corner = engine_mesh.edges, engine_mesh.corner_edges
+    n_faces = len(engine_mesh.faces)
+    if edges is not None and corner is not None and len(corner) == n_faces and len(edges):
+        e = np.asarray(edges, dtype=np.int32).reshape(-1, 2)
+        ce = np.asarray(corner, dtype=np.int32).reshape(-1)
+        # indices out of range would crash Blender: check before writing
+        if e.min() >= 0 and e.max() < n_vertices and ce.min() >= 0 and ce.max() < len(e):
+            mesh.edges.add(len(e))
+            mesh.attributes[".edge_verts"].data.foreach_set("value", e.ravel())
+            mesh.attributes[".corner_edge"].data.foreach_set("value", ce)
+            mesh.update()
+            return
+    mesh.update(calc_edges=True)
+    if "remesh" in engine_mesh.stats and n_faces:
+        e = np.empty(len(mesh.edges) * 2, dtype=np.int32)
+        mesh.attributes[".edge_verts"].data.foreach_get("value", e)
+        ce = np.empty(n_faces * 3, dtype=np.int32)
+        mesh.attributes[".corner_edge"].data.foreach_get("value", ce)
+        engine_mesh.edges, engine_mesh.corner_edges = e.reshape(-1, 2), ce.reshape(-1, 3)
 
 
 def _set_custom_normals(mesh, normals):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from implicit_addon import Ball, Balls, BudgetError, Model, ModelError, Segment, Sum, analyze
+from implicit_addon.analysis import corner_edges
 from implicit_addon.polygonize import polygonize
 from implicit_addon.remesh import Remesher
 
@@ -38,6 +39,23 @@ def assert_same_mesh(a, b, normal_tol=1e-5):
     fa_mat = a.face_attributes.get("material")
     if fa_mat is not None:  # per-face material: compare as a multiset per sorted face
         assert np.array_equal(np.sort(fa_mat), np.sort(b.face_attributes["material"]))
+
+
+def assert_edges_describe_faces(mesh):
+    """``mesh.edges`` / ``corner_edges`` are exactly the sides of ``mesh.faces``."""
+    e, ce, f = np.asarray(mesh.edges), np.asarray(mesh.corner_edges), np.asarray(mesh.faces)
+    ref, _ = corner_edges(f)
+    assert len(e) == len(ref)
+    assert np.array_equal(np.unique(np.sort(e, axis=1), axis=0), ref)  # each side once, no others
+    ends = np.sort(e[ce.ravel()], axis=1)
+    sides = np.sort(np.stack([f.ravel(), f[:, [1, 2, 0]].ravel()], axis=1), axis=1)
+    assert np.array_equal(ends, sides)  # corner k's edge joins corners k and k + 1
+
+
+def with_edges(mesh):
+    """What the Blender writer does after its first write: read the edges back."""
+    mesh.edges, mesh.corner_edges = corner_edges(mesh.faces)
+    return mesh
 
 
 def random_balls(rng, n=40, ellipsoids=False):
@@ -79,6 +97,10 @@ def test_edits_give_the_full_polygonize(ellipsoids, bounds, wrap):
         b = polygonize(model, voxel_size=0.09, bounds=bounds)
         assert_same_mesh(a, b)
         paths.append(a.stats["remesh"])
+        if a.stats["remesh"] == "full":
+            with_edges(a)  # as the writer does; later edits keep the edges up to date
+        else:
+            assert_edges_describe_faces(a)
     assert paths[0] == "full" and paths[1:].count("incremental") >= 10, paths
 
 

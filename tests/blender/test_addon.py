@@ -231,6 +231,11 @@ def test_dragging_one_of_many_empties_remeshes_only_near_it(scene):
     assert np.abs(got[key[0]] - ref.vertices[key[1]]).max() < 1e-5  # float32 in Blender
     assert len(model.data.polygons) == len(ref.faces) and components(model) >= 1
     assert ms.last_vertices == len(ref.vertices)
+    # the edges came from the remesher (kept up to date, no calc_edges) and are Blender-valid
+    state = live._remeshers[model.name]._state
+    assert state.mesh.edges is not None and len(state.mesh.edges) == len(model.data.edges)
+    assert len(model.data.edges) * 2 == len(model.data.polygons) * 3  # closed triangle mesh
+    assert not model.data.validate(verbose=False)  # nothing for Blender to fix
     # a render-time mesh is always from scratch
     assert live.remesh_summary(polygonize(engine.model, voxel_size=0.08).stats) == ""
     # editing the skeleton source re-meshes everything
