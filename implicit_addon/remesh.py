@@ -343,7 +343,15 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     stats["remeshed_blocks"] = len(rows)
     ex = extract_blocks(state.values[rows], state.blocks[rows], BLOCK, details=True)
     edges = lattice_edges(ex.vertices)
-    owner_dirty = dirty.contains(edges[:, :3] // BLOCK)
+    # An active owner is dirty when it was just re-sampled; an inactive one
+    # (a domain-boundary edge) is tested by geometry.
+    owner_rows = state.row_of(edges[:, :3] // BLOCK)
+    resampled = np.zeros(len(state.alive), dtype=bool)
+    resampled[fresh] = True
+    owner_dirty = resampled[owner_rows]
+    stray = np.flatnonzero(owner_rows < 0)
+    if len(stray):
+        owner_dirty[stray] = dirty.contains(edges[stray, :3] // BLOCK)
     ekeys = _edge_keys(edges)
     reuse = np.full(len(ekeys), -1, dtype=np.int64)
     if len(old.sorted_keys):
@@ -397,7 +405,7 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
 
     state.mesh = mesh
     state.face_block = sf.place(old.face_block, rows[ex.face_blocks])
-    state.vertex_owner = sv.place(old.vertex_owner, state.row_of(edges[is_new, :3] // BLOCK))
+    state.vertex_owner = sv.place(old.vertex_owner, owner_rows[is_new])
     state.vertex_keys = sv.place(old.vertex_keys, ekeys[is_new])
     state.sorted_keys, state.sorted_ids = _merge_sorted(old, keep_v, sv, ekeys[is_new])
     _freeze(mesh)
