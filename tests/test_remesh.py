@@ -241,3 +241,16 @@ def test_balls_beside_skeletons_remesh_incrementally_until_a_skeleton_changes():
     a = rm.polygonize(model, voxel_size=0.1)
     assert a.stats["remesh"] == "full" and "non-ball part" in a.stats["remesh_reason"]
     assert_same_mesh(a, polygonize(model, voxel_size=0.1))
+
+
+def test_curvature_attributes_follow_an_edit():
+    rng = np.random.default_rng(4)
+    c, r = rng.uniform(-2.5, 2.5, (20, 3)), rng.uniform(0.8, 1.3, 20)
+    rm = Remesher()
+    rm.polygonize(Model(Balls(c, r, 2.0), 0.6), voxel_size=0.1, curvature=True)
+    c[3] += 0.15
+    model = Model(Balls(c, r, 2.0), 0.6)
+    a = rm.polygonize(model, voxel_size=0.1, curvature=True)
+    assert a.stats["remesh"] == "incremental"
+    assert {"mean_curvature", "gaussian_curvature"} <= set(a.vertex_attributes)
+    assert_same_mesh(a, polygonize(model, voxel_size=0.1, curvature=True))
