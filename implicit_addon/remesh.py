@@ -35,7 +35,7 @@ import numpy as np
 
 from .balls import Balls
 from .blends import Sum
-from .marching import CORNER_OFFSETS, extract_blocks, lattice_edges
+from .marching import extract_blocks, lattice_edges
 from .mesh import Mesh
 from .polygonize import (
     BLOCK,
@@ -80,7 +80,6 @@ class _State:
     # The vertex index: made on first use (an animation that re-meshes
     # everything each frame never needs it), from ``lattice_vertices``.
     lattice_vertices: np.ndarray = None  # (V, 3) the vertices in lattice units (anchor frame)
-    vertex_owner: np.ndarray = None  # (V,) row of the block owning the vertex's edge, -1 if not active
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
     sorted_keys: np.ndarray = None  # vertex_keys, sorted
     sorted_ids: np.ndarray = None  # vertex of each sorted key
@@ -91,7 +90,6 @@ class _State:
             self.vertex_keys = _edge_keys(edges)
             self.sorted_ids = np.argsort(self.vertex_keys, kind="stable")
             self.sorted_keys = self.vertex_keys[self.sorted_ids]
-            self.vertex_owner = self.row_of(edges[:, :3] // BLOCK)
             self.lattice_vertices = None
         return self
 
@@ -329,41 +327,35 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
         state.values[fresh] = grid.sample(model, found - shift, clamp=bounds is not None)
     stats["seconds_sample"] = time.perf_counter() - t0
 
-    # Re-extract the dirty blocks and those just below them (their cells use
-    # vertices the dirty ones own); vertices on clean-owned edges are the old ones.
+    # Re-extract the dirty blocks. A vertex on a clean lattice edge (no changed
+    # ball reaches it) is the old one: same samples, same crossing, same field.
+    # Clean blocks keep their faces: all their cells and edges are clean.
     t0 = time.perf_counter()
     old.index()
-    live = state.key_rows
-    near = live[np.all((state.blocks[live] >= dirty.lo.min(axis=0) - 1)
-                       & (state.blocks[live] <= dirty.hi.max(axis=0)), axis=1)]
-    redo = np.zeros(len(near), dtype=bool)
-    for off in CORNER_OFFSETS:
-        redo |= dirty.contains(state.blocks[near] + off)
-    rows = near[redo]
+    rows = np.sort(fresh)
     stats["remeshed_blocks"] = len(rows)
     ex = extract_blocks(state.values[rows], state.blocks[rows], BLOCK, details=True)
     edges = lattice_edges(ex.vertices)
-    # An active owner is dirty when it was just re-sampled; an inactive one
-    # (a domain-boundary edge) is tested by geometry.
-    owner_rows = state.row_of(edges[:, :3] // BLOCK)
-    resampled = np.zeros(len(state.alive), dtype=bool)
-    resampled[fresh] = True
-    owner_dirty = resampled[owner_rows]
-    stray = np.flatnonzero(owner_rows < 0)
-    if len(stray):
-        owner_dirty[stray] = dirty.contains(edges[stray, :3] // BLOCK)
     ekeys = _edge_keys(edges)
+    edge_dirty = dirty.meets_edges(edges)
     reuse = np.full(len(ekeys), -1, dtype=np.int64)
-    if len(old.sorted_keys):
-        at = np.minimum(np.searchsorted(old.sorted_keys, ekeys), len(old.sorted_keys) - 1)
-        hit = ~owner_dirty & (old.sorted_keys[at] == ekeys)
-        reuse[hit] = old.sorted_ids[at[hit]]
+    clean = np.flatnonzero(~edge_dirty)
+    if len(clean):
+        if len(old.sorted_keys) == 0:
+            return None, None, "a clean vertex is not in the last mesh (internal check)"
+        at = np.minimum(np.searchsorted(old.sorted_keys, ekeys[clean]), len(old.sorted_keys) - 1)
+        if not np.array_equal(old.sorted_keys[at], ekeys[clean]):
+            return None, None, "a clean vertex is not in the last mesh (internal check)"
+        reuse[clean] = old.sorted_ids[at]
 
-    # Splice: old vertices not owned by dirty blocks, old faces not made by
-    # redone blocks; new ones take the dropped ones' places (_Slots).
-    keep_v = _kept_vertices(old, dropped, dirty)
-    dropped[rows] = True
+    # Splice: the old faces of dirty blocks go, and the old vertices on dirty
+    # edges (only those faces use them); new ones take their places (_Slots).
     keep_f = ~dropped[old.face_block]
+    mark = np.zeros(len(old.mesh.vertices), dtype=bool)
+    mark[old.mesh.faces[np.flatnonzero(~keep_f)].ravel()] = True
+    used = np.flatnonzero(mark)
+    keep_v = np.ones(len(old.mesh.vertices), dtype=bool)
+    keep_v[used[dirty.meets_edges(_key_edges(old.vertex_keys[used]))]] = False
     is_new = reuse < 0
     sv = _Slots(keep_v, int(is_new.sum()))
     r_to_new = np.empty(len(ex.vertices), dtype=np.int64)
@@ -405,7 +397,6 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
 
     state.mesh = mesh
     state.face_block = sf.place(old.face_block, rows[ex.face_blocks])
-    state.vertex_owner = sv.place(old.vertex_owner, owner_rows[is_new])
     state.vertex_keys = sv.place(old.vertex_keys, ekeys[is_new])
     state.sorted_keys, state.sorted_ids = _merge_sorted(old, keep_v, sv, ekeys[is_new])
     _freeze(mesh)
@@ -479,12 +470,17 @@ def _edge_keys(edges):
     return ((x[:, 0] * _SPAN + x[:, 1]) * _SPAN + x[:, 2]) * 3 + edges[:, 3]
 
 
-def _key_points(keys):
-    """Lattice points (anchor frame) of edge keys: the inverse of :func:`_edge_keys`."""
+def _key_edges(keys):
+    """Lattice edges (V, 4) of edge keys: the inverse of :func:`_edge_keys`."""
+    out = np.empty((len(keys), 4), dtype=np.int64)
+    out[:, 3] = keys % 3
     p = keys // 3
-    z = p % _SPAN
+    out[:, 2] = p % _SPAN
     p //= _SPAN
-    return np.stack([p // _SPAN, p % _SPAN, z], axis=1) - OFFSET
+    out[:, 1] = p % _SPAN
+    out[:, 0] = p // _SPAN
+    out[:, :3] -= OFFSET
+    return out
 
 
 def _merge_sorted(old, keep_v, slots, new_keys):
@@ -531,16 +527,6 @@ def _new_vertex_data(model, balls, grid, mesh, made_by, fresh, blocks, attribute
     _vertex_data(model, mesh, attributes, curvature, evaluate, accumulate)
 
 
-def _kept_vertices(old, dropped, dirty):
-    keep = np.ones(len(old.vertex_owner), dtype=bool)
-    owned = old.vertex_owner >= 0
-    keep[owned] = ~dropped[old.vertex_owner[owned]]
-    stray = np.flatnonzero(~owned)  # on edges of blocks that were not active (domain boundary)
-    if len(stray):
-        keep[stray] = ~dirty.contains(_key_points(old.vertex_keys[stray]) // BLOCK)
-    return keep
-
-
 class _Dirty:
     """The blocks an edit can change: those a changed ball's support reaches, before or after.
 
@@ -575,6 +561,26 @@ class _Dirty:
         for c, r, blo, bhi in zip(self.centers, self.radii, self.lo, self.hi):
             near = np.flatnonzero(np.all((blocks >= blo) & (blocks <= bhi), axis=1))
             d = np.maximum(np.maximum(lo[near] - c, c - (lo[near] + BLOCK)), 0.0)
+            hit[near[np.einsum("ij,ij->i", d, d) <= r * r]] = True
+        return hit
+
+    def meets_edges(self, edges):
+        """Which lattice edges (V, 4: point, axis; anchor frame) a changed ball reaches.
+
+        A vertex on an edge no sphere meets keeps its position (both end
+        samples are unchanged), its normal and its colors (the field along
+        the edge is unchanged).
+        """
+        edges = np.asarray(edges, dtype=np.int64).reshape(-1, 4)
+        hit = np.zeros(len(edges), dtype=bool)
+        p = edges[:, :3].astype(np.float64)
+        axis = edges[:, 3]
+        rows = np.arange(len(edges))
+        for c, r, blo, bhi in zip(self.centers, self.radii, self.lo, self.hi):
+            near = np.flatnonzero(np.all((p >= blo * BLOCK - 1) & (p <= (bhi + 1) * BLOCK), axis=1))
+            d = c - p[near]
+            along = d[rows[:len(near)], axis[near]]
+            d[rows[:len(near)], axis[near]] = along - np.clip(along, 0.0, 1.0)  # nearest point of the edge
             hit[near[np.einsum("ij,ij->i", d, d) <= r * r]] = True
         return hit
 
@@ -620,7 +626,7 @@ def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):
     if om.edges is None or om.corner_edges is None or len(om.corner_edges) != len(om.faces):
         return None
     old_e, old_ce = np.asarray(om.edges), np.asarray(om.corner_edges)  # int32 from Blender
-    sides = np.sort(old_ce[~keep_f].ravel())
+    sides = np.sort(old_ce[np.flatnonzero(~keep_f)].ravel())
     if len(sides):
         start = np.flatnonzero(np.r_[True, sides[1:] != sides[:-1]])
         lost, count = sides[start], np.diff(np.r_[start, len(sides)])
