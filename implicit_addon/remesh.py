@@ -81,15 +81,10 @@ class _State:
     # everything each frame never needs it), from ``lattice_vertices``.
     lattice_vertices: np.ndarray = None  # (V, 3) the vertices in lattice units (anchor frame)
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
-    sorted_keys: np.ndarray = None  # vertex_keys, sorted
-    sorted_ids: np.ndarray = None  # vertex of each sorted key
 
     def index(self):
         if self.vertex_keys is None:
-            edges = lattice_edges(self.lattice_vertices)
-            self.vertex_keys = _edge_keys(edges)
-            self.sorted_ids = np.argsort(self.vertex_keys, kind="stable")
-            self.sorted_keys = self.vertex_keys[self.sorted_ids]
+            self.vertex_keys = _edge_keys(lattice_edges(self.lattice_vertices))
             self.lattice_vertices = None
         return self
 
@@ -338,24 +333,27 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     edges = lattice_edges(ex.vertices)
     ekeys = _edge_keys(edges)
     edge_dirty = dirty.meets_edges(edges)
-    reuse = np.full(len(ekeys), -1, dtype=np.int64)
-    clean = np.flatnonzero(~edge_dirty)
-    if len(clean):
-        if len(old.sorted_keys) == 0:
-            return None, None, "a clean vertex is not in the last mesh (internal check)"
-        at = np.minimum(np.searchsorted(old.sorted_keys, ekeys[clean]), len(old.sorted_keys) - 1)
-        if not np.array_equal(old.sorted_keys[at], ekeys[clean]):
-            return None, None, "a clean vertex is not in the last mesh (internal check)"
-        reuse[clean] = old.sorted_ids[at]
 
-    # Splice: the old faces of dirty blocks go, and the old vertices on dirty
-    # edges (only those faces use them); new ones take their places (_Slots).
+    # The old faces of dirty blocks go, and with them the old vertices on
+    # dirty edges (only those faces use them). The cells of a dirty block
+    # were the same cells before, so every clean vertex they need is among
+    # the vertices of its old faces: look it up there, by edge key.
     keep_f = ~dropped[old.face_block]
     mark = np.zeros(len(old.mesh.vertices), dtype=bool)
     mark[old.mesh.faces[np.flatnonzero(~keep_f)].ravel()] = True
     used = np.flatnonzero(mark)
+    used_keys = old.vertex_keys[used]
     keep_v = np.ones(len(old.mesh.vertices), dtype=bool)
-    keep_v[used[dirty.meets_edges(_key_edges(old.vertex_keys[used]))]] = False
+    keep_v[used[dirty.meets_edges(_key_edges(used_keys))]] = False
+    reuse = np.full(len(ekeys), -1, dtype=np.int64)
+    clean = np.flatnonzero(~edge_dirty)
+    if len(clean):
+        order = np.argsort(used_keys)
+        known = used_keys[order]
+        at = np.minimum(np.searchsorted(known, ekeys[clean]), max(len(known) - 1, 0))
+        if len(known) == 0 or not np.array_equal(known[at], ekeys[clean]):
+            return None, None, "a clean vertex is not in the last mesh (internal check)"
+        reuse[clean] = used[order[at]]
     is_new = reuse < 0
     sv = _Slots(keep_v, int(is_new.sum()))
     r_to_new = np.empty(len(ex.vertices), dtype=np.int64)
@@ -398,7 +396,6 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     state.mesh = mesh
     state.face_block = sf.place(old.face_block, rows[ex.face_blocks])
     state.vertex_keys = sv.place(old.vertex_keys, ekeys[is_new])
-    state.sorted_keys, state.sorted_ids = _merge_sorted(old, keep_v, sv, ekeys[is_new])
     _freeze(mesh)
     return mesh, state, ""
 
@@ -483,22 +480,6 @@ def _key_edges(keys):
     return out
 
 
-def _merge_sorted(old, keep_v, slots, new_keys):
-    """Sorted edge keys of the spliced mesh, from the old sorted ones (no full sort)."""
-    alive = keep_v[old.sorted_ids]
-    ka, ia = old.sorted_keys[alive], slots.renumber(old.sorted_ids[alive])
-    order = np.argsort(new_keys, kind="stable")
-    kb, ib = new_keys[order], slots.new[order]
-    at = np.searchsorted(ka, kb) + np.arange(len(kb))
-    keys = np.empty(len(ka) + len(kb), dtype=np.int64)
-    ids = np.empty(len(keys), dtype=np.int64)
-    rest = np.ones(len(keys), dtype=bool)
-    rest[at] = False
-    keys[at], ids[at] = kb, ib
-    keys[rest], ids[rest] = ka, ia
-    return keys, ids
-
-
 def _new_vertex_data(model, balls, grid, mesh, made_by, fresh, blocks, attributes, curvature):
     """Normals and attributes of new vertices, from the pairs of this run's sampling.
 
@@ -574,14 +555,12 @@ class _Dirty:
         edges = np.asarray(edges, dtype=np.int64).reshape(-1, 4)
         hit = np.zeros(len(edges), dtype=bool)
         p = edges[:, :3].astype(np.float64)
-        axis = edges[:, 3]
-        rows = np.arange(len(edges))
-        for c, r, blo, bhi in zip(self.centers, self.radii, self.lo, self.hi):
-            near = np.flatnonzero(np.all((p >= blo * BLOCK - 1) & (p <= (bhi + 1) * BLOCK), axis=1))
-            d = c - p[near]
-            along = d[rows[:len(near)], axis[near]]
-            d[rows[:len(near)], axis[near]] = along - np.clip(along, 0.0, 1.0)  # nearest point of the edge
-            hit[near[np.einsum("ij,ij->i", d, d) <= r * r]] = True
+        along = np.arange(3) == edges[:, 3:4]  # (V, 3): the edge's own axis
+        for c, r in zip(self.centers, self.radii):
+            d = c - p
+            # the nearest point of the edge p + t e_axis, t in [0, 1]
+            d -= along * np.clip(d, 0.0, 1.0)
+            hit |= np.einsum("ij,ij->i", d, d) <= r * r
         return hit
 
     def candidates(self, grid, shift):
