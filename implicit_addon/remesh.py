@@ -605,15 +605,10 @@ def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):
     if om.edges is None or om.corner_edges is None or len(om.corner_edges) != len(om.faces):
         return None
     old_e, old_ce = np.asarray(om.edges), np.asarray(om.corner_edges)  # int32 from Blender
-    sides = np.sort(old_ce[np.flatnonzero(~keep_f)].ravel())
-    if len(sides):
-        start = np.flatnonzero(np.r_[True, sides[1:] != sides[:-1]])
-        lost, count = sides[start], np.diff(np.r_[start, len(sides)])
-        if count.max() > 2:
-            return None
-    else:
-        lost = count = sides
-    gone, half = lost[count == 2], lost[count == 1]
+    count = np.bincount(old_ce[np.flatnonzero(~keep_f)].ravel(), minlength=len(old_e))
+    if len(count) > len(old_e) or (len(count) and count.max() > 2):
+        return None
+    gone, half = np.flatnonzero(count == 2), np.flatnonzero(count == 1)
     # the vertex pairs, in the new numbering
     a = new_faces.ravel()
     b = new_faces[:, [1, 2, 0]].ravel()
