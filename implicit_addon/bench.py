@@ -398,7 +398,10 @@ def run_case(name, model, balls, res, reps, blender, mesher, out, seed=0, naive_
 
 
 def _fmt(s):
-    return "—" if s is None else f"{1000 * s[0]:.0f} / {1000 * s[1]:.0f}"
+    if s is None:
+        return "—"
+    digits = 1 if s[0] < 0.1 else 0  # tenths of a ms below 100 ms, where targets sit
+    return f"{1000 * s[0]:.{digits}f} / {1000 * s[1]:.{digits}f}"
 
 
 def _ratio(a, b):

@@ -18,8 +18,9 @@ class Mesh:
     ----------
     vertices : ndarray (V, 3) float64
         World-space positions.
-    faces : ndarray (F, 3) int64
-        Vertex indices of each triangle, outward orientation.
+    faces : ndarray (F, 3) int
+        Vertex indices of each triangle, outward orientation (int64; int32
+        from :class:`.remesh.Remesher`, which splices them at every edit).
     normals : ndarray (V, 3) float64
         Unit outward normals from the field's analytic gradient.
     vertex_attributes : dict of str -> ndarray (V, ...)

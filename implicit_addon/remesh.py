@@ -10,12 +10,14 @@ color: all are read from the field inside the block) and its triangles.
 
 :class:`Remesher` keeps the previous run's blocks, samples and mesh. On the
 next call it finds the changed balls, marks the blocks their old and new
-supports touch as *dirty*, re-samples only those, re-extracts them together
-with the blocks just below them (whose cells use vertices that dirty blocks
-own, :mod:`.marching`), and splices the result into the kept part of the old
-mesh. The mesh is the one :func:`.polygonize.polygonize` makes from scratch:
-the same vertices (to the last bit, or within float rounding of the
-lattice frame: 1e-15) and the same triangles, in another order.
+supports touch as *dirty*, re-samples and re-extracts only those, reuses
+every vertex on a lattice edge no changed ball reaches (finer than blocks:
+such a vertex keeps its samples and its field even inside a dirty block),
+and splices the new faces and vertices, and the mesh's edges, into the
+kept part of the old mesh. The mesh is the one
+:func:`.polygonize.polygonize` makes from scratch: the same vertices (to
+the last bit, or within float rounding of the lattice frame: 1e-15) and
+the same triangles, in another order.
 
 The model is a ``Balls`` node, or a ``Sum`` of nodes with at least one
 ``Balls`` among them (the add-on's point blobs beside its skeletons): the
@@ -108,8 +110,8 @@ class Remesher:
 
     ``Remesher().polygonize(model, ...)`` takes the arguments of
     :func:`.polygonize.polygonize` and returns the same surface; between
-    calls it keeps about 40 bytes per lattice sample of the active blocks
-    plus the mesh. ``mesh.stats["remesh"]`` says which path ran:
+    calls it keeps the active blocks' samples (4 bytes per lattice point)
+    and the last mesh. ``mesh.stats["remesh"]`` says which path ran:
     ``"full"``, ``"incremental"`` or ``"unchanged"``. The arrays of a
     returned mesh are shared with the next call's state and made read-only:
     copy them before changing them in place.
@@ -253,6 +255,8 @@ def _full(model, grid, bounds, attributes, curvature, budget, settings, signatur
     stats["seconds_sample"] = time.perf_counter() - t0
     if len(blocks):
         mesh, ex = mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, details=True)
+        if len(mesh.vertices) < 2**31:  # int32 faces: half the splice's traffic, Blender's own type
+            mesh.faces = mesh.faces.astype(np.int32)
         lattice, face_block = ex.vertices, ex.face_blocks
     else:
         mesh = Mesh.empty()
@@ -360,7 +364,7 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     r_to_new[is_new] = sv.new
     r_to_new[~is_new] = sv.renumber(reuse[~is_new])
     sf = _Slots(keep_f, len(ex.faces))
-    new_faces = r_to_new[ex.faces]
+    new_faces = r_to_new[ex.faces].astype(old.mesh.faces.dtype)
     faces = sv.renumber(sf.place(old.mesh.faces, new_faces), in_place=True)
     if (len(r_to_new) and r_to_new.min() < 0) or faces is None:
         return None, None, "a kept face or vertex lost its vertex (internal check)"
@@ -610,8 +614,9 @@ def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):
         return None
     gone, half = np.flatnonzero(count == 2), np.flatnonzero(count == 1)
     # the vertex pairs, in the new numbering
-    a = new_faces.ravel()
-    b = new_faces[:, [1, 2, 0]].ravel()
+    # int64 before the products below (NumPy 1.x would keep int32 and overflow)
+    a = new_faces.ravel().astype(np.int64)
+    b = new_faces[:, [1, 2, 0]].ravel().astype(np.int64)
     half_v = sv.renumber(old_e[half].astype(np.int64), in_place=True)
     if half_v is None:
         return None

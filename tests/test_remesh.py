@@ -254,3 +254,18 @@ def test_curvature_attributes_follow_an_edit():
     assert a.stats["remesh"] == "incremental"
     assert {"mean_curvature", "gaussian_curvature"} <= set(a.vertex_attributes)
     assert_same_mesh(a, polygonize(model, voxel_size=0.1, curvature=True))
+
+
+def test_edges_are_kept_on_a_mesh_whose_vertex_pairs_overflow_int32():
+    # more than 46341 vertices: a vertex-pair key v_lo * V + v_hi no longer fits 32 bits
+    from implicit_addon.bench import ball_scene, nudged
+
+    _, balls = ball_scene(100)
+    h = 0.15
+    rm = Remesher()
+    first = with_edges(rm.polygonize(nudged(balls, 0, h), voxel_size=h, attributes=False))
+    assert len(first.vertices) > 46341 and first.faces.dtype == np.int32
+    for k in (1, -1):
+        mesh = rm.polygonize(nudged(balls, k, h), voxel_size=h, attributes=False)
+        assert mesh.stats["remesh"] == "incremental" and mesh.edges is not None
+        assert_edges_describe_faces(mesh)
