@@ -35,7 +35,8 @@ Each row prints median and min seconds, the ratios e2e/native and
 ours/naive, and two correctness gates: symmetric mean distance between our
 surface and Blender's below a quarter voxel and vertex counts within 3 %;
 and "edit = full": the last edit's mesh has the vertices and triangles of
-a from-scratch polygonize of the same model.
+a from-scratch polygonize of the same model, and the edges it carries are
+exactly its triangles' sides.
 
 This is the one engine module that talks to Blender: it imports ``bpy``
 lazily, only when run, to measure Blender itself; nothing else in
@@ -50,6 +51,7 @@ import time
 
 import numpy as np
 
+from .analysis import corner_edges
 from .balls import Balls
 from .field import Model
 from .polygonize import polygonize
@@ -323,7 +325,21 @@ def same_mesh(a, b):
         keys.append((m.vertices[order], f[np.lexsort(f.T[::-1])]))
     (va, fa), (vb, fb) = keys
     scale = float(np.abs(va).max(initial=1.0))
-    return bool(np.abs(va - vb).max(initial=0.0) <= 1e-9 * scale and np.array_equal(fa, fb))
+    return bool(np.abs(va - vb).max(initial=0.0) <= 1e-9 * scale and np.array_equal(fa, fb)
+                and edges_match(a))
+
+
+def edges_match(mesh):
+    """A mesh that carries its edges (a remesher's after an edit) carries the right ones."""
+    if mesh.edges is None:
+        return True
+    ref, _ = corner_edges(mesh.faces)
+    e, ce, f = np.asarray(mesh.edges), np.asarray(mesh.corner_edges), np.asarray(mesh.faces, np.int64)
+    if len(e) != len(ref) or ce.shape != f.shape:
+        return False
+    sides = np.sort(np.stack([f.ravel(), f[:, [1, 2, 0]].ravel()], axis=1), axis=1)
+    return bool(np.array_equal(np.unique(np.sort(e, axis=1), axis=0), ref)
+                and np.array_equal(np.sort(e[ce.ravel()], axis=1), sides))
 
 
 def run_case(name, model, balls, res, reps, blender, mesher, out, seed=0, naive_max=256):
