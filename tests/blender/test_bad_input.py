@@ -384,3 +384,28 @@ def test_point_blobs_are_packed_exactly_as_one_by_one():
             assert np.allclose(x[0], y[0]) and np.allclose(x[1], y[1])
     dicts[20]["center"] = [1, 2]  # a wrong shape: every blob decided one by one
     assert sfb._packable_balls(dicts)[20] is None and len(sfb._packable_balls(dicts)) == 60
+
+
+def test_edges_that_do_not_fit_the_faces_are_rebuilt_not_written():
+    """The writer hands Blender an engine mesh's own edges only when they fit its faces
+    (indices in range, spot-checked corners); otherwise Blender rebuilds them."""
+    from implicit_modeling.implicit_addon import Balls, Model, polygonize
+    from implicit_modeling.implicit_addon.analysis import corner_edges
+    from implicit_modeling.operators import mesh_writer
+
+    engine = polygonize(Model(Balls([[0, 0, 0], [1.2, 0, 0]], 1.0, 2.0), 0.6), voxel_size=0.1)
+    edges, corners = corner_edges(engine.faces)
+    me = bpy.data.meshes.new("edges")
+    for bad in ("swapped", "out of range"):
+        wrong = corners.copy()
+        if bad == "swapped":
+            wrong[0, 0], wrong[5, 1] = wrong[5, 1], wrong[0, 0]
+        else:
+            wrong[3, 2] = len(edges) + 7
+        engine.edges, engine.corner_edges = edges, wrong
+        mesh_writer.write_mesh(me, engine)
+        assert len(me.edges) == len(edges)
+        assert not me.validate(verbose=False), bad  # nothing left for Blender to fix
+    engine.edges, engine.corner_edges = edges, corners  # the right ones are used as they are
+    mesh_writer.write_mesh(me, engine)
+    assert len(me.edges) == len(edges) and not me.validate(verbose=False)
