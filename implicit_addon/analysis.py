@@ -35,6 +35,27 @@ def corner_edges(faces):
     return np.stack([lo[first], hi[first]], axis=1), inverse.reshape(-1, 3)
 
 
+def edges_fit(edges, corner_edges, faces, vertex_count, samples=4096):
+    """Cheap check that ``(edges, corner_edges)`` can be handed to Blender for ``faces``.
+
+    Every index in range (an index out of range would crash Blender), and
+    ``samples`` evenly spread corners whose edge joins them to the next
+    corner of their triangle (a wrong table fails this at once).
+    """
+    e = np.asarray(edges).reshape(-1, 2)
+    ce = np.asarray(corner_edges).reshape(-1)
+    f = np.asarray(faces).reshape(-1)
+    if len(ce) != len(f) or len(e) == 0 or len(f) == 0:
+        return False
+    if e.min() < 0 or e.max() >= vertex_count or ce.min() < 0 or ce.max() >= len(e):
+        return False
+    k = np.unique(np.linspace(0, len(f) - 1, min(samples, len(f))).astype(np.int64))
+    nxt = np.where(k % 3 == 2, k - 2, k + 1)  # the next corner of the same triangle
+    got = np.sort(e[ce[k]], axis=1)
+    want = np.sort(np.stack([f[k], f[nxt]], axis=1), axis=1)
+    return bool(np.array_equal(got, want))
+
+
 def euler_characteristic(vertex_count, faces):
     """``V - E + F`` counting only vertices used by a face when ``vertex_count`` is None."""
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)

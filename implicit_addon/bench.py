@@ -51,7 +51,7 @@ import time
 
 import numpy as np
 
-from .analysis import corner_edges
+from .analysis import corner_edges, edges_fit
 from .balls import Balls
 from .field import Model
 from .polygonize import polygonize
@@ -198,7 +198,8 @@ def write_blender_mesh(target, mesh):
     target.attributes["position"].data.foreach_set("vector", v.ravel())
     target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
     target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-    if mesh.edges is not None and mesh.corner_edges is not None and len(mesh.corner_edges) == len(f):
+    if mesh.edges is not None and mesh.corner_edges is not None and edges_fit(mesh.edges, mesh.corner_edges,
+                                                                              f, len(v)):
         # a Remesher mesh after an edit carries its edges (the add-on writer's path)
         target.edges.add(len(mesh.edges))
         target.attributes[".edge_verts"].data.foreach_set("value", np.asarray(mesh.edges, np.int32).ravel())

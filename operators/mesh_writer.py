@@ -13,6 +13,8 @@ shading smooth.
 
 import numpy as np
 
+from ..implicit_addon.analysis import edges_fit
+
 #: Engine vertex attribute -> Blender attribute name.
 RENAMES = {"color": "Color"}
 #: Engine vertex attributes not written as attributes (used otherwise).
@@ -124,8 +126,7 @@ def write_edges(mesh, engine_mesh, n_vertices):
         ce = np.asarray(corner, dtype=np.int32).reshape(-1)
         # indices out of range would crash Blender: check before writing, and
         # spot-check 4096 corners that their edge joins them to the next corner
-        if e.min() >= 0 and e.max() < n_vertices and ce.min() >= 0 and ce.max() < len(e) \
-                and _edges_fit(e, ce, engine_mesh.faces):
+        if edges_fit(e, ce, engine_mesh.faces, n_vertices):
             mesh.edges.add(len(e))
             mesh.attributes[".edge_verts"].data.foreach_set("value", e.ravel())
             mesh.attributes[".corner_edge"].data.foreach_set("value", ce)
@@ -138,15 +139,6 @@ def write_edges(mesh, engine_mesh, n_vertices):
         ce = np.empty(n_faces * 3, dtype=np.int32)
         mesh.attributes[".corner_edge"].data.foreach_get("value", ce)
         engine_mesh.edges, engine_mesh.corner_edges = e.reshape(-1, 2), ce.reshape(-1, 3)
-
-
-def _edges_fit(edges, corner_edges, faces, samples=4096):
-    f = np.asarray(faces).reshape(-1)
-    k = np.unique(np.linspace(0, len(f) - 1, min(samples, len(f))).astype(np.int64))
-    nxt = np.where(k % 3 == 2, k - 2, k + 1)  # the next corner of the same triangle
-    got = np.sort(edges[corner_edges[k]], axis=1)
-    want = np.sort(np.stack([f[k], f[nxt]], axis=1), axis=1)
-    return bool(np.array_equal(got, want))
 
 
 def _set_custom_normals(mesh, normals):
