@@ -223,9 +223,27 @@ def write_blender_mesh(target, mesh):
 
 
 def _addon_writer():
-    """The add-on's own writer (operators/mesh_writer.py: + custom normals, attributes)."""
+    """The add-on's own writer (operators/mesh_writer.py: + custom normals, attributes).
+
+    Loaded from the extension package this engine sits in (the repository
+    root), under a package name of its own so its relative imports resolve,
+    as Blender loads an installed extension.
+    """
+    import importlib
+    import importlib.util
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    name = "_implicit_modeling_bench"
     try:
-        from operators.mesh_writer import write_mesh
+        if name not in sys.modules:
+            spec = importlib.util.spec_from_file_location(name, os.path.join(root, "__init__.py"),
+                                                          submodule_search_locations=[root])
+            if spec is None:
+                return None
+            pkg = importlib.util.module_from_spec(spec)
+            sys.modules[name] = pkg
+            spec.loader.exec_module(pkg)
+        write_mesh = importlib.import_module(f"{name}.operators.mesh_writer").write_mesh
     except ImportError:
         return None
     return lambda target, mesh: write_mesh(target, mesh, smooth=True)

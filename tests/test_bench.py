@@ -28,4 +28,5 @@ def test_bench_prints_rows_whose_gates_pass(blender):
     if blender:
         assert row["gate"] == "PASS"  # same vertex count as Blender's metaball, < 1/4 voxel apart
         assert float(row["edit e2e/native"]) > 0
+        assert float(row["add-on writer ms"]) >= 0  # the add-on's writer loaded and ran
     assert "FAILED" not in out.stdout
