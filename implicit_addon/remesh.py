@@ -153,7 +153,7 @@ class Remesher:
             mesh, state = _full(model, grid, bounds, attributes, curvature, budget, settings, signature)
             mesh.stats.update(remesh="full", remesh_reason=reason)
         else:
-            mesh, state, reason = _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
+            mesh, state, reason = _incremental(old, model, grid, bounds, parts, attributes, curvature)
             if state is None:
                 mesh, state = _full(model, grid, bounds, attributes, curvature, budget, settings, signature)
                 mesh.stats.update(remesh="full", remesh_reason=reason)
@@ -269,7 +269,7 @@ def _full(model, grid, bounds, attributes, curvature, budget, settings, signatur
     return mesh, state
 
 
-def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget):
+def _incremental(old, model, grid, bounds, parts, attributes, curvature):
     """``(mesh, state, "")``, or ``(None, None, reason)`` for the full path."""
     stats = {}
     new = _arrays(parts)
@@ -362,11 +362,14 @@ def _incremental(old, model, grid, bounds, parts, attributes, curvature, budget)
     sv = _Slots(keep_v, int(is_new.sum()))
     r_to_new = np.empty(len(ex.vertices), dtype=np.int64)
     r_to_new[is_new] = sv.new
-    r_to_new[~is_new] = sv.renumber(reuse[~is_new])
+    reused = sv.renumber(reuse[~is_new])
     sf = _Slots(keep_f, len(ex.faces))
-    new_faces = r_to_new[ex.faces].astype(old.mesh.faces.dtype)
-    faces = sv.renumber(sf.place(old.mesh.faces, new_faces), in_place=True)
-    if (len(r_to_new) and r_to_new.min() < 0) or faces is None:
+    faces = None
+    if reused is not None:
+        r_to_new[~is_new] = reused
+        new_faces = r_to_new[ex.faces].astype(old.mesh.faces.dtype)
+        faces = sv.renumber(sf.place(old.mesh.faces, new_faces), in_place=True)
+    if faces is None or (len(r_to_new) and r_to_new.min() < 0):
         return None, None, "a kept face or vertex lost its vertex (internal check)"
     stats["seconds_extract"] = time.perf_counter() - t0
 
