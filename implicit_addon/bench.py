@@ -51,7 +51,7 @@ import time
 
 import numpy as np
 
-from .analysis import corner_edges, edges_fit
+from .analysis import corner_edges
 from .balls import Balls
 from .field import Model
 from .polygonize import polygonize
@@ -105,7 +105,10 @@ class Blender:
         self.target = bpy.data.meshes.new("bench_ours")
         obj = bpy.data.objects.new("bench_ours", self.target)
         self.scene.collection.objects.link(obj)
-        self.addon_writer = _addon_writer()
+        self.addon = _addon_mesh_writer()
+        self.addon_writer = None
+        if self.addon is not None:
+            self.addon_writer = lambda target, mesh: self.addon.write_mesh(target, mesh, smooth=True)
         self.version = bpy.app.version_string
         self.mball = None
 
@@ -153,7 +156,7 @@ class Blender:
         return nv, verts, faces
 
     def write(self, mesh):
-        write_blender_mesh(self.target, mesh)
+        write_blender_mesh(self.target, mesh, None if self.addon is None else self.addon.write_edges)
 
     def write_addon(self, mesh):
         if self.addon_writer is None:
@@ -177,13 +180,14 @@ def _fan(loops, start, tot):
     return np.concatenate(out) if out else np.zeros((0, 3), np.int64)
 
 
-def write_blender_mesh(target, mesh):
+def write_blender_mesh(target, mesh, write_edges=None):
     """The fast path: counts, then ``foreach_set`` of positions and corners.
 
     ``vertices.add`` / ``loops.add`` / ``polygons.add``, ``position`` and
-    ``.corner_vert`` attributes, ``loop_start``, ``update(calc_edges=True)``
-    (for a mesh that carries its edges, a remesher's after an edit: their
-    ``.edge_verts`` and ``.corner_edge`` and a plain ``update()``);
+    ``.corner_vert`` attributes, ``loop_start``, then the edges: with the
+    add-on's ``write_edges`` (a remesher's mesh after an edit hands over its
+    own ``.edge_verts`` and ``.corner_edge``; otherwise Blender builds them
+    and they are read back for the next edit), or ``update(calc_edges=True)``;
     then the field's analytic normals as Blender 5's free custom normals (a
     ``FLOAT_VECTOR`` ``custom_normal`` attribute on points: one
     ``foreach_set``, 0.3 ms per 100k vertices, exact; older Blenders derive
@@ -198,22 +202,10 @@ def write_blender_mesh(target, mesh):
     target.attributes["position"].data.foreach_set("vector", v.ravel())
     target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
     target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-    if mesh.edges is not None and mesh.corner_edges is not None and edges_fit(mesh.edges, mesh.corner_edges,
-                                                                              f, len(v)):
-        # a Remesher mesh after an edit carries its edges (the add-on writer's path)
-        target.edges.add(len(mesh.edges))
-        target.attributes[".edge_verts"].data.foreach_set("value", np.asarray(mesh.edges, np.int32).ravel())
-        corner = np.asarray(mesh.corner_edges, np.int32).ravel()
-        target.attributes[".corner_edge"].data.foreach_set("value", corner)
-        target.update()
-    else:
+    if write_edges is None:
         target.update(calc_edges=True)
-        if "remesh" in mesh.stats and len(f):  # read them back for the next edit, as the add-on does
-            e = np.empty(len(target.edges) * 2, np.int32)
-            target.attributes[".edge_verts"].data.foreach_get("value", e)
-            ce = np.empty(f.size, np.int32)
-            target.attributes[".corner_edge"].data.foreach_get("value", ce)
-            mesh.edges, mesh.corner_edges = e.reshape(-1, 2), ce.reshape(-1, 3)
+    else:  # the add-on's: a remesher mesh's own edges after an edit, Blender's otherwise
+        write_edges(target, mesh, len(v))
     if mesh.normals is not None and len(mesh.normals) == len(v):
         try:
             attr = target.attributes.new("custom_normal", "FLOAT_VECTOR", "POINT")
@@ -222,8 +214,8 @@ def write_blender_mesh(target, mesh):
         attr.data.foreach_set("vector", np.asarray(mesh.normals, np.float32).ravel())
 
 
-def _addon_writer():
-    """The add-on's own writer (operators/mesh_writer.py: + custom normals, attributes).
+def _addon_mesh_writer():
+    """The add-on's writer module (operators/mesh_writer.py), or None.
 
     Loaded from the extension package this engine sits in (the repository
     root), under a package name of its own so its relative imports resolve,
@@ -243,10 +235,9 @@ def _addon_writer():
             pkg = importlib.util.module_from_spec(spec)
             sys.modules[name] = pkg
             spec.loader.exec_module(pkg)
-        write_mesh = importlib.import_module(f"{name}.operators.mesh_writer").write_mesh
+        return importlib.import_module(f"{name}.operators.mesh_writer")
     except ImportError:
         return None
-    return lambda target, mesh: write_mesh(target, mesh, smooth=True)
 
 
 def _blender():

@@ -64,8 +64,8 @@ class _State:
     """What a run leaves for the next one.
 
     Blocks live in rows that keep their index from run to run (a dirty
-    block's row is freed, new blocks take free rows), so faces and vertices
-    can name their block by row without renumbering after an edit.
+    block's row is freed, new blocks take free rows), so faces can name
+    their block by row without renumbering after an edit.
     """
 
     settings: tuple
@@ -89,14 +89,6 @@ class _State:
             self.vertex_keys = _edge_keys(lattice_edges(self.lattice_vertices))
             self.lattice_vertices = None
         return self
-
-    def row_of(self, blocks):
-        """Row of each block (anchor frame coords), -1 if it is not active."""
-        k = _block_keys(blocks)
-        if len(self.keys) == 0:
-            return np.full(len(k), -1, dtype=np.int64)
-        at = np.minimum(np.searchsorted(self.keys, k), len(self.keys) - 1)
-        return np.where(self.keys[at] == k, self.key_rows[at], -1)
 
     def reindex(self):
         rows = np.flatnonzero(self.alive)

@@ -85,7 +85,7 @@ def _remesher(name):
 
 
 def forget_remeshers():
-    """Drop every model's incremental state (file load, undo, unregister)."""
+    """Drop every model's incremental state (file load, unregister): frees memory only."""
     _remeshers.clear()
 
 

@@ -121,17 +121,16 @@ def write_edges(mesh, engine_mesh, n_vertices):
     """
     edges, corner = engine_mesh.edges, engine_mesh.corner_edges
     n_faces = len(engine_mesh.faces)
-    if edges is not None and corner is not None and len(corner) == n_faces and len(edges):
+    # indices out of range would crash Blender: edges_fit checks them, and
+    # spot-checks 4096 corners that their edge joins them to the next corner
+    if edges is not None and corner is not None and edges_fit(edges, corner, engine_mesh.faces, n_vertices):
         e = np.asarray(edges, dtype=np.int32).reshape(-1, 2)
         ce = np.asarray(corner, dtype=np.int32).reshape(-1)
-        # indices out of range would crash Blender: check before writing, and
-        # spot-check 4096 corners that their edge joins them to the next corner
-        if edges_fit(e, ce, engine_mesh.faces, n_vertices):
-            mesh.edges.add(len(e))
-            mesh.attributes[".edge_verts"].data.foreach_set("value", e.ravel())
-            mesh.attributes[".corner_edge"].data.foreach_set("value", ce)
-            mesh.update()
-            return
+        mesh.edges.add(len(e))
+        mesh.attributes[".edge_verts"].data.foreach_set("value", e.ravel())
+        mesh.attributes[".corner_edge"].data.foreach_set("value", ce)
+        mesh.update()
+        return
     mesh.update(calc_edges=True)
     if "remesh" in engine_mesh.stats and n_faces:
         e = np.empty(len(mesh.edges) * 2, dtype=np.int32)
