@@ -25,6 +25,8 @@ RUN_ELSEWHERE = {
     ("README.md", "./scripts/demo.sh"): "tests/test_demo.py",  # the main job, run small
     ("README.md", "./scripts/test.sh"): ".ci/run",  # this very suite
     ("docs/blender-scripting.md", "import math"): "tests/blender/test_scripting_doc.py",  # needs bpy
+    # needs bpy and the model of the page's first block
+    ("docs/blender-scripting.md", 'me = bpy.data.meshes.new("Blobs")'): "tests/blender/test_scripting_doc.py",
     # the whole benchmark takes about 20 minutes: its command runs small cases there
     ("docs/performance.md", "python scripts/bench.py            # everything (about 20 minutes on 2 cores)"):
         "tests/cli/test_bench.py",

@@ -42,8 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .backends import pick_mesher
 from ..field.attributes import AttributeAccumulator
+from .backends import pick_mesher
 from .edits import changed_regions, describe, first_difference, rest_regions
 from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, domain, voxel_size_for
 from .marching import extract_blocks, lattice_edges

@@ -170,7 +170,8 @@ def test_packed_equals_unpacked(kind, surface, kernel, blend):
     a, b = AttributeAccumulator(len(p), rest=True), AttributeAccumulator(len(p), rest=True)
     node.accumulate_attributes(p, a)
     for c in node.children:
-        (Primitive.accumulate_attributes if isinstance(c, Primitive) else type(c).accumulate_attributes)(c, p, b)
+        kind = Primitive if isinstance(c, Primitive) else type(c)
+        kind.accumulate_attributes(c, p, b)
     assert a.names == b.names
     np.testing.assert_allclose(a.weight, b.weight, rtol=0, atol=1e-9)
     np.testing.assert_allclose(a.colors(), b.colors(), rtol=0, atol=1e-9)
