@@ -1,7 +1,7 @@
 """Fixtures shared by the engine's tests (``tests/blender/conftest.py`` adds Blender's).
 
-The tests mirror the engine's packages: ``tests/field``, ``tests/nodes``, ``tests/meshing``,
-``tests/scene``, ``tests/animation``, ``tests/cli``; ``tests/blender`` runs inside bpy; the
+The tests mirror the engine's packages: ``tests/field``, ``tests/nodes``, ``tests/packed``,
+``tests/meshing``, ``tests/scene``, ``tests/animation``, ``tests/cli``; ``tests/blender`` runs inside bpy; the
 top level holds what spans the whole repository (docs, packaging, import graph, demo).
 Helpers the tests import live in ``tests/helpers_fields.py`` (``tests`` is on the path).
 """

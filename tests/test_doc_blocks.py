@@ -27,9 +27,9 @@ RUN_ELSEWHERE = {
     ("docs/blender-scripting.md", "import math"): "tests/blender/test_scripting_doc.py",  # needs bpy
     # needs bpy and the model of the page's first block
     ("docs/blender-scripting.md", 'me = bpy.data.meshes.new("Blobs")'): "tests/blender/test_scripting_doc.py",
-    # the whole benchmark takes about 15 minutes: its command runs small cases there
-    ("docs/performance.md", "python scripts/bench.py            # everything (about 15 minutes on 2 cores; "
-                            "3 without the skeleton scene)"): "tests/cli/test_bench.py",
+    # the whole benchmark takes about 20 minutes: its command runs small cases there
+    ("docs/performance.md", "python scripts/bench.py            # everything (about 20 minutes on 2 cores)"):
+        "tests/cli/test_bench.py",
 }
 
 

@@ -50,36 +50,65 @@ def _canonical(v):
 
     Numeric arrays (points, radii, matrices) are hashed as float32 (Blender's
     own precision) in one NumPy call instead of being serialized digit by
-    digit, which keeps the check cheap for thousands of points.
+    digit, and so are the columns of many sibling dicts of one shape (the
+    ``ball`` dicts of hundreds of empties: one array per field), which keeps
+    the check cheap for thousands of points.
     """
     if isinstance(v, dict):
         return {k: _canonical(x) for k, x in v.items()}
     if isinstance(v, list):
         if v and not isinstance(v[0], (dict, str)):
-            try:
-                a = np.asarray(v, dtype=np.float64)
-            except (ValueError, TypeError):
-                a = None
-            if a is not None and a.dtype != object:
+            a = _numeric(v)
+            if a is not None:
                 return [list(a.shape), hashlib.sha1(a.astype(np.float32).tobytes()).hexdigest()]
+        if len(v) >= 8 and all(isinstance(x, dict) for x in v):
+            return _dict_columns(v)
         return [_canonical(x) for x in v]
     if isinstance(v, float):
         return float(np.float32(v))
     return v
 
 
-def signature(scene_dict, packed_root=None):
+def _numeric(values):
+    """``values`` as a float64 array, or None when they are not a regular array of numbers."""
+    if any(isinstance(x, (str, dict, bool)) for x in values[:1]):
+        return None
+    try:
+        a = np.asarray(values, dtype=np.float64)
+    except (ValueError, TypeError):
+        return None
+    return a if a.dtype != object else None
+
+
+def _dict_columns(dicts):
+    """Digest of sibling dicts: per set of keys, the members' positions and one digest per field."""
+    groups = {}
+    for i, x in enumerate(dicts):
+        groups.setdefault(tuple(sorted(x)), []).append(i)
+    out = []
+    for keys, rows in groups.items():
+        cols = {}
+        for k in keys:
+            col = [dicts[i][k] for i in rows]
+            a = _numeric(col) if all(isinstance(c, (int, float, list)) and not isinstance(c, bool)
+                                     for c in col) else None
+            cols[k] = ([list(a.shape), hashlib.sha1(a.astype(np.float32).tobytes()).hexdigest()]
+                       if a is not None else [_canonical(c) for c in col])
+        out.append([rows, cols])
+    return ["dicts", len(dicts), out]
+
+
+def signature(scene_dict):
     """Stable hash of a scene dict (what the mesh depends on).
 
     The voxel size is left out: ``metadata.blender.resolution`` holds the spec
     it comes from, so a relative model's signature needs no meshing box, and
     a model's preview and viewport levels share one signature (the level is
-    remembered beside it, :meth:`.state.LiveState.remember_signature`). The
-    root is hashed packed (``packed_root``, or packed here): hundreds of point
-    blobs are then a few arrays, each hashed in one NumPy call.
+    remembered beside it, :meth:`.state.LiveState.remember_signature`).
+    Hundreds of point blobs are a few arrays, each hashed in one NumPy call
+    (:func:`_canonical`).
     """
     d = {k: v for k, v in scene_dict.items() if k != "voxel_size"}
-    d["root"] = sfb.pack_balls(d["root"]) if packed_root is None else packed_root
     text = json.dumps(_canonical(d), sort_keys=True, separators=(",", ":"))
     return hashlib.sha1(text.encode()).hexdigest()
 
@@ -134,8 +163,7 @@ def remesh_summary(stats):
     return str(path)
 
 
-def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None, fresh=False,
-               packed_root=None):
+def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None, fresh=False):
     """Compute the engine Mesh of ``model`` (no Blender writes).
 
     ``level``: ``"VIEWPORT"`` (default), ``"PREVIEW"`` (the viewport voxel
@@ -144,8 +172,7 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None,
     from scratch, forgetting that level's re-mesher); renders mesh from scratch.
     Returns ``(mesh, scene_dict, element_count)``; ``mesh`` is an empty Mesh for a model without sources, and
     ``scene_dict`` has its ``voxel_size`` (the viewport's or the render's)
-    resolved. ``packed_root``: ``pack_balls(scene_dict["root"])`` when the
-    caller has it already. Raises ModelError/BudgetError (with the path of
+    resolved. Raises ModelError/BudgetError (with the path of
     the bad value) and ValueError for Blender-side problems.
     """
     if depsgraph is None:
@@ -156,10 +183,10 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None,
     if d["root"] is None:
         sfb.resolve_voxel_size(d, None)
         return Mesh.empty(), d, 0
-    # many point blobs: one vectorized node
-    meshed = dict(d, root=sfb.pack_balls(d["root"]) if packed_root is None else packed_root)
+    # the tree as read from Blender: the engine packs what it evaluates together (point
+    # blobs, segments, bones... of one kind under one blend), the tree keeps the user's shape
     try:
-        scene = sfb.model_from_scene_dict(meshed)
+        scene = sfb.model_from_scene_dict(d)
         ms = model.evaluated_get(depsgraph).implicit.model
         kwargs = sfb.meshing_settings(ms)
         box = kwargs["bounds"]
@@ -186,7 +213,7 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None,
             mesh = STATE.remesher(model, _new_remesher, level).polygonize(scene.model, voxel_size=h,
                                                                            attributes=groups, **kwargs)
     except ModelError as e:
-        e.scene_dict = meshed  # its paths are those of the packed tree
+        e.scene_dict = d
         raise
     return mesh, d, scene.model.root.element_count()
 
@@ -315,16 +342,14 @@ def _update(model, depsgraph, render, force, level="VIEWPORT"):
             return False
         if STATE.take_conflict(model):  # resolved since: re-check even if unchanged
             force = True
-        packed = sfb.pack_balls(d["root"])
-        sig = signature(d, packed)
+        sig = signature(d)
         if not force and STATE.is_unchanged(model, sig, level):
             STATE.not_an_edit(model)
             return False
         STATE.remember_signature(model, sig, level)
         STATE.set_last_scene(model, d)
         STATE.note_members(model, sfb.source_tree(model))
-        mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d, level=level,
-                                       packed_root=packed)
+        mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d, level=level)
     except (ModelError, ValueError, MemoryError) as e:
         record(ms, error=error_message(e, d))
         return False
@@ -372,7 +397,7 @@ def error_message(error, scene_dict=None):
     refusal the Blender settings to change."""
     if not isinstance(error, ModelError):
         return str(error)  # Blender-side problems already name the object
-    d = getattr(error, "scene_dict", scene_dict)  # its paths are those of the packed tree
+    d = getattr(error, "scene_dict", scene_dict)  # the tree its path is in
     msg = explain(error, d) if d is not None else str(error)
     if isinstance(error, BudgetError):  # say which Blender settings to change
         msg += " (model settings: Viewport/Render Resolution or Voxel Size, Memory Limit)"

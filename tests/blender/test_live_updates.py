@@ -59,12 +59,13 @@ def test_dragging_one_of_many_empties_remeshes_only_near_it(scene, live_state):
     # what Blender shows is the full polygonize of the same scene
     dg = bpy.context.evaluated_depsgraph_get()
     d = sfb.scene_dict_for(model, dg)
-    engine = sfb.model_from_scene_dict(dict(d, root=sfb.pack_balls(d["root"])))
+    engine = sfb.model_from_scene_dict(d)
     ref = polygonize(engine.model, attributes=False, **sfb.polygonize_settings(model, False, dg))
-    got = verts(model)
-    assert got.shape == ref.vertices.shape
-    key = np.lexsort(got.T[::-1]), np.lexsort(ref.vertices.T[::-1])
-    assert np.abs(got[key[0]] - ref.vertices[key[1]]).max() < 1e-5  # float32 in Blender
+    got = verts(model).astype(np.float32)
+    want = ref.vertices.astype(np.float32)  # as Blender stores them: the same sort order
+    assert got.shape == want.shape
+    key = np.lexsort(got.T[::-1]), np.lexsort(want.T[::-1])
+    assert np.abs(got[key[0]] - want[key[1]]).max() < 1e-5
     assert len(model.data.polygons) == len(ref.faces) and components(model) >= 1
     assert ms.last_vertices == len(ref.vertices)
     # the edges came from the remesher (kept up to date, no calc_edges) and are Blender-valid
@@ -74,12 +75,17 @@ def test_dragging_one_of_many_empties_remeshes_only_near_it(scene, live_state):
     assert not model.data.validate(verbose=False)  # nothing for Blender to fix
     # a render-time mesh is always from scratch
     assert remesh_summary(polygonize(engine.model, voxel_size=0.08).stats) == ""
-    # editing the skeleton source re-meshes everything
+    # editing the skeleton source re-meshes incrementally too (its changed segments' supports)
     ring = next(o for o in model.children if o.type == "CURVE")
     ring.data.splines[0].points.foreach_set("radius", [1.5] * 16)
     ring.data.update_tag()
     bpy.context.view_layer.update()
-    assert ms.last_error == "" and ms.last_remesh == "full"
+    assert ms.last_error == "" and ms.last_remesh.startswith("incremental: "), ms.last_remesh
+    dg = bpy.context.evaluated_depsgraph_get()
+    engine = sfb.model_from_scene_dict(sfb.scene_dict_for(model, dg))
+    ref = polygonize(engine.model, attributes=False, **sfb.polygonize_settings(model, False, dg))
+    assert len(model.data.vertices) == len(ref.vertices) and len(model.data.polygons) == len(ref.faces)
+    assert not model.data.validate(verbose=False)
 
 
 def test_manual_mode_waits_for_update(scene):
@@ -139,3 +145,30 @@ def test_live_timer_throttles_and_waits_for_release(scene, live_state, monkeypat
     live._timer()
     assert calls == ["Model", "Model"]
     live_state.clear_queue()
+
+
+def test_the_change_signature_sees_every_ball_of_many(scene):
+    """Hundreds of empties are hashed column by column (one array per field of the sibling
+    ball dicts), not packed: the signature still changes with any one ball, its order, its
+    name, and stays the same for the same tree."""
+    from implicit_modeling.operators.runtime import update
+
+    rng = np.random.default_rng(2)
+
+    def tree(centers, names):
+        kids = [{"type": "ball", "center": c.tolist(), "radius": 1.0, "weight": 2.0, "name": n,
+                 "color": [0.8, 0.8, 0.8, 1.0]} for c, n in zip(centers, names)]
+        kids.append({"type": "segment", "a": [0, 0, 0], "b": [1, 0, 0], "radius": 0.5})
+        return {"format": "implicit-scene", "threshold": 0.6, "root": {"type": "sum", "children": kids}}
+
+    c = rng.uniform(-3, 3, (40, 3))
+    names = [f"Empty.{i:03d}" for i in range(40)]
+    base = update.signature(tree(c, names))
+    assert update.signature(tree(c.copy(), list(names))) == base
+    moved = c.copy()
+    moved[17, 1] += 0.01
+    assert update.signature(tree(moved, names)) != base
+    assert update.signature(tree(c[::-1], names[::-1])) != base  # order is part of the tree
+    renamed = list(names)
+    renamed[3] = "Other"
+    assert update.signature(tree(c, renamed)) != base

@@ -148,7 +148,7 @@ def test_timer_previews_a_drag_and_refines_to_exactly_the_viewport_mesh(scene, l
     # exactly what meshing the final sources from scratch at the viewport voxel size gives
     dg = bpy.context.evaluated_depsgraph_get()
     d = sfb.scene_dict_for(model, dg)
-    engine = sfb.model_from_scene_dict(dict(d, root=sfb.pack_balls(d["root"]))).model
+    engine = sfb.model_from_scene_dict(d).model
     fresh = polygonize(engine, voxel_size=d["voxel_size"], attributes=True)
     assert d["voxel_size"] == viewport_h and len(model.data.vertices) == len(fresh.vertices)
     assert same_mesh(model, fresh)
