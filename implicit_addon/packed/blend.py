@@ -15,6 +15,7 @@ for single children; a pack's spatial query for packs), so a blend of
 
 import numpy as np
 
+from ..field.attributes import spherical_chart
 from ..field.bounds import union as box_union
 from ..nodes.inner import culled_evaluate, culled_values
 from .elements import Elements
@@ -255,7 +256,9 @@ class PackedBlend:
                 add_single(c)
             else:
                 k, j = where[i]
-                leaf_first[(k, j)] = acc.new_elements(g.members[k][j].names)
+                leaf = g.packs[k][0].leaves[j]
+                leaf_first[(k, j)] = acc.new_elements(g.members[k][j].names,
+                                                      chart=getattr(leaf, "rest_chart", spherical_chart))
         for k, (pack, idx) in enumerate(g.packs):
             firsts = [leaf_first[(k, j)] for j in range(len(idx))]
             add_pack(pack, pack.unit_ids(firsts))

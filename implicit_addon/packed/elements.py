@@ -116,6 +116,11 @@ class Elements:
             return p
         return np.einsum("kij,kj->ki", self.inv[e], p - self.origin[e])
 
+    def rest_coordinates(self, p, e):
+        """Rest coordinates (K, 3) of pair points ``p`` for per-element attribute units: the
+        point in its element's frame (:meth:`..field.node.Primitive.rest_coordinates`)."""
+        return self.local(p, e)
+
     def to_world(self, g, e):
         """Local gradients of pairs back to world (``inv^T g``)."""
         if self.inv is None or g is None:

@@ -121,6 +121,10 @@ class PointElements(Elements):
             return d
         return np.einsum("kij,kj->ki", self.inv_linear[e], d)
 
+    def rest_coordinates(self, p, e):
+        """A ball's rest coordinates: the offset in its own frame, ``A_e (p - c_e)``."""
+        return self.local_offsets(p - self.centers[e], e)
+
     # -- pointwise ---------------------------------------------------------------------
     def pair_terms(self, p, e, gradient=True):
         q = self.local_offsets(p - self.centers[e], e)
@@ -419,6 +423,7 @@ class PointElements(Elements):
         csum = np.zeros((nq, 4))
         best = np.zeros(nq)
         elem = np.full(nq, -1, dtype=np.int64)
+        rsum = None if acc.rest is None else np.zeros((nq, 3))
         for k, balls, lens in steps:
             e = np.repeat(balls, lens)
             ql = self.local_offsets(q[:k] - self.centers[e], e)
@@ -426,6 +431,8 @@ class PointElements(Elements):
             v = np.maximum(v, 0.0)  # only positive contributions blend
             wsum[:k] += v
             csum[:k] += v[:, None] * self.colors[e]
+            if rsum is not None:  # rest coordinates: the offset in the ball's own frame
+                rsum[:k] += v[:, None] * ql
             better = v > best[:k]  # ascending ball order per point: ties stay with the first
             best[:k] = np.where(better, v, best[:k])
             elem[:k] = np.where(better, e, elem[:k])
@@ -433,6 +440,8 @@ class PointElements(Elements):
         hit = elem >= 0
         acc.weight[rows] += wsum
         acc.color[rows] += csum
+        if rsum is not None:
+            acc.rest[rows] += rsum
         acc.dominate(rows[hit], best[hit], unit_ids[elem[hit]], self.materials[elem[hit]])
 
     # -- culling ---------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from ..field.bounds import Box
 from ..field.model import Model
 from ..field.node import DEFAULT_THRESHOLD
 from ..meshing.backends import MESHERS
+from ..meshing.vertex_data import ATTRIBUTE_GROUPS, attribute_set
 from .registry import build_node, register_node_types
 from .schema import (
     FORMAT,
@@ -120,6 +121,14 @@ def check_json_values(v, path=""):
             # Reverse so the first offending value in file order is reported.
             stack.extend((c, validate.join(path, k)) for k, c in reversed(list(v.items())))
         elif isinstance(v, list):
+            if all(type(c) is float or type(c) is int for c in v):
+                # a plain list of numbers (points, radii, matrices' rows): checked in one pass,
+                # a path built only for the first bad one (file order)
+                bad = next((i for i, c in enumerate(v)
+                            if not (math.isfinite(c) and abs(c) <= MAX_MAGNITUDE)), None)
+                if bad is not None:
+                    stack.append((v[bad], validate.join(path, bad)))
+                continue
             stack.extend((c, validate.join(path, i)) for i, c in reversed(list(enumerate(v))))
         elif isinstance(v, float) and not math.isfinite(v):
             if isinstance(v, _NonFinite):  # the JSON literal as written: NaN, Infinity, 1e999
@@ -212,6 +221,21 @@ def scene_from_dict(d, frame=None, base_dir=None, _stack=()):
     return _build_scene(d, animation, None)
 
 
+def _attributes(d):
+    """The ``attributes`` list (attribute group names), or None when absent."""
+    if "attributes" not in d:
+        return None
+    a = d["attributes"]
+    if not isinstance(a, list):
+        raise ModelError("attributes", f"must be an array of attribute group names "
+                         f"({', '.join(ATTRIBUTE_GROUPS)}), got {validate.type_name(a)}")
+    for i, x in enumerate(a):
+        if not isinstance(x, str):
+            raise ModelError(f"attributes[{i}]", f"must be a string, got {validate.type_name(x)}")
+    attribute_set(a)  # names checked, the path says which
+    return list(a)
+
+
 def _build_scene(d, animation, frame):
     unknown = sorted(set(d) - set(TOP_LEVEL_KEYS))
     if unknown:
@@ -235,6 +259,7 @@ def _build_scene(d, animation, frame):
     bounds = _bounds(d)
     mesher = validate.get_string(d, "mesher", "", default="auto", choices=MESHERS)
     adaptivity = validate.get_number(d, "adaptivity", "", default=0.0, min=0.0, max=1.0)
+    attributes = _attributes(d)
     metadata = validate.get(d, "metadata", "", default={})
     if not isinstance(metadata, dict):
         raise ModelError("metadata", f"must be an object, got {validate.type_name(metadata)}")
@@ -261,6 +286,7 @@ def _build_scene(d, animation, frame):
         bounds=bounds,
         mesher=mesher,
         adaptivity=adaptivity,
+        attributes=attributes,
         metadata=dict(metadata),
         animation=animation,
         frame=frame,
@@ -294,9 +320,9 @@ def _has_include(v):
         if isinstance(v, dict):
             if v.get("type") == INCLUDE:
                 return True
-            stack.extend(v.values())
+            stack.extend(c for c in v.values() if isinstance(c, (dict, list)))
         elif isinstance(v, list):
-            stack.extend(v)
+            stack.extend(c for c in v if isinstance(c, (dict, list)))  # not every number of the tree
     return False
 
 
@@ -369,6 +395,8 @@ def _bounds(d):
 
 def _check_materials(d, path, count):
     """Every ``material`` index must name a slot when slots are listed."""
+    if not count:  # no slots listed: nothing to check (and no walk over every number of the tree)
+        return
     stack = [(d, path)]
     while stack:
         v, path = stack.pop()

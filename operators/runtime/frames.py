@@ -18,19 +18,28 @@ Render vs viewport
     Cycles' motion-blur sub-frame evaluations do not re-mesh (the mesh of the
     frame and its velocity attribute are what Cycles blurs).
 Bake cache
-    While a frame is in the model's bake cache (:mod:`.cache`) and still
-    current (the frame's scene dict has the hash the bake recorded), playback
-    and rendering load it instead of re-meshing.
+    While a frame is in the model's bake cache (:mod:`.cache`), still current
+    (the frame's scene dict has the hash the bake recorded) and its file
+    verifies against the cache index, playback and rendering show it instead
+    of re-meshing: USD and Alembic bakes through the model's Mesh Sequence
+    Cache modifier (turned on for the frame), ``.npz`` bakes by loading the
+    frame into the mesh. A stale, missing or damaged frame turns the modifier
+    off and is meshed live (a damaged one is reported in the panel and on the
+    console), so the model never keeps showing another frame.
 Motion blur
-    Every mesh written here carries a ``velocity`` attribute (FLOAT_VECTOR,
-    POINT domain, model-local units per second), which Cycles turns into
-    motion blur although the topology changes every frame. Baked frames carry
-    the exact level-set velocity (:mod:`..ops.bake`); live frames, where a
-    handler cannot evaluate other times, use the backward difference to the
-    previous frame when that frame was the last one meshed (sequential
-    playback and animation renders).
+    A mesh written here carries a ``velocity`` attribute (FLOAT_VECTOR,
+    POINT domain, model-local units per second) when something uses it
+    (:func:`velocity_needed`): a render with motion blur, an exporter
+    evaluating frames for render (Alembic, USD), or the model's *Compute
+    Velocity* set to *Always*. Cycles turns it into motion blur although the
+    topology changes every frame. Otherwise scrubbing and playback cost what
+    meshing costs. Baked frames carry the exact level-set velocity
+    (:mod:`..ops.bake`); live frames, where a handler cannot evaluate other
+    times, use the backward difference to the previous frame when that frame
+    was the last one meshed (sequential playback and animation renders).
 """
 
+import os
 import time
 import traceback
 
@@ -38,6 +47,7 @@ import bpy
 from bpy.app.handlers import persistent
 
 from ...implicit_addon.animation import bake as engine_bake
+from ...implicit_addon.animation import usd_cache
 from ...implicit_addon.choices import VELOCITY_CHOICES
 from ...implicit_addon.errors import ModelError
 from ..convert import mesh_writer
@@ -92,7 +102,7 @@ def update_for_frame(model, scene, depsgraph):
     t0 = time.perf_counter()
     d = None
     try:
-        d = sfb.scene_dict_for(model, depsgraph, render=render)
+        d = sfb.scene_dict_for(model, depsgraph, render=render, resolve=False)
         # the live updater's state checks, before the "unchanged" test so fixes retry:
         # shape keys are refused (the mesh would look frozen), a linked duplicate
         # (Alt+D, no sources of its own) shows its sharer's surface and is not written
@@ -101,27 +111,32 @@ def update_for_frame(model, scene, depsgraph):
             return "skip"
         sig = update.signature(d)
         last = STATE.last_frame(model)
+        md = cache.playback_modifier(model)
+        if md is not None:
+            # Blender's Mesh Sequence Cache plays the bake; this checks the frame first
+            # (a missing frame would silently hold the previous one) and meshes live if needed.
+            if _native_frame_is_good(model, scene, depsgraph, d, frame, render):
+                cache.set_playing(md, True)
+                update.record(ms, seconds=time.perf_counter() - t0, elements=ms.last_elements)
+                _remember(model, frame, render, d, sig)
+                return "cache"
+            cache.set_playing(md, False)
+            last = None  # the base mesh may show another frame: write this one
         if last is not None and last["sig"] == sig and last["mode"] == render:
             return "same"
-        if model.implicit_cache.use_cache and float(frame).is_integer():
-            baked = cache.open_cache(model)
-            if baked is not None:
-                d_render = d if render else sfb.scene_dict_for(model, depsgraph, render=True)
-                if baked.is_current(int(frame), engine_bake.scene_hash(d_render)):
-                    mesh = baked.load(int(frame))
-                    vel = mesh.vertex_attributes.get("velocity")
-                    if vel is not None and abs(baked.fps - scene_fps(scene)) > 1e-9:
-                        # Per-second velocities follow the scene's current frame rate.
-                        mesh.vertex_attributes["velocity"] = vel * (scene_fps(scene) / baked.fps)
-                    _write(model, mesh)
-                    update.record(ms, seconds=time.perf_counter() - t0, mesh=mesh,
-                                  elements=ms.last_elements)
-                    _remember(model, frame, render, d, sig)
-                    return "cache"
+        if md is None and model.implicit_cache.use_cache and float(frame).is_integer():
+            mesh = _baked_mesh(model, scene, depsgraph, d, frame, render)
+            if mesh is not None:
+                _write(model, mesh)
+                update.record(ms, seconds=time.perf_counter() - t0, mesh=mesh, elements=ms.last_elements,
+                              level="RENDER")
+                _remember(model, frame, render, d, sig)
+                return "cache"
         if not render and ms.update_mode == "MANUAL":
             return "skip"
-        mesh, _, elements = update.mesh_model(model, depsgraph, render, scene_dict=d)
-        velocity = _live_velocity(model, scene, frame, d, mesh)
+        mesh, _, elements = update.mesh_for_frame(model, depsgraph, render, d)
+        velocity = _live_velocity(model, scene, frame, d, mesh) if velocity_needed(model, scene, depsgraph) \
+            else None
     except (ModelError, ValueError, MemoryError) as e:
         update.record(ms, error=update.error_message(e, d))  # "Object: path: message"
         return "error"
@@ -131,9 +146,85 @@ def update_for_frame(model, scene, depsgraph):
         return "error"
     _write(model, mesh, velocity)
     update.record(ms, seconds=time.perf_counter() - t0, mesh=mesh, elements=elements,
-                  error="" if d["root"] is not None else "no sources: add sources below the model")
+                  error="" if d["root"] is not None else "no sources: add sources below the model",
+                  level="RENDER" if render else "VIEWPORT")
     _remember(model, frame, render, d, sig)
     return "mesh"
+
+
+def _current_cache(model, depsgraph, d, frame, render):
+    """The model's cache when ``frame`` is baked from this very scene dict, else ``None``."""
+    if not model.implicit_cache.use_cache or not float(frame).is_integer():
+        return None
+    baked = cache.open_cache(model)
+    if baked is None or int(frame) not in baked.frames:
+        return None
+    d_render = d if render else sfb.scene_dict_for(model, depsgraph, render=True)
+    sfb.resolve_voxel_size(d_render, model.implicit.model)  # the bake hashed the dict with its voxel size
+    return baked if baked.is_current(int(frame), engine_bake.scene_hash(d_render)) else None
+
+
+def _report_problem(model, problem):
+    """Show (and print once) a baked frame that failed verification; ``""`` clears it."""
+    cs = model.implicit_cache
+    if cs.last_problem != problem:
+        cs.last_problem = problem
+        if problem:
+            print(f"Implicit Modeling: {model.name}: {problem}; meshed live instead")
+
+
+def _native_frame_is_good(model, scene, depsgraph, d, frame, render):
+    """Whether the Mesh Sequence Cache may show ``frame`` (baked, current, and its file verifies)."""
+    baked = _current_cache(model, depsgraph, d, frame, render)
+    if baked is None:
+        return False
+    problem = baked.check(int(frame))
+    _report_problem(model, problem or "")
+    return problem is None
+
+
+def _baked_mesh(model, scene, depsgraph, d, frame, render):
+    """The verified baked mesh of ``frame`` (add-on playback of ``.npz`` caches), or ``None``."""
+    baked = _current_cache(model, depsgraph, d, frame, render)
+    if baked is None or baked.frame_format != "npz":
+        return None
+    try:
+        mesh = baked.load(int(frame))
+    except (KeyError, engine_bake.CacheFrameError) as e:
+        _report_problem(model, str(e.args[0] if isinstance(e, KeyError) else e))
+        return None
+    _report_problem(model, "")
+    vel = mesh.vertex_attributes.get("velocity")
+    if vel is not None and abs(baked.fps - scene_fps(scene)) > 1e-9:
+        # Per-second velocities follow the scene's current frame rate.
+        mesh.vertex_attributes["velocity"] = vel * (scene_fps(scene) / baked.fps)
+    return mesh
+
+
+def velocity_needed(model, scene, depsgraph):
+    """True when a live frame of ``model`` must carry its velocity attribute.
+
+    Computing it costs a field evaluation at every vertex for two models,
+    several times the meshing; it is needed by a render with motion blur
+    (Cycles' scene and object settings on), by an exporter evaluating frames
+    for render outside a render (Alembic, USD: a render depsgraph while no
+    render runs), and when the user asks (*Compute Velocity*: *Always*).
+    Scrubbing and playback in the viewport never need it. Bakes compute
+    their own (:mod:`..ops.bake`).
+    """
+    cs = model.implicit_cache
+    if cs.velocity == "NONE":
+        return False
+    if cs.velocity_use == "ALWAYS":
+        return True
+    if depsgraph.mode != "RENDER":
+        return False
+    if not STATE.rendering:
+        return True  # an exporter stepping through frames with render evaluation
+    cycles = getattr(model, "cycles", None)
+    if cycles is not None and not (cycles.use_motion_blur and cycles.use_deform_motion):
+        return False  # this object opts out of (deformation) motion blur
+    return bool(scene.render.use_motion_blur)
 
 
 def _live_velocity(model, scene, frame, d, mesh):
@@ -181,6 +272,53 @@ def on_frame_change(scene, depsgraph=None):
 
 
 @persistent
+def on_frame_change_pre(scene, depsgraph=None):
+    """Before the new frame is evaluated: a baked frame whose file fails verification is not read.
+
+    The Mesh Sequence Cache would read it during this evaluation (a missing
+    frame holds the previous one; a file truncated under Blender's memory map
+    can crash it); the post handler then meshes the frame live.
+    """
+    if STATE.frames_are_suspended:
+        return
+    frame = scene.frame_current
+    for obj in scene.objects:
+        md = cache.playback_modifier(obj) if obj.modifiers else None
+        if md is None or not (md.show_viewport or md.show_render):
+            continue
+        baked = cache.open_cache(obj)
+        problem = "no cache" if baked is None else baked.check(frame)
+        if problem is not None:
+            cache.set_playing(md, False)
+
+
+@persistent
+def on_depsgraph_update(scene, depsgraph=None):
+    """A baked model edited since its frame was played shows the live mesh, not the stale bake.
+
+    The live updater re-meshes an edited model into its base mesh (and
+    remembers the new signature); the Mesh Sequence Cache would keep
+    covering it with the baked frame until the next frame change. A re-mesh
+    with unchanged inputs leaves the bake playing over an emptied base mesh.
+    """
+    if STATE.frames_are_suspended:
+        return
+    for obj in scene.objects:
+        md = cache.playback_modifier(obj) if obj.modifiers else None
+        if md is None or not md.show_viewport:
+            continue
+        last = STATE.last_frame(obj)
+        if last is None or last["mode"]:
+            continue
+        if not STATE.is_unchanged(obj, last["sig"]):
+            cache.set_playing(md, False)
+        elif obj.data is not None and obj.data.library is None and len(obj.data.vertices):
+            # re-meshed with the same inputs (after an undo): the baked frame stays, and the
+            # modifier must not build on the live mesh's attribute layers
+            obj.data.clear_geometry()
+
+
+@persistent
 def on_render_init(scene, *_args):
     STATE.render_started()
     # Frame handlers write meshes the UI may be drawing: lock it (for this
@@ -203,7 +341,9 @@ def on_load_post(*_args):
 
 
 HANDLERS = (
+    ("frame_change_pre", on_frame_change_pre),
     ("frame_change_post", on_frame_change),
+    ("depsgraph_update_post", on_depsgraph_update),
     ("render_init", on_render_init),
     ("render_complete", on_render_done),
     ("render_cancel", on_render_done),
@@ -212,6 +352,13 @@ HANDLERS = (
 
 
 def register():
+    # Blender's USD reads .usdc files with pread instead of a memory map: a frame file
+    # truncated by another program while Blender holds it then fails to read instead of
+    # crashing Blender (SIGBUS). Set before any crate file is opened; a user's value wins.
+    os.environ.setdefault("USDC_USE_PREAD", "1")
+    # Blender's pxr now, before anything meshes: its first import can deadlock against
+    # the compiled kernels' background import of numba (implicit_addon.jit)
+    usd_cache.available()
     handlers.install(HANDLERS)
 
 

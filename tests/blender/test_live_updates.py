@@ -145,3 +145,30 @@ def test_live_timer_throttles_and_waits_for_release(scene, live_state, monkeypat
     live._timer()
     assert calls == ["Model", "Model"]
     live_state.clear_queue()
+
+
+def test_the_change_signature_sees_every_ball_of_many(scene):
+    """Hundreds of empties are hashed column by column (one array per field of the sibling
+    ball dicts), not packed: the signature still changes with any one ball, its order, its
+    name, and stays the same for the same tree."""
+    from implicit_modeling.operators.runtime import update
+
+    rng = np.random.default_rng(2)
+
+    def tree(centers, names):
+        kids = [{"type": "ball", "center": c.tolist(), "radius": 1.0, "weight": 2.0, "name": n,
+                 "color": [0.8, 0.8, 0.8, 1.0]} for c, n in zip(centers, names)]
+        kids.append({"type": "segment", "a": [0, 0, 0], "b": [1, 0, 0], "radius": 0.5})
+        return {"format": "implicit-scene", "threshold": 0.6, "root": {"type": "sum", "children": kids}}
+
+    c = rng.uniform(-3, 3, (40, 3))
+    names = [f"Empty.{i:03d}" for i in range(40)]
+    base = update.signature(tree(c, names))
+    assert update.signature(tree(c.copy(), list(names))) == base
+    moved = c.copy()
+    moved[17, 1] += 0.01
+    assert update.signature(tree(moved, names)) != base
+    assert update.signature(tree(c[::-1], names[::-1])) != base  # order is part of the tree
+    renamed = list(names)
+    renamed[3] = "Other"
+    assert update.signature(tree(c, renamed)) != base

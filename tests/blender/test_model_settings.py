@@ -68,7 +68,7 @@ def test_adaptivity_merges_faces_with_openvdb(scene):
 
 #: Settings the add-on writes itself (read-only reports), not user settings.
 OUTPUTS = {"last_error", "last_seconds", "last_vertices", "last_faces", "last_elements", "last_mesher",
-           "last_remesh"}
+           "last_remesh", "last_level", "last_voxel_size", "settings_version"}
 
 
 def _user_properties():
@@ -110,7 +110,8 @@ def test_every_setting_is_an_animatable_rna_property(scene):
 OPERATORS = ["implicit.add_model", "implicit.add_source", "implicit.make_source", "implicit.add_group",
              "implicit.add_warp", "implicit.update", "implicit.convert_to_mesh", "implicit.select_sources",
              "implicit.export_scene", "implicit.import_scene", "implicit.import_metaballs",
-             "implicit.export_animation", "implicit.bake", "implicit.clear_cache"]
+             "implicit.export_animation", "implicit.bake", "implicit.clear_cache", "implicit.play_bake",
+             "implicit.join_blobs", "implicit.separate_blobs"]
 
 
 def test_the_poll_list_covers_every_operator(addon):
