@@ -663,16 +663,20 @@ def cmd_bench(args, mesh_writer=None):
     cases = [c for c in args.cases if not (args.no_skeleton and c == "skeleton")]
     return run_bench(args.balls, args.res, args.reps, blender=not args.no_blender, mesher=args.mesher,
                      naive_max=args.naive_max, seed=args.seed, mesh_writer=mesh_writer,
-                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases)
+                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases,
+                     particles=args.particles, particle_res=args.particle_res,
+                     particle_memory=not args.no_memory)
 
 
 #: The scenes, in the order they run (``--cases``).
-CASES = ("balls", "capsules", "armature", "skeleton")
+CASES = ("balls", "capsules", "armature", "skeleton", "particles")
+#: Those run without ``--cases``: the particle slabs (:mod:`.bench_particles`, 10^6 blobs) only on request.
+DEFAULT_CASES = CASES[:4]
 
 
 def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skeleton=True, blender=True,
               mesher="auto", naive_max=256, seed=0, mesh_writer=None, out=None, compiled=True,
-              vs_numpy=False, cases=CASES):
+              vs_numpy=False, cases=DEFAULT_CASES, particles=None, particle_res=None, particle_memory=True):
     """Run every case and print the table (to ``out``, default stdout); returns 0.
 
     ``blender``: measure Blender too when ``bpy`` is importable;
@@ -681,7 +685,10 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     ``compiled``: use the compiled kernels (:mod:`..jit`; waits for them
     before timing); ``vs_numpy``: also time every from-scratch run
     without them, interleaved; ``cases``: which of :data:`CASES` to run
-    (``skeleton=False`` drops the skeleton scene).
+    (``skeleton=False`` drops the skeleton scene); ``particles``,
+    ``particle_res``: the blob counts and resolutions of the ``particles``
+    case (:mod:`.bench_particles`; defaults there), ``particle_memory``:
+    measure its peak memory in a subprocess.
     """
     unknown = sorted(set(cases) - set(CASES))
     if unknown:
@@ -708,19 +715,29 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     print(f"# {jit_line}", file=out)
     print(f"# reps={reps} (interleaved), times in ms as median / min; "
           f"threshold {THRESHOLD}, stiffness {STIFFNESS}, kernel blender", file=out)
-    print(HEADER, file=out)
-    print("|" + "---|" * (HEADER.count("|") - 1), file=out)
     rows, todo = [], []
     for name in cases:
+        if name == "particles":
+            continue
         if name == "balls":
             todo += [(ball_case(n, seed), naive_max) for n in counts]
         elif name != "skeleton" or skeleton:
             make = {"capsules": capsule_case, "armature": armature_case, "skeleton": skeleton_case}[name]
             todo.append((make(seed), min(naive_max, 128)))  # the dense generic baseline is slow
+    if todo:
+        print(HEADER, file=out)
+        print("|" + "---|" * (HEADER.count("|") - 1), file=out)
     for case, case_naive_max in todo:
         for res in resolutions:
             rows.append(run_case(case, res, reps, blender, mesher, out, seed, case_naive_max, vs_numpy))
-    _print_stages(rows, out)
+    if rows:
+        _print_stages(rows, out)
+    if "particles" in cases:
+        from . import bench_particles
+
+        rows += bench_particles.run_particles(
+            particles or bench_particles.COUNTS, particle_res or bench_particles.RESOLUTIONS, reps, blender,
+            mesher, seed, out, memory=particle_memory)
     failed = [r for r in rows if r.get("gate") is False or r.get("edit_gate") is False]
     if failed:
         print(f"# correctness gate FAILED for {len(failed)} case(s)", file=out)

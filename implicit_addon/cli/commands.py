@@ -113,8 +113,15 @@ def build_parser():
 
     b = command("bench", _bench, help="speed and agreement with Blender's metaballs",
                 description=bench.DESCRIPTION)
-    b.add_argument("--cases", type=bench.case_list, default=list(bench.CASES),
-                   help=f"scenes to run, comma separated, of {', '.join(bench.CASES)} (default all)")
+    b.add_argument("--cases", type=bench.case_list, default=list(bench.DEFAULT_CASES),
+                   help=f"scenes to run, comma separated, of {', '.join(bench.CASES)} "
+                        f"(default {', '.join(bench.DEFAULT_CASES)})")
+    b.add_argument("--particles", type=integer_list(1, 10_000_000), default=None,
+                   help="blob counts of the particles case (default 10000,100000,1000000)")
+    b.add_argument("--particle-res", type=integer_list(8, 1024), default=None,
+                   help="resolutions of the particles case (default 128,256)")
+    b.add_argument("--no-memory", action="store_true",
+                   help="particles case: skip the peak-memory subprocess")
     b.add_argument("--balls", type=integer_list(1, 1_000_000), default=[10, 100, 1000],
                    help="ball counts (comma separated)")
     b.add_argument("--res", type=integer_list(8, 1024), default=[64, 128, 256],

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..field.bounds import Box
+from ..packed.elements import names_key
 
 
 @dataclass
@@ -75,7 +76,7 @@ def _walk(node, path, warps, sig, units):
             packed.update(idx.tolist())
             el = pack.elements
             where = f"{path}.children{idx.tolist()}"
-            sig.append((where, "pack", repr(el.key()), el.n_elements, tuple(el.names)))
+            sig.append((where, "pack", repr(el.key()), el.n_elements, names_key(el.names)))
             units.append(Unit(where, el, el.fingerprint(), warps, leaves=tuple(pack.leaves)))
     for i, c in enumerate(node.children):
         if i not in packed:
@@ -86,7 +87,7 @@ def _leaf(node, path, warps, sig, units):
     f = getattr(node, "packed_elements", None)
     el = f() if f is not None else None
     if el is not None:
-        sig.append((path, "leaf", type(node).__name__, repr(el.key()), el.n_elements, tuple(el.names)))
+        sig.append((path, "leaf", type(node).__name__, repr(el.key()), el.n_elements, names_key(el.names)))
         units.append(Unit(path, el, el.fingerprint(), warps, leaves=(node,)))
         return
     text = json.dumps(node.to_dict(), sort_keys=True, default=repr)

@@ -74,7 +74,7 @@ import time
 import numpy as np
 
 from .. import jit
-from ..errors import ModelError
+from ..errors import BudgetError, ModelError
 from .backends import extract_openvdb, extract_skimage, pick_mesher
 from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, domain, voxel_size_for
 from .marching import Extraction, extract_blocks
@@ -142,12 +142,14 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     grid = Lattice(box, h)
     stats.update(voxel_size=h, lattice=grid.shape.tolist())
     grid.check_size(budget)
+    check_point_budget(model, h, budget)
 
     t0 = time.perf_counter()
     blocks, inside_blocks = grid.cull(model, budget)
     stats.update(active_blocks=len(blocks), seconds_cull=time.perf_counter() - t0)
     if len(blocks) == 0:
         return finish(Mesh.empty(), stats, backend, h, t_start)
+    check_point_budget(model, h, budget, len(blocks))
 
     t0 = time.perf_counter()
     # Outside model.bounds() F <= T already; only a user box needs clamping.
@@ -168,6 +170,56 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     vertex_data(model, mesh, attributes, curvature)
     stats["seconds_attributes"] = time.perf_counter() - t0
     return finish(mesh, stats, backend, h, t_start)
+
+
+#: Working memory per point blob (support box, bins, sort orders, interval and fingerprint rows)
+#: and per (block, blob) pair of the point path (the pair's block and blob indices).
+BYTES_PER_BLOB = 320
+BYTES_PER_PAIR = 16
+
+
+def _point_packs(node):
+    """The point elements (balls, ellipsoids) of ``node``'s tree, each pack once."""
+    from ..packed.points import PointElements
+
+    stack, out = [node], []
+    while stack:
+        n = stack.pop()
+        groups = n.groups() if hasattr(n, "groups") else None
+        packed = set()
+        if groups is not None:
+            for pack, idx in groups.packs:
+                packed.update(idx.tolist())
+                if isinstance(pack.elements, PointElements):
+                    out.append(pack.elements)
+        f = getattr(n, "packed_elements", None)
+        if f is not None and not getattr(n, "children", None):
+            el = f()
+            if isinstance(el, PointElements):
+                out.append(el)
+            continue
+        stack.extend(c for i, c in enumerate(getattr(n, "children", ())) if i not in packed)
+    return out
+
+
+def check_point_budget(model, h, budget, blocks=0):
+    """Refuse (BudgetError) point blobs whose working arrays would not fit ``budget``, before they
+    are allocated: :data:`BYTES_PER_BLOB` per blob (before the culling pass, ``blocks`` 0) plus,
+    once the cull has found ``blocks`` active blocks, :data:`BYTES_PER_PAIR` per (block, blob)
+    pair, bounded from each blob's support box. The lattice's own sizes are checked by
+    :class:`.lattice.Lattice`; this is the point path's share (issue 15: 10^6 particles)."""
+    packs = _point_packs(model.root)
+    if not packs:
+        return
+    blobs = sum(el.n_elements for el in packs)
+    pairs = sum(el.block_pair_bound(BLOCK * h, blocks) for el in packs) if blocks else 0.0
+    need = blobs * BYTES_PER_BLOB + pairs * BYTES_PER_PAIR
+    if need > budget:
+        pairs_text = f" ({pairs:.3g} block-blob pairs)" if blocks else ""
+        raise BudgetError("resolution", f"{blobs} point blobs at voxel size {h:.4g} would need about "
+                          f"{need / 2**30:.3g} GiB{pairs_text}, over the memory budget of "
+                          f"{budget / 2**30:.3g} GiB; use a larger voxel_size, fewer or smaller blobs, "
+                          "or raise budget_bytes")
 
 
 def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame=None, details=False):

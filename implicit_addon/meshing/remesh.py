@@ -48,7 +48,7 @@ from .edits import changed_regions, describe, first_difference, rest_regions
 from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, domain, voxel_size_for
 from .marching import extract_blocks, lattice_edges
 from .mesh import Mesh
-from .polygonize import finish, mesh_blocks, polygonize
+from .polygonize import check_point_budget, finish, mesh_blocks, polygonize
 from .vertex_data import attribute_set, vertex_data
 
 #: Lattice coordinates relative to the first run's frame are keyed within +-OFFSET.
@@ -200,9 +200,11 @@ def _mismatch(old, settings, signature, grid):
 
 def _full(model, grid, bounds, attributes, curvature, budget, settings, signature, units):
     stats = {}
+    check_point_budget(model, grid.h, budget)
     t0 = time.perf_counter()
     blocks, _ = grid.cull(model, budget)
     stats.update(active_blocks=len(blocks), seconds_cull=time.perf_counter() - t0)
+    check_point_budget(model, grid.h, budget, len(blocks))
     t0 = time.perf_counter()
     values = grid.sample(model, blocks, clamp=bounds is not None)
     stats["seconds_sample"] = time.perf_counter() - t0

@@ -37,7 +37,7 @@ from ..errors import ModelError
 from ..field import validate as V
 from ..field.kernels import KERNELS, make_kernel
 from ..field.node import Node, as_points
-from ..packed.elements import rgba
+from ..packed.elements import IndexedNames, rgba
 from ..packed.pack import Pack
 from ..packed.points import PointElements
 from ..scene.registry import register
@@ -147,7 +147,8 @@ class Balls(Node):
         self.kernel = make_kernel(kernel) if isinstance(kernel, str) else kernel
         self.colors = np.tile(_GREY, (m, 1)) if colors is None else rgba(colors, m, "balls: colors")
         self.materials = np.zeros(m, np.int64) if materials is None else _per_element(materials, m, np.int64)
-        self.names = [f"ball{i}" for i in range(m)] if names is None else [str(s) for s in names]
+        # the default names are made only when read (10^6 particles have no names of their own)
+        self.names = IndexedNames("ball", m) if names is None else [str(s) for s in names]
         if len(self.names) != m:
             raise ValueError(f"balls: {len(self.names)} names for {m} balls")
         self.name = ""

@@ -31,6 +31,56 @@ import numpy as np
 from ..field.spatial import BoxIndex, box_pairs, lattice_box_pairs
 
 
+class IndexedNames:
+    """The names ``prefix0, prefix1, ...`` of ``count`` elements, made only when read.
+
+    A particle system's 10^6 blobs have no names of their own: a list of a
+    million strings would cost more (time and memory) than their arrays. It
+    reads like the list (``len``, indexing, slicing, iteration, ``==``);
+    :func:`names_key` gives the re-mesher's signature its two numbers instead
+    of a tuple of every name.
+    """
+
+    __slots__ = ("prefix", "count")
+
+    def __init__(self, prefix, count):
+        self.prefix, self.count = str(prefix), int(count)
+
+    def __len__(self):
+        return self.count
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [f"{self.prefix}{k}" for k in range(*i.indices(self.count))]
+        k = int(i) + (self.count if int(i) < 0 else 0)
+        if not 0 <= k < self.count:
+            raise IndexError(f"name index {i} out of range for {self.count} names")
+        return f"{self.prefix}{k}"
+
+    def __iter__(self):
+        return (f"{self.prefix}{k}" for k in range(self.count))
+
+    def __eq__(self, other):
+        if isinstance(other, IndexedNames):
+            return self.prefix == other.prefix and self.count == other.count
+        try:
+            return len(other) == self.count and all(a == b for a, b in zip(self, other))
+        except TypeError:
+            return NotImplemented
+
+    __hash__ = None
+
+    def __repr__(self):
+        return f"IndexedNames({self.prefix!r}, {self.count})"
+
+
+def names_key(names):
+    """A hashable stand-in for a list of element names (two numbers for :class:`IndexedNames`)."""
+    if isinstance(names, IndexedNames):
+        return ("indexed", names.prefix, names.count)
+    return tuple(names)
+
+
 class Elements:
     """Elements of one kind, from one or several leaves, in world space.
 
@@ -52,7 +102,7 @@ class Elements:
     def __init__(self, leaf, names, shared, inv=None, origin=None, **arrays):
         self.leaf = np.asarray(leaf, dtype=np.int64)
         self._n_leaves = int(self.leaf[-1]) + 1 if len(self.leaf) else 0
-        self.names = list(names)
+        self.names = names if isinstance(names, IndexedNames) else list(names)
         self.shared = dict(shared)
         self.inv = inv
         self.origin = origin
@@ -177,7 +227,7 @@ class Elements:
             origin = np.concatenate([p.origin if p.origin is not None else np.zeros((p.n_elements, 3))
                                      for p in parts])
         leaf = np.concatenate([p.leaf + o for p, o in zip(parts, offsets)])
-        names = [n for p in parts for n in p.names]
+        names = parts[0].names if len(parts) == 1 else [n for p in parts for n in p.names]
         return cls(leaf, names, first.shared, inv=inv, origin=origin, **arrays)
 
     def frame_fingerprint(self):

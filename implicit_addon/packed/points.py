@@ -81,7 +81,8 @@ class PointElements(Elements):
             inv = np.concatenate([p.inv_linear if p.linear is not None else
                                   np.broadcast_to(eye, (p.n_elements, 3, 3)) for p in parts])
         leaf = np.concatenate([p.leaf + o for p, o in zip(parts, offsets)])
-        return cls(leaf, [n for p in parts for n in p.names], parts[0].shared, linear=linear,
+        names = parts[0].names if len(parts) == 1 else [n for p in parts for n in p.names]
+        return cls(leaf, names, parts[0].shared, linear=linear,
                    inv_linear=inv, **arrays)
 
     # -- geometry ----------------------------------------------------------------
@@ -99,6 +100,14 @@ class PointElements(Elements):
             h = self.half_extent(self.radii * self.kernel.support)
             self._support = (self.centers - h, self.centers + h)
         return self._support
+
+    def block_pair_bound(self, side, blocks=np.inf):
+        """An upper bound on the (block, ball) pairs among ``blocks`` blocks of ``side``: per ball,
+        the blocks of one world-anchored grid its support box spans, at most ``blocks`` (one pass
+        over ``(M, 3)`` arrays)."""
+        lo, hi = self.support_boxes()
+        spans = np.floor(hi / side) - np.floor(lo / side) + 1.0
+        return float(np.minimum(np.prod(spans, axis=1), blocks).sum())
 
     def dirty_shapes(self, rows):
         """``("capsules", c, c, radii)``: balls of each ball's support radius (an ellipsoid's

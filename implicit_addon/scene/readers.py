@@ -20,6 +20,8 @@ import os
 import re
 from pathlib import Path
 
+import numpy as np
+
 from ..animation.tracks import Animation
 from ..errors import ModelError
 from ..field import validate
@@ -121,6 +123,8 @@ def check_json_values(v, path=""):
             # Reverse so the first offending value in file order is reported.
             stack.extend((c, validate.join(path, k)) for k, c in reversed(list(v.items())))
         elif isinstance(v, list):
+            if len(v) >= 64 and _finite_numbers(v):
+                continue  # numbers or rows of numbers (10^5 blob centers, radii): one vectorized pass
             if all(type(c) is float or type(c) is int for c in v):
                 # a plain list of numbers (points, radii, matrices' rows): checked in one pass,
                 # a path built only for the first bad one (file order)
@@ -313,6 +317,24 @@ def expand_includes(d, base_dir=None):
     return out
 
 
+def _finite_numbers(v):
+    """True when ``v`` is a regular list of plain numbers, or of rows of them, all finite and in range.
+
+    Anything else (ragged rows, strings, dicts, a bad number) returns False,
+    and the caller walks ``v`` value by value to name the exact spot.
+    """
+    first = v[0]
+    row = first if type(first) is list else [first]
+    if not row or not all(type(c) is float or type(c) is int for c in row):
+        return False
+    try:
+        a = np.array(v)
+    except (ValueError, TypeError, OverflowError):
+        return False
+    return a.ndim == (2 if type(first) is list else 1) and a.dtype.kind in "if" and bool(
+        np.isfinite(a).all() and (np.abs(a) <= MAX_MAGNITUDE).all())
+
+
 def _has_include(v):
     stack = [v]
     while stack:
@@ -322,6 +344,9 @@ def _has_include(v):
                 return True
             stack.extend(c for c in v.values() if isinstance(c, (dict, list)))
         elif isinstance(v, list):
+            if v and not isinstance(v[0], dict) and not (type(v[0]) is list and v[0]
+                                                         and isinstance(v[0][0], (dict, list))):
+                continue  # numbers or rows of numbers (blob centers, radii, matrices): no node in them
             stack.extend(c for c in v if isinstance(c, (dict, list)))  # not every number of the tree
     return False
 

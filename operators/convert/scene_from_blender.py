@@ -19,6 +19,8 @@ Public functions (reused by the runtime, the operators and the bake):
 - :func:`resolve_voxel_size`, :func:`meshing_box` (a relative resolution's voxel size).
 """
 
+import gc
+
 import numpy as np
 from mathutils import Matrix, Vector
 from mathutils.geometry import interpolate_bezier
@@ -645,6 +647,8 @@ def mesh_source(obj, obj_eval, to_model, src):
     mesh = obj_eval.to_mesh()
     try:
         n = len(mesh.vertices)
+        if n == 0:  # nothing (a Geometry Nodes modifier may have made it points: geometry_point_blobs)
+            return []
         co = np.zeros(n * 3)
         mesh.vertices.foreach_get("co", co)
         pts = _apply(m, co.reshape(-1, 3))
@@ -708,11 +712,20 @@ def _balls(src, obj, centers, radii, weights=None, colors=None, materials=None):
         return []
     d = _common(src, obj)
     weight, color, material = d.pop("weight"), d.pop("color"), d.pop("material")
-    d.update(type="balls", centers=np.asarray(centers)[keep].tolist(), radii=radii[keep].tolist(),
-             weights=weight if weights is None else np.asarray(weights, dtype=np.float64)[keep].tolist(),
-             colors=[color] * n if colors is None else np.asarray(colors, dtype=np.float64)[keep].tolist(),
-             materials=[material] * n if materials is None else
-             np.asarray(materials, dtype=np.int64)[keep].tolist())
+    # 10^5-10^6 rows of lists: without the cyclic collector, which would rescan every object of
+    # Blender's Python each few hundred new lists (seconds at 10^5 blobs; the lists hold no cycles)
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        d.update(type="balls", centers=np.asarray(centers)[keep].tolist(), radii=radii[keep].tolist(),
+                 weights=weight if weights is None else np.asarray(weights, dtype=np.float64)[keep].tolist(),
+                 colors=[color] * n if colors is None else
+                 np.asarray(colors, dtype=np.float64)[keep].tolist(),
+                 materials=[material] * n if materials is None else
+                 np.asarray(materials, dtype=np.int64)[keep].tolist())
+    finally:
+        if was:
+            gc.enable()
     return [d]
 
 
@@ -754,20 +767,55 @@ def particle_source(obj, obj_eval, to_model, src):
     return _balls(src, obj, np.concatenate(centers), np.concatenate(radii))
 
 
-def pointcloud_source(obj, obj_eval, to_model, src):
-    """Point cloud object -> point blobs with its ``radius`` attribute (and per-point
-    weights, colors and material slots, :func:`blob_attributes`). Edit Mode edits the
-    point cloud itself, so the evaluated one is current there too."""
-    m = _np_matrix(to_model.of(obj_eval))
-    pc = obj_eval.data
+def cloud_blobs(obj, pc, m, src):
+    """A point cloud datablock's points -> point blobs, in the model's space (``m``).
+
+    The radius is the points' ``radius`` attribute times the source's Radius,
+    or, with Thickness "Attribute", the float point attribute the source
+    names; per-point weights, colors and material slots come from the
+    attributes the source names (:func:`blob_attributes`).
+    """
     n = len(pc.points)
     co = np.zeros(n * 3)
     pc.attributes["position"].data.foreach_get("vector", co)
     r = np.full(n, 1.0)
-    if "radius" in pc.attributes:
-        pc.attributes["radius"].data.foreach_get("value", r)
-    return _balls(src, obj, _apply(m, co.reshape(-1, 3)), r * src.radius * _mean_scale(m),
+    name = src.attribute if src.thickness == "ATTRIBUTE" and src.attribute else "radius"
+    attr = pc.attributes.get(name)
+    if attr is not None:
+        if attr.domain != "POINT" or attr.data_type not in {"FLOAT", "INT"}:
+            raise ValueError(f"{obj.name}: no float point attribute {name!r}")
+        if attr.data_type == "INT":
+            r = np.zeros(n, dtype=np.int64)
+        attr.data.foreach_get("value", r)
+    elif name != "radius":
+        raise ValueError(f"{obj.name}: no float point attribute {name!r}")
+    return _balls(src, obj, _apply(m, co.reshape(-1, 3)), r.astype(np.float64) * src.radius * _mean_scale(m),
                   *blob_attributes(obj, pc.attributes, n, src))
+
+
+def pointcloud_source(obj, obj_eval, to_model, src):
+    """Point cloud object -> point blobs (:func:`cloud_blobs`). Edit Mode edits the
+    point cloud itself, so the evaluated one is current there too."""
+    return cloud_blobs(obj, obj_eval.data, _np_matrix(to_model.of(obj_eval)), src)
+
+
+def geometry_point_blobs(obj, obj_eval, to_model, src):
+    """The points a Geometry Nodes modifier outputs on a mesh object, as blobs (:func:`cloud_blobs`).
+
+    A mesh object's evaluated geometry can hold points beside (or instead
+    of) its mesh (*Mesh to Points*, *Distribute Points on Faces*,
+    *Points*); ``to_mesh()`` sees only the mesh, so the points are read from
+    the evaluated geometry set (``Object.evaluated_geometry()``, Blender
+    4.4+). Instances are not points: *Realize Instances* makes them so.
+    """
+    get = getattr(obj_eval, "evaluated_geometry", None)
+    if get is None or not obj_eval.modifiers:
+        return []
+    geometry = get()  # owns the point cloud: keep it alive while the points are read
+    pc = geometry.pointcloud
+    if pc is None or not len(pc.points):
+        return []
+    return cloud_blobs(obj, pc, _np_matrix(to_model.of(obj_eval)), src)
 
 
 def source_nodes(obj, obj_eval, to_model):
@@ -786,7 +834,9 @@ def source_nodes(obj, obj_eval, to_model):
     if obj.type == "MESH":
         if src.use_particles:
             return particle_source(obj, obj_eval, to_model, src)
-        return mesh_source(obj, obj_eval, to_model, src)
+        # a Geometry Nodes point output: its points are blobs too
+        return list(mesh_source(obj, obj_eval, to_model, src)) + geometry_point_blobs(obj, obj_eval,
+                                                                                      to_model, src)
     if obj.type == "POINTCLOUD":
         return pointcloud_source(obj, obj_eval, to_model, src)
     if obj.type == "ARMATURE":
