@@ -30,6 +30,9 @@ RUN_ELSEWHERE = {
     # the whole benchmark takes about 20 minutes: its command runs small cases there
     ("docs/performance.md", "python scripts/bench.py            # everything (about 20 minutes on 2 cores)"):
         "tests/cli/test_bench.py",
+    # the particle cases take about 8 minutes (10^6 blobs): run small there
+    ("docs/performance.md", "python scripts/bench.py --cases particles --reps 3"):
+        "tests/cli/test_bench_particles.py",
 }
 
 

@@ -406,7 +406,7 @@ def surface_distance(a_verts, b_verts, b_faces, h, rng, sample=20000):
 
 # -- running ----------------------------------------------------------------------------
 
-def _stats(ts):
+def median_min(ts):
     if not ts:
         return None
     return float(np.median(ts)), float(np.min(ts))
@@ -562,8 +562,8 @@ def run_case(case, res, reps, blender, mesher, out, seed=0, naive_max=256, vs_nu
             case.naive(h, box)
             timers["naive"].append(time.perf_counter() - t)
     for k, ts in timers.items():
-        row[k] = _stats(ts)
-    row["stages"] = {k: _stats(ts) for k, ts in stages.items()}
+        row[k] = median_min(ts)
+    row["stages"] = {k: median_min(ts) for k, ts in stages.items()}
     row["stages"]["e2e" if blender is not None else "ours"] = row["e2e" if blender is not None else "ours"]
     row["vertices"] = len(mesh.vertices)
     row["mesher"] = mesh.stats["mesher"]
@@ -586,14 +586,14 @@ def run_case(case, res, reps, blender, mesher, out, seed=0, naive_max=256, vs_nu
     return row
 
 
-def _fmt(s):
+def fmt_ms(s):
     if s is None:
         return "—"
     digits = 1 if s[0] < 0.1 else 0  # tenths of a ms below 100 ms, where targets sit
     return f"{1000 * s[0]:.{digits}f} / {1000 * s[1]:.{digits}f}"
 
 
-def _ratio(a, b):
+def ratio_of(a, b):
     if a is None or b is None:
         return "—"
     return f"{a[0] / b[0]:.2f}"
@@ -604,7 +604,7 @@ HEADER = ("| scene | res | verts | ours ms (med / min) | e2e ms | native ms | na
           "| redone blocks | add-on writer ms | dist (vox) | verts vs native | gate | edit = full |")
 
 
-def _pass(gate):
+def pass_text(gate):
     return "—" if gate is None else ("PASS" if gate else "FAIL")
 
 
@@ -629,9 +629,9 @@ def _print_stages(rows, out):
     print("|---|---|---|---|---|---|---|---|---|", file=out)
     for row in rows:
         st = row["stages"]
-        cells = ["—" if st[k] is None else _fmt(st[k]).split(" / ")[0] for k in STAGES]
+        cells = ["—" if st[k] is None else fmt_ms(st[k]).split(" / ")[0] for k in STAGES]
         total = st.get("e2e", st.get("ours"))
-        cells.append(_ratio(total, st["numpy"]))
+        cells.append(ratio_of(total, st["numpy"]))
         print(f"| {row['scene']} | {row['res']}³ | " + " | ".join(cells) + " |", file=out, flush=True)
 
 
@@ -641,16 +641,17 @@ def _print_row(row, out):
     vr = row.get("vertex_ratio")
     aw = "—" if row.get("addon_writer") is None else f"{1000 * row['addon_writer'][0]:.0f}"
     print(
-        f"| {row['scene']} | {row['res']}³ | {row['vertices']} | {_fmt(row['ours'])} | {_fmt(row['e2e'])} "
-        f"| {_fmt(row['native'])} | {_fmt(row['naive'])} | {_ratio(row['e2e'], row['native'])} "
-        f"| {_ratio(row['ours'], row['native'])} | {_ratio(row['ours'], row['naive'])} "
-        f"| {_fmt(row['edit'])} | {_fmt(row['edit_e2e'])} | {_ratio(row['edit_e2e'], row['native'])} "
+        f"| {row['scene']} | {row['res']}³ | {row['vertices']} | {fmt_ms(row['ours'])} "
+        f"| {fmt_ms(row['e2e'])} "
+        f"| {fmt_ms(row['native'])} | {fmt_ms(row['naive'])} | {ratio_of(row['e2e'], row['native'])} "
+        f"| {ratio_of(row['ours'], row['native'])} | {ratio_of(row['ours'], row['naive'])} "
+        f"| {fmt_ms(row['edit'])} | {fmt_ms(row['edit_e2e'])} | {ratio_of(row['edit_e2e'], row['native'])} "
         f"| {_blocks(row)} "
         f"| {aw} "
         f"| {'—' if dist is None else f'{dist:.3f}'} "
         f"| {'—' if vr is None else f'{100 * (vr - 1):+.2f} %'} "
         f"| {'—' if gate is None else ('PASS' if gate else 'FAIL')} "
-        f"| {_pass(row.get('edit_gate'))} |",
+        f"| {pass_text(row.get('edit_gate'))} |",
         file=out, flush=True,
     )
 
@@ -658,14 +659,14 @@ def _print_row(row, out):
 DESCRIPTION = __doc__.split("\n")[0]
 
 
-def cmd_bench(args, mesh_writer=None):
-    """The ``bench`` command (options in the parser tree of :mod:`.commands`); returns 0."""
+def cmd_bench(args, mesh_writer=None, more_cases=None):
+    """The ``bench`` command (options in the parser tree of :mod:`.commands`); returns 0.
+
+    ``more_cases``: the ``particles`` case's runner (see :func:`run_bench`)."""
     cases = [c for c in args.cases if not (args.no_skeleton and c == "skeleton")]
     return run_bench(args.balls, args.res, args.reps, blender=not args.no_blender, mesher=args.mesher,
                      naive_max=args.naive_max, seed=args.seed, mesh_writer=mesh_writer,
-                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases,
-                     particles=args.particles, particle_res=args.particle_res,
-                     particle_memory=not args.no_memory)
+                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases, more_cases=more_cases)
 
 
 #: The scenes, in the order they run (``--cases``).
@@ -676,7 +677,7 @@ DEFAULT_CASES = CASES[:4]
 
 def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skeleton=True, blender=True,
               mesher="auto", naive_max=256, seed=0, mesh_writer=None, out=None, compiled=True,
-              vs_numpy=False, cases=DEFAULT_CASES, particles=None, particle_res=None, particle_memory=True):
+              vs_numpy=False, cases=DEFAULT_CASES, more_cases=None):
     """Run every case and print the table (to ``out``, default stdout); returns 0.
 
     ``blender``: measure Blender too when ``bpy`` is importable;
@@ -685,10 +686,11 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     ``compiled``: use the compiled kernels (:mod:`..jit`; waits for them
     before timing); ``vs_numpy``: also time every from-scratch run
     without them, interleaved; ``cases``: which of :data:`CASES` to run
-    (``skeleton=False`` drops the skeleton scene); ``particles``,
-    ``particle_res``: the blob counts and resolutions of the ``particles``
-    case (:mod:`.bench_particles`; defaults there), ``particle_memory``:
-    measure its peak memory in a subprocess.
+    (``skeleton=False`` drops the skeleton scene); ``more_cases``: what
+    runs the ``particles`` case after the others, in the same run and on
+    the same Blender (``more_cases(reps=, blender=, mesher=, seed=, out=)``
+    returning its rows: :func:`.bench_particles.run_particles`, which the
+    ``bench`` command hands over; this module does not import it).
     """
     unknown = sorted(set(cases) - set(CASES))
     if unknown:
@@ -732,12 +734,8 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
             rows.append(run_case(case, res, reps, blender, mesher, out, seed, case_naive_max, vs_numpy))
     if rows:
         _print_stages(rows, out)
-    if "particles" in cases:
-        from . import bench_particles
-
-        rows += bench_particles.run_particles(
-            particles or bench_particles.COUNTS, particle_res or bench_particles.RESOLUTIONS, reps, blender,
-            mesher, seed, out, memory=particle_memory)
+    if "particles" in cases and more_cases is not None:
+        rows += more_cases(reps=reps, blender=blender, mesher=mesher, seed=seed, out=out)
     failed = [r for r in rows if r.get("gate") is False or r.get("edit_gate") is False]
     if failed:
         print(f"# correctness gate FAILED for {len(failed)} case(s)", file=out)

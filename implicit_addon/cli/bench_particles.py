@@ -56,7 +56,7 @@ from ..field.model import Model
 from ..meshing.polygonize import polygonize
 from ..meshing.remesh import Remesher
 from ..nodes.balls import Balls
-from .bench import STIFFNESS, THRESHOLD, _fmt, _pass, _ratio, _stats, same_mesh
+from .bench import STIFFNESS, THRESHOLD, fmt_ms, median_min, pass_text, ratio_of, same_mesh
 
 #: The slab's sides (x, y, z).
 SLAB = (20.0, 20.0, 4.0)
@@ -267,7 +267,7 @@ def run_case(n, res, reps, blender, mesher, out, seed=0, memory=True):
     if gn is not None:
         gn.remove()
     for k, ts in timers.items():
-        row[k] = _stats(ts)
+        row[k] = median_min(ts)
     row["vertices"] = len(mesh.vertices)
     row["edit_blocks"] = (edit.stats.get("remeshed_blocks"), edit.stats.get("active_blocks"))
     row["edit_gate"] = same_mesh(edit, polygonize(slab_model(moved, radii), voxel_size=h, mesher=mesher,
@@ -289,12 +289,12 @@ HEADER = ("| blobs | res | verts | ours ms (med / min) | e2e ms | GN ms | GN ver
 def _print_row(row, out):
     mem = row.get("memory")
     b = row["edit_blocks"]
-    print(f"| {row['n']} | {row['res']}³ | {row['vertices']} | {_fmt(row['ours'])} | {_fmt(row['e2e'])} "
-          f"| {_fmt(row['gn'])} | {row.get('gn_vertices', '—')} | {_ratio(row['e2e'], row['gn'])} "
-          f"| {_ratio(row['ours'], row['gn'])} | {_fmt(row['edit_e2e'])} "
+    print(f"| {row['n']} | {row['res']}³ | {row['vertices']} | {fmt_ms(row['ours'])} | {fmt_ms(row['e2e'])} "
+          f"| {fmt_ms(row['gn'])} | {row.get('gn_vertices', '—')} | {ratio_of(row['e2e'], row['gn'])} "
+          f"| {ratio_of(row['ours'], row['gn'])} | {fmt_ms(row['edit_e2e'])} "
           f"| {'—' if b[0] is None else f'{b[0]} of {b[1]}'} "
           f"| {'—' if mem is None else f'{mem[0]:.0f} ({mem[1]:.0f})'} | {row['ref_vertices']} "
-          f"| {row['distance']:.2g} | {_pass(row['gate'])} | {_pass(row['edit_gate'])} |",
+          f"| {row['distance']:.2g} | {pass_text(row['gate'])} | {pass_text(row['edit_gate'])} |",
           file=out, flush=True)
 
 
@@ -305,8 +305,8 @@ def run_particles(counts=COUNTS, resolutions=RESOLUTIONS, reps=5, blender=None, 
     print(f"\n# particles: blobs uniform in a {' x '.join(f'{s:g}' for s in SLAB)} slab, radii 1-2 mean "
           f"spacings, kernel blender, stiffness {STIFFNESS}, threshold {THRESHOLD}; reps={reps} "
           "(interleaved); GN = Mesh to Points -> Points to Volume -> Volume to Mesh on the same points "
-          "(each the radius of a lone blob's surface); peak = ru_maxrss of a fresh process meshing "
-          "the case once", file=out)
+          "(each the radius of a lone blob's surface); peak = peak resident memory (VmHWM) of a fresh "
+          "process meshing the case once", file=out)
     print(HEADER, file=out)
     print("|" + "---|" * (HEADER.count("|") - 1), file=out)
     rows = [run_case(n, res, reps, blender, mesher, out, seed, memory) for n in counts for res in resolutions]

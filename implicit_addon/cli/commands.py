@@ -26,7 +26,7 @@ from pathlib import Path
 from ..animation.bake import DEFAULT_FORMAT, ENGINE_FORMATS, VELOCITY_MODES
 from ..errors import ModelError
 from ..meshing.backends import MESHERS
-from . import bake, bench, bench_attributes, host, scenes
+from . import bake, bench, bench_attributes, bench_particles, host, scenes
 from .options import (
     EXIT_BAD_INPUT,
     EXIT_INTERNAL,
@@ -63,7 +63,15 @@ def _bench(args):
     writer = None if args.no_blender else host.extension_mesh_writer()
     if args.attributes:
         return bench_attributes.cmd(args, mesh_writer=writer)
-    return bench.cmd_bench(args, mesh_writer=writer)
+    if "particles" not in args.cases:
+        return bench.cmd_bench(args, mesh_writer=writer)
+
+    def particles(**kw):  # run by the bench after its other cases, on its Blender
+        return bench_particles.run_particles(args.particles or bench_particles.COUNTS,
+                                             args.particle_res or bench_particles.RESOLUTIONS,
+                                             memory=not args.no_memory, **kw)
+
+    return bench.cmd_bench(args, mesh_writer=writer, more_cases=particles)
 
 
 def build_parser():

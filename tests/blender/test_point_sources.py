@@ -78,3 +78,37 @@ def test_geometry_nodes_points_take_the_radius_from_a_named_attribute(scene):
     obj.implicit.source.attribute = "nothing"  # a missing attribute: a clear message, not a crash
     update_model(model, force=True)
     assert "Scatter" in model.implicit.model.last_error and "'nothing'" in model.implicit.model.last_error
+
+
+def _balls_nodes(d):
+    stack, out = [d["root"]], []
+    while stack:
+        n = stack.pop()
+        if n.get("type") == "balls":
+            out.append(n)
+        stack.extend(n.get("children", []))
+    return out
+
+
+def test_a_particle_system_of_thousands_is_one_balls_node_of_its_particles(scene):
+    from implicit_modeling.operators.convert import scene_from_blender as sfb
+
+    model = new_model(voxel=0.05)
+    model.location = (0.5, 0.0, 0.0)  # the blobs are in the model's space
+    me = mesh("Emitter", [(-2, -2, 0), (2, -2, 0), (2, 2, 0), (-2, 2, 0)], faces=[(0, 1, 2, 3)])
+    emitter = source(model, "Emitter", me, radius=0.5, use_particles=True)
+    emitter.modifiers.new("Particles", "PARTICLE_SYSTEM")
+    ps = emitter.particle_systems[0].settings
+    ps.count, ps.frame_start, ps.frame_end, ps.lifetime = 5000, 1, 1, 100
+    ps.physics_type, ps.particle_size, ps.size_random = "NO", 0.4, 0.5
+    scene.frame_set(2)
+    dg = bpy.context.evaluated_depsgraph_get()
+    parts = emitter.evaluated_get(dg).particle_systems[0].particles
+    loc = np.array([p.location[:] for p in parts])  # one by one here: the reference
+    size = np.array([p.size for p in parts])
+    (node,) = _balls_nodes(sfb.scene_dict_for(model, dg))
+    assert len(loc) == 5000 and size.std() > 0.02  # random sizes: per-particle radii
+    assert np.allclose(node["centers"], loc - (0.5, 0.0, 0.0), atol=1e-6)
+    assert np.allclose(node["radii"], 0.5 * size, rtol=1e-6)
+    update(model)
+    assert model.implicit.model.last_error == "" and len(model.data.vertices) > 1000
