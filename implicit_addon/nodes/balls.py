@@ -35,34 +35,17 @@ import numpy as np
 
 from ..errors import ModelError
 from ..field import validate as V
-from ..field.kernels import KERNELS, make_kernel
+from ..field.kernels import make_kernel
 from ..field.node import Node, as_points
 from ..packed.elements import rgba
 from ..packed.pack import Pack
 from ..packed.points import PointElements
 from ..scene.registry import register
+from .leaf_files import kernel_dict, kernel_from
 
 _GREY = (0.8, 0.8, 0.8, 1.0)
 _EYE = np.eye(3)
 _NEAR_EYE = 1e-8 + 1e-5 * _EYE  # numpy.allclose's default tolerance against the identity
-
-
-def _kernel_from(d, path):
-    name = V.get_string(d, "kernel", path, "blender", choices=set(KERNELS))
-    params = V.get(d, "kernel_params", path, {})
-    if not isinstance(params, dict):
-        raise ModelError(V.join(path, "kernel_params"), f"must be an object, got {V.type_name(params)}")
-    try:
-        return make_kernel(name, **params)
-    except (TypeError, ValueError) as e:
-        raise ModelError(V.join(path, "kernel_params"), str(e)) from None
-
-
-def _kernel_dict(kernel):
-    out = {"kernel": kernel.name}
-    if kernel.params():
-        out["kernel_params"] = kernel.params()
-    return out
 
 
 def quaternion_matrix(q):
@@ -248,7 +231,7 @@ class Balls(Node):
             d["matrices"] = self._input["matrices"].tolist()
         if self._input["transform"] is not None:
             d["transform"] = self._input["transform"].tolist()
-        d.update(_kernel_dict(self.kernel))
+        d.update(kernel_dict(self.kernel))
         d["colors"] = self.colors.tolist()
         d["materials"] = self.materials.tolist()
         d["names"] = list(self.names)
@@ -274,7 +257,7 @@ class Balls(Node):
             if np.any(det < 1e-12):
                 raise ModelError(f"{p}[{int(np.argmax(det < 1e-12))}]", "must be invertible (zero scale?)")
         transform = V.get_matrix4(d, "transform", path)
-        kernel = _kernel_from(d, path)
+        kernel = kernel_from(d, path)
         colors = None
         if "colors" in d:
             p = V.join(path, "colors")
@@ -369,7 +352,7 @@ class Ball(Balls):
         try:
             nums = [_plain_numbers(d, k, default, size) for k, default, size in _BULK_FIELDS for d in dicts]
             names = [d.get("name", "") for d in dicts]
-            kernel = _kernel_from(dicts[0], paths[0])
+            kernel = kernel_from(dicts[0], paths[0])
         except (TypeError, ValueError):  # ModelError too: the one-by-one path names it
             return None
         if nums.count(None) or any(not isinstance(x, str) for x in names):
@@ -446,7 +429,7 @@ def _plain_numbers(d, key, default, size):
 
 def _single_dict(node, d):
     """Finish a one-element node's dict (ball, ellipsoid): kernel, display fields, transform."""
-    d.update(_kernel_dict(node.kernel))
+    d.update(kernel_dict(node.kernel))
     d.update(color=node.colors[0].tolist(), material=int(node.materials[0]))
     if node.name:
         d["name"] = node.name
@@ -460,7 +443,7 @@ def _single_fields(d, path):
         center=V.get_vec3(d, "center", path, np.zeros(3)),
         radius=V.get_number(d, "radius", path, 1.0, positive=True),
         weight=V.get_number(d, "weight", path, 1.0),
-        kernel=_kernel_from(d, path),
+        kernel=kernel_from(d, path),
         color=V.get_color(d, "color", path),
         material=V.get_number(d, "material", path, 0, nonnegative=True, integer=True),
         name=V.get_string(d, "name", path, ""),

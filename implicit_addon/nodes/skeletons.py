@@ -67,69 +67,28 @@ from ..choices import SURFACE_CHOICES
 from ..errors import ModelError
 from ..field import validate as V
 from ..field.bounds import Box as _Box
-from ..field.kernels import KERNELS, Kernel, make_kernel
+from ..field.kernels import Kernel, make_kernel
 from ..field.node import Primitive, as_points
-from ..field.spatial import box_pairs, candidate_pairs
+from ..field.spatial import candidate_pairs
 from ..packed.pack import Pack
 from ..packed.skeletal import BoxElements, SegmentElements, TriangleElements, boxes_to_world, leaf_frame
 from ..scene.registry import register
-from .convolution import CONVOLUTION_KERNELS, decay_table, profile, table_inverse
+from .convolution import profile
 from .geometry import triangle_barycentrics
+from .leaf_files import SKELETAL_KEYS, radii_from, radius_dict, skeletal_fields_dict, skeletal_fields_from
+from .skeletal_bounds import (
+    PAIR_CHUNK,
+    POINT_CHUNK,
+    convolution_growth,
+    convolution_lipschitz,
+    distance_growth,
+    distance_lipschitz,
+    nearest_elements,
+    refine_box,
+)
 
 SURFACES = SURFACE_CHOICES.names()
-#: Evaluation works on this many points, and this many (point, element)
-#: pairs, at a time: memory stays bounded whatever the query size.
-_POINT_CHUNK = 65536
-_PAIR_CHUNK = 131072
 _GREY = (0.8, 0.8, 0.8, 1.0)
-
-
-# ---------------------------------------------------------------------------
-# Scene-file helpers
-# ---------------------------------------------------------------------------
-def _kernel_from(d, path):
-    name = V.get_string(d, "kernel", path, "blender", choices=set(KERNELS))
-    params = V.get(d, "kernel_params", path, {})
-    if not isinstance(params, dict):
-        raise ModelError(V.join(path, "kernel_params"), f"must be an object, got {V.type_name(params)}")
-    try:
-        return make_kernel(name, **params)
-    except (TypeError, ValueError) as e:
-        raise ModelError(V.join(path, "kernel_params"), str(e)) from None
-
-
-def _radii_from(d, path, n):
-    """Per-vertex radii from ``radii`` (n numbers) or a uniform ``radius``."""
-    if "radii" in d:
-        if "radius" in d:
-            raise ModelError(V.join(path, "radii"), "give either 'radius' or 'radii', not both")
-        return V.get_array(d, "radii", path, (n,), positive=True)
-    return np.full(n, V.get_number(d, "radius", path, 1.0, positive=True))
-
-
-_COMMON_KEYS = {"weight", "radius", "radii", "kernel", "kernel_params", "surface", "width", "transform",
-                "color", "material"}
-
-
-def _common_from(d, path):
-    kernel = _kernel_from(d, path)
-    surface = V.get_string(d, "surface", path, "distance", choices=set(SURFACES))
-    if surface == "convolution" and kernel.name not in CONVOLUTION_KERNELS:
-        raise ModelError(
-            V.join(path, "kernel"),
-            f"convolution surfaces need a kernel with a closed-form integral "
-            f"({', '.join(CONVOLUTION_KERNELS)}), got {kernel.name!r}",
-        )
-    width = V.get_number(d, "width", path, None, positive=True)
-    if width is not None and surface != "convolution":
-        raise ModelError(V.join(path, "width"), "applies to surface 'convolution' only")
-    return dict(
-        weight=V.get_number(d, "weight", path, 1.0),
-        kernel=kernel,
-        surface=surface,
-        width=width,
-        **V.get_primitive_fields(d, path),
-    )
 
 
 # ---------------------------------------------------------------------------
@@ -302,7 +261,7 @@ class SkeletalPrimitive(Primitive):
         lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
         hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
         fmin, fmax = np.zeros(len(lo)), np.zeros(len(lo))
-        step = max(1, _POINT_CHUNK // 8)  # boxes per chunk: bounded (box, element) pair memory
+        step = max(1, POINT_CHUNK // 8)  # boxes per chunk: bounded (box, element) pair memory
         for s0 in range(0, len(lo), step):
             fmin[s0:s0 + step], fmax[s0:s0 + step] = self._pack(True).interval(lo[s0:s0 + step],
                                                                                 hi[s0:s0 + step])
@@ -337,54 +296,33 @@ class SkeletalPrimitive(Primitive):
     def lipschitz(self):
         """Upper bound of ``|grad F|`` in world units (``None`` = unbounded).
 
-        Distance: ``|grad s| <= 1 / R + d |grad R| / R^2`` with ``d <= S R_max``.
-        Convolution: ``|w| lambda max|k'| / R`` times the most skeleton length
-        (area) that can lie within the support of one point, over the
-        normalization; the truncated Cauchy kernel's jump makes its field
-        non-Lipschitz at the support (``None``).
+        :func:`.skeletal_bounds.distance_lipschitz` or
+        :func:`.skeletal_bounds.convolution_lipschitz`; the truncated Cauchy kernel's jump
+        makes its convolution field non-Lipschitz at the support (``None``).
         """
-        w, slope = abs(self.weight), self.kernel.max_slope
         if self.surface == "distance":
-            per = 1.0 / self._rmin + self.kernel.support * self._rmax * self._radius_slope() / self._rmin ** 2
-            local = w * slope * float(per.max())
+            local = distance_lipschitz(self.weight, self.kernel, self._rmin, self._rmax, self._radius_slope())
         elif self._profile.edge_value:
             return None
         else:
-            # Skeleton measure within S R of any point: the elements whose support holds
-            # the point all meet one of them, each contributing at most a ball's chord.
-            meas = self._measure()
-            capped = np.minimum(meas, self._ball_measure(self._profile.support * self._width))
-            a, b = box_pairs(self._slo, self._shi, self._slo, self._shi)
-            near = float(np.bincount(a, capped[b], minlength=len(meas)).max())
-            total = min(float(meas.sum()), near)
-            local = w * self._density_max() * slope / self._width * total / self._norm()
+            local = convolution_lipschitz(
+                self.weight, self.kernel, self._width, self._density_max(), self._measure(),
+                self._ball_measure(self._profile.support * self._width), self._norm(), self._slo, self._shi)
         return local * self._inv_norm
 
     # -- culling ---------------------------------------------------------------------------
     def _grow_for_level(self, level):
         """Per-element growth (E,) of the skeleton boxes that holds ``{F > level}``."""
-        w = self.weight
         if self.surface == "distance":
-            y = level / w
-            if y >= self.kernel.peak:
-                return None
-            return self._rmax * self.kernel.inverse(y)
-        prof, R = self._profile, self._width
-        lam = self._density_max()
-        n_e = len(self._rmax)
-        # F <= w lam min(n_e P(D/R), |S| k(D/R) / (R^dim C)): both decreasing in D.
-        s1 = table_inverse(decay_table(prof, self._dim), level / (w * lam * n_e))
-        y2 = level * self._norm() / (w * lam * self._measure().sum())
-        s2 = self.kernel.inverse(y2) if y2 < self.kernel.peak else 0.0
-        if y2 >= self.kernel.peak:
-            return None
-        return np.full(n_e, R * min(s1, s2))
+            return distance_growth(self.weight, self.kernel, self._rmax, level)
+        return convolution_growth(self.weight, self.kernel, self._profile, self._width, self._density_max(),
+                                  self._dim, self._measure(), self._norm(), level)
 
     def bounds(self, level=None):
         """Box holding ``{F > level}``: the skeleton grown by :meth:`_grow_for_level` (world space).
 
         Convolution surfaces refine that a-priori box with the interval test
-        (:meth:`_refine_bounds`), once per level.
+        (:func:`.skeletal_bounds.refine_box`), once per level.
         """
         level = self.iso if level is None else float(level)
         if level < 0:
@@ -405,101 +343,30 @@ class SkeletalPrimitive(Primitive):
         box = _Box(lo.min(axis=0), hi.max(axis=0))
         if self.surface == "convolution":
             if level not in self._bounds_cache:
-                self._bounds_cache[level] = self._refine_bounds(box, level)
+                self._bounds_cache[level] = refine_box(self.interval, box, level)
             cached = self._bounds_cache[level]
             box = _Box(cached.lo.copy(), cached.hi.copy())
         return box
 
-    def _refine_bounds(self, box, level, rounds=2, start=8, max_cells=50000):
-        """Shrink ``box`` to the cells whose conservative interval can exceed ``level``.
-
-        The a-priori bound of a many-element convolution skeleton is loose
-        (it must allow every element to add up at one point). Cells of a
-        grid over ``box``, refined ``rounds`` times, are kept when
-        :meth:`interval`'s ``fmax > level``; every point with ``F > level``
-        lies in a kept cell, so the kept cells' box stays conservative.
-        """
-        if box.is_empty:
-            return box
-        ticks = [np.linspace(box.lo[a], box.hi[a], start + 1) for a in range(3)]
-        g = np.stack(np.meshgrid(np.arange(start), np.arange(start), np.arange(start), indexing="ij"),
-                     -1).reshape(-1, 3)
-        lo = np.stack([ticks[a][g[:, a]] for a in range(3)], axis=1)
-        hi = np.stack([ticks[a][g[:, a] + 1] for a in range(3)], axis=1)
-        for r in range(rounds + 1):
-            keep = self.interval(lo, hi)[1] > level
-            lo, hi = lo[keep], hi[keep]
-            if len(lo) == 0:
-                return _Box.empty()
-            if r == rounds or 8 * len(lo) > max_cells:
-                break
-            half = 0.5 * (hi - lo)
-            octs = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=np.float64)
-            lo = (lo[:, None, :] + octs[None] * half[:, None, :]).reshape(-1, 3)
-            hi = lo + np.repeat(half, 8, axis=0)
-        return _Box(lo.min(axis=0), hi.max(axis=0))
-
     # -- rest coordinates --------------------------------------------------------------------
     def nearest_elements(self, points):
-        """Index (K,) of the element nearest each local point: smallest ``d / R``, as the field's.
-
-        Points outside every element's support get the element of smallest
-        ``d / R`` over all elements (a slower brute-force pass; rare: a
-        vertex the primitive reaches lies in a support box).
-        """
-        p = as_points(points)
-        out = np.full(len(p), -1, dtype=np.int64)
-        best = np.full(len(p), np.inf)
-        for s0 in range(0, len(p), _POINT_CHUNK):
-            q = p[s0:s0 + _POINT_CHUNK]
-            pi, ei = candidate_pairs(q, self._slo, self._shi)
-            self._nearest_pairs(q, pi + s0, ei, p, out, best)
-        lost = np.flatnonzero(out < 0)
-        n_e = self.element_count()
-        step = max(1, _PAIR_CHUNK // n_e)
-        for s0 in range(0, len(lost), step):
-            rows = lost[s0:s0 + step]
-            self._nearest_pairs(p, np.repeat(rows, n_e), np.tile(np.arange(n_e), len(rows)), p, out, best)
-        return out
+        """Index (K,) of the element nearest each local point: smallest ``d / R``, as the field's
+        (:func:`.skeletal_bounds.nearest_elements`)."""
+        return nearest_elements(points, self._slo, self._shi, self._normalized_distance)
 
     def _distance(self, q, e, gradient=True, cull=True):
         """``(d, grad d, R, grad R)`` of local points ``q`` to elements ``e`` (the own-frame pack's)."""
         return self._pack(False).elements.distance(q, e, gradient, cull)
 
-    def _nearest_pairs(self, _q, rows, elems, p, out, best):
-        for c0 in range(0, len(rows), _PAIR_CHUNK):
-            a, e = rows[c0:c0 + _PAIR_CHUNK], elems[c0:c0 + _PAIR_CHUNK]
-            d, _, R, _ = self._distance(p[a], e, gradient=False, cull=False)
-            s = d / R
-            order = np.argsort(-s, kind="stable")  # smallest last: it wins the assignment
-            a, e, s = a[order], e[order], s[order]
-            better = s < best[a]
-            a, e, s = a[better], e[better], s[better]
-            best[a] = s
-            out[a] = e
+    def _normalized_distance(self, q, e):
+        d, _, R, _ = self._distance(q, e, gradient=False, cull=False)
+        return d / R
 
     # -- scene files ----------------------------------------------------------------------------
     def _common_dict(self):
-        d = {"weight": self.weight, "kernel": self.kernel.name}
-        if self.kernel.params():
-            d["kernel_params"] = self.kernel.params()
-        d["surface"] = self.surface
-        if self.width is not None:
-            d["width"] = self.width
-        if not self._identity:
-            d["transform"] = self.transform.tolist()
-        d["color"] = list(self.color)
-        d["material"] = self.material
-        if self.name:
-            d["name"] = self.name
-        return d
-
-    @staticmethod
-    def _radius_dict(radii):
-        radii = np.asarray(radii)
-        if np.all(radii == radii[0]):
-            return {"radius": float(radii[0])}
-        return {"radii": radii.tolist()}
+        return skeletal_fields_dict(self.weight, self.kernel, self.surface, self.width,
+                                    None if self._identity else self.transform, self.color, self.material,
+                                    self.name)
 
 
 # ---------------------------------------------------------------------------
@@ -635,11 +502,11 @@ class Polyline(SkeletalPrimitive):
         num = np.zeros((k, 4))  # s (or its cosine and sine when closed), y, z
         den = np.zeros(k)
         period = 2.0 * np.pi / total
-        for s0 in range(0, k, _POINT_CHUNK):
-            qc = q[s0:s0 + _POINT_CHUNK]
+        for s0 in range(0, k, POINT_CHUNK):
+            qc = q[s0:s0 + POINT_CHUNK]
             pi, ei = candidate_pairs(qc, self._slo, self._shi)
-            for c0 in range(0, len(pi), _PAIR_CHUNK):
-                a, e = pi[c0:c0 + _PAIR_CHUNK], ei[c0:c0 + _PAIR_CHUNK]
+            for c0 in range(0, len(pi), PAIR_CHUNK):
+                a, e = pi[c0:c0 + PAIR_CHUNK], ei[c0:c0 + PAIR_CHUNK]
                 d, _, R, _ = self._distance(qc[a], e, gradient=False, cull=False)
                 w = np.maximum(self.kernel.value(d / R), 0.0)
                 c = self._segment_coordinates(qc[a], e, start, t, n1, n2)
@@ -676,14 +543,14 @@ class Polyline(SkeletalPrimitive):
 
     def to_dict(self):
         d = {"type": self.type_name, "points": self.points.tolist()}
-        d.update(self._radius_dict(self.radii))
+        d.update(radius_dict(self.radii))
         d["closed"] = self.closed
         d.update(self._common_dict())
         return d
 
     @classmethod
     def from_dict(cls, d, path):
-        V.check_keys(d, path, _COMMON_KEYS | {"points", "closed"})
+        V.check_keys(d, path, SKELETAL_KEYS | {"points", "closed"})
         pts = V.get_array(d, "points", path, (-1, 3))
         closed = d.get("closed", False)
         if not isinstance(closed, bool):
@@ -691,8 +558,8 @@ class Polyline(SkeletalPrimitive):
         need = 3 if closed else 2
         if len(pts) < need:
             raise ModelError(V.join(path, "points"), f"needs at least {need} points, got {len(pts)}")
-        radii = _radii_from(d, path, len(pts))
-        return V.construct(cls, path, pts, radii, closed=closed, **_common_from(d, path))
+        radii = radii_from(d, path, len(pts))
+        return V.construct(cls, path, pts, radii, closed=closed, **skeletal_fields_from(d, path))
 
 
 @register
@@ -725,18 +592,18 @@ class Segment(Polyline):
 
     def to_dict(self):
         d = {"type": self.type_name, "start": self.points[0].tolist(), "end": self.points[1].tolist()}
-        d.update(self._radius_dict(self.radii))
+        d.update(radius_dict(self.radii))
         d.update(self._common_dict())
         return d
 
     @classmethod
     def from_dict(cls, d, path):
-        V.check_keys(d, path, _COMMON_KEYS | {"start", "end"})
+        V.check_keys(d, path, SKELETAL_KEYS | {"start", "end"})
         a = V.get_vec3(d, "start", path)
         b = V.get_vec3(d, "end", path)
         if np.allclose(a, b, rtol=0, atol=1e-12):
             raise ModelError(V.join(path, "end"), "must differ from start (zero-length segment)")
-        return V.construct(cls, path, a, b, _radii_from(d, path, 2), **_common_from(d, path))
+        return V.construct(cls, path, a, b, radii_from(d, path, 2), **skeletal_fields_from(d, path))
 
 
 @register
@@ -772,13 +639,13 @@ class Ring(Polyline):
 
     @classmethod
     def from_dict(cls, d, path):
-        V.check_keys(d, path, (_COMMON_KEYS - {"radii"}) | {"ring_radius", "segments"})
+        V.check_keys(d, path, (SKELETAL_KEYS - {"radii"}) | {"ring_radius", "segments"})
         return V.construct(
             cls, path,
             V.get_number(d, "ring_radius", path, 1.0, positive=True),
             V.get_number(d, "radius", path, 0.25, positive=True),
             V.get_number(d, "segments", path, 48, integer=True, min=3, max=100000),
-            **_common_from(d, path),
+            **skeletal_fields_from(d, path),
         )
 
 
@@ -867,13 +734,13 @@ class TriangleMesh(SkeletalPrimitive):
 
     def to_dict(self):
         d = {"type": self.type_name, "vertices": self.vertices.tolist(), "faces": self.faces.tolist()}
-        d.update(self._radius_dict(self.radii))
+        d.update(radius_dict(self.radii))
         d.update(self._common_dict())
         return d
 
     @classmethod
     def from_dict(cls, d, path):
-        V.check_keys(d, path, _COMMON_KEYS | {"vertices", "faces"})
+        V.check_keys(d, path, SKELETAL_KEYS | {"vertices", "faces"})
         v = V.get_array(d, "vertices", path, (-1, 3))
         f = V.get_array(d, "faces", path, (-1, 3))
         fp = V.join(path, "faces")
@@ -887,7 +754,7 @@ class TriangleMesh(SkeletalPrimitive):
         bad = area2 <= 1e-12 * scale * scale
         if bad.any():
             raise ModelError(f"{fp}[{int(np.argmax(bad))}]", "degenerate triangle (zero area)")
-        return V.construct(cls, path, v, f, _radii_from(d, path, len(v)), **_common_from(d, path))
+        return V.construct(cls, path, v, f, radii_from(d, path, len(v)), **skeletal_fields_from(d, path))
 
 
 @register
@@ -907,11 +774,11 @@ class Triangle(TriangleMesh):
 
     @classmethod
     def from_dict(cls, d, path):
-        V.check_keys(d, path, _COMMON_KEYS | {"vertices"})
+        V.check_keys(d, path, SKELETAL_KEYS | {"vertices"})
         v = V.get_array(d, "vertices", path, (3, 3))
         if np.linalg.norm(np.cross(v[1] - v[0], v[2] - v[0])) <= 1e-12 * max(float(np.ptp(v)), 1e-300) ** 2:
             raise ModelError(V.join(path, "vertices"), "degenerate triangle (zero area)")
-        return V.construct(cls, path, v, _radii_from(d, path, 3), **_common_from(d, path))
+        return V.construct(cls, path, v, radii_from(d, path, 3), **skeletal_fields_from(d, path))
 
 
 # ---------------------------------------------------------------------------
@@ -956,9 +823,9 @@ class _Clamped(SkeletalPrimitive):
 
     @classmethod
     def from_dict(cls, d, path):
-        V.check_keys(d, path, (_COMMON_KEYS - {"radii", "width"}) | {"half_size"})
+        V.check_keys(d, path, (SKELETAL_KEYS - {"radii", "width"}) | {"half_size"})
         hs = V.get_array(d, "half_size", path, (cls._naxes,), nonnegative=True)
-        common = _common_from(d, path)
+        common = skeletal_fields_from(d, path)
         if common["surface"] != "distance":
             raise ModelError(V.join(path, "surface"), "only 'distance' is supported for this element")
         return V.construct(cls, path, hs, V.get_number(d, "radius", path, 1.0, positive=True), **common)
