@@ -20,11 +20,15 @@ GN
     evaluated mesh read. GN unions spheres, it does not blend: each point
     gets the radius of the surface an isolated blob of ours has,
     ``R sqrt(1 - (T / w)^(1/3))``, so a lone particle looks the same in both.
-edit e2e
+edit e2e, inner edit e2e
     One particle moved by half a voxel (alternately there and back), end to
     end: the new :class:`~implicit_addon.nodes.balls.Balls` built from the
     arrays, re-meshed by a :class:`~implicit_addon.meshing.remesh.Remesher`,
-    written into Blender.
+    written into Blender. "edit" moves particle 0 (here on the slab's upper
+    side: the model's bounds are recomputed), "inner edit" the particle
+    nearest the slab's center (the re-mesher keeps the bounds,
+    :func:`~implicit_addon.meshing.remesh.kept_bounds`), each with its own
+    re-mesher.
 
 Once per case, untimed:
 
@@ -242,11 +246,14 @@ def run_case(n, res, reps, blender, mesher, out, seed=0, memory=True):
     model = slab_model(centers, radii)
     h = SLAB[0] / res
     gn = GeometryNodesChain(blender, centers, radii, h) if blender is not None else None
-    timers = {k: [] for k in ("ours", "e2e", "gn", "edit_e2e")}
-    remesher = Remesher()
-    remesher.polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
+    timers = {k: [] for k in ("ours", "e2e", "gn", "edit_e2e", "inner_e2e")}
+    inner = int(np.argmin(np.linalg.norm(centers, axis=1)))
+    remeshers = {}
+    for key in ("edit_e2e", "inner_e2e"):
+        remeshers[key] = Remesher()
+        remeshers[key].polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
     row = {"n": n, "res": res, "voxel": h}
-    mesh = edit = moved = None
+    mesh, last = None, {}
     for rep in range(reps):
         t = time.perf_counter()
         mesh = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
@@ -257,21 +264,26 @@ def run_case(n, res, reps, blender, mesher, out, seed=0, memory=True):
             t = time.perf_counter()
             row["gn_vertices"] = gn.run()
             timers["gn"].append(time.perf_counter() - t)
-        moved = centers.copy()
-        moved[0, 0] += 0.5 * h * (1 if rep % 2 == 0 else -1)
-        t = time.perf_counter()
-        edit = remesher.polygonize(slab_model(moved, radii), voxel_size=h, mesher=mesher, attributes=False)
-        if blender is not None:
-            blender.write(edit)
-        timers["edit_e2e"].append(time.perf_counter() - t)
+        for key, which in (("edit_e2e", 0), ("inner_e2e", inner)):
+            moved = centers.copy()
+            moved[which, 0] += 0.5 * h * (1 if rep % 2 == 0 else -1)
+            t = time.perf_counter()
+            edit = remeshers[key].polygonize(slab_model(moved, radii), voxel_size=h, mesher=mesher,
+                                             attributes=False)
+            if blender is not None:
+                blender.write(edit)
+            timers[key].append(time.perf_counter() - t)
+            last[key] = (edit, moved)
     if gn is not None:
         gn.remove()
     for k, ts in timers.items():
         row[k] = median_min(ts)
     row["vertices"] = len(mesh.vertices)
+    edit = last["inner_e2e"][0]
     row["edit_blocks"] = (edit.stats.get("remeshed_blocks"), edit.stats.get("active_blocks"))
-    row["edit_gate"] = same_mesh(edit, polygonize(slab_model(moved, radii), voxel_size=h, mesher=mesher,
-                                                  attributes=False))
+    row["kept"] = {k: e.stats.get("bounds_kept") for k, (e, _) in last.items()}
+    row["edit_gate"] = all(same_mesh(e, polygonize(slab_model(m, radii), voxel_size=h, mesher=mesher,
+                                                   attributes=False)) for e, m in last.values())
     grid, g0 = dense_reference(centers, radii, h)
     row["ref_vertices"], row["distance"] = gate(mesh, grid, g0, h)
     del grid
@@ -282,17 +294,18 @@ def run_case(n, res, reps, blender, mesher, out, seed=0, memory=True):
 
 
 HEADER = ("| blobs | res | verts | ours ms (med / min) | e2e ms | GN ms | GN verts | e2e/GN | ours/GN "
-          "| edit e2e ms | redone blocks | peak MiB (before scene) | ref verts | max dist (vox) | gate "
-          "| edit = full |")
+          "| edit e2e ms | inner edit e2e ms | inner redone blocks | peak MiB (before scene) | ref verts "
+          "| max dist (vox) | gate | edit = full |")
 
 
 def _print_row(row, out):
     mem = row.get("memory")
     b = row["edit_blocks"]
+    kept = ", bounds kept" if row["kept"]["inner_e2e"] else ""
     print(f"| {row['n']} | {row['res']}³ | {row['vertices']} | {fmt_ms(row['ours'])} | {fmt_ms(row['e2e'])} "
           f"| {fmt_ms(row['gn'])} | {row.get('gn_vertices', '—')} | {ratio_of(row['e2e'], row['gn'])} "
-          f"| {ratio_of(row['ours'], row['gn'])} | {fmt_ms(row['edit_e2e'])} "
-          f"| {'—' if b[0] is None else f'{b[0]} of {b[1]}'} "
+          f"| {ratio_of(row['ours'], row['gn'])} | {fmt_ms(row['edit_e2e'])} | {fmt_ms(row['inner_e2e'])} "
+          f"| {'—' if b[0] is None else f'{b[0]} of {b[1]}'}{kept} "
           f"| {'—' if mem is None else f'{mem[0]:.0f} ({mem[1]:.0f})'} | {row['ref_vertices']} "
           f"| {row['distance']:.2g} | {pass_text(row['gate'])} | {pass_text(row['edit_gate'])} |",
           file=out, flush=True)

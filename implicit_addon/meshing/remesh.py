@@ -87,6 +87,7 @@ class _State:
     # everything each frame never needs it), from ``lattice_vertices``.
     lattice_vertices: np.ndarray = None  # (V, 3) the vertices in lattice units (anchor frame)
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
+    box: object = None  # the model's bounds this run meshed (None: a meshing box was given)
 
     def index(self):
         if self.vertex_keys is None:
@@ -131,7 +132,11 @@ class Remesher:
                               curvature, budget_bytes)
             mesh.stats.update(remesh="full", remesh_reason=reason)
             return mesh
-        box = domain(model, bounds)
+        signature, units = describe(model)
+        box = kept_bounds(self._state, model, signature, units) if bounds is None else None
+        kept = box is not None
+        if box is None:
+            box = domain(model, bounds)
         if box is None:
             self._state = None
             return finish(Mesh.empty(), {"remesh": "full", "remesh_reason": "empty domain"},
@@ -139,7 +144,6 @@ class Remesher:
         h = voxel_size_for(box, voxel_size, resolution)
         grid = Lattice(box, h)
         grid.check_size(budget)
-        signature, units = describe(model)
         groups = attribute_set(attributes)
         settings = (h, _bounds_key(bounds), float(model.threshold), groups, bool(curvature), budget)
         old = self._state
@@ -155,8 +159,50 @@ class Remesher:
                 mesh, state = _full(model, grid, bounds, attributes, curvature, budget, settings, signature,
                                     units)
                 mesh.stats.update(remesh="full", remesh_reason=reason)
+        state.box = box if bounds is None else None  # the model's bounds, for kept_bounds
+        mesh.stats["bounds_kept"] = kept
         self._state = state
         return finish(mesh, mesh.stats, "numpy", h, t_start)
+
+
+def kept_bounds(old, model, signature, units):
+    """The last run's bounds when an edit of point blobs provably leaves them as they were, else None.
+
+    ``model.bounds()`` of many blobs is the union of the blobs' boxes
+    (:meth:`..packed.points.PointElements.sum_bounds`), and a blob's box
+    depends on itself and on how many support boxes meet its own. A changed
+    blob can only change its own box and those of the blobs whose support
+    boxes meet its old or new one, all inside its old and new support boxes
+    grown by the widest support box; when that region lies strictly inside
+    the last bounds, no blob that sets a side is touched and the union is
+    the same box, bitwise. Taken only for a model whose root is one point
+    leaf (a particle system, a point cloud), with the same signature (kind,
+    kernel, count) and threshold; the full bounds otherwise.
+    """
+    from ..packed.points import PointElements
+
+    box = getattr(old, "box", None)
+    if box is None or old.signature != signature or len(units) != 1 or len(old.units) != 1:
+        return None
+    if old.settings[2] != float(model.threshold) or units[0].leaves != (model.root,):
+        return None
+    new_el, old_el = units[0].elements, old.units[0].elements
+    if not (isinstance(new_el, PointElements) and isinstance(old_el, PointElements)) or units[0].warps:
+        return None
+    a, b = old.units[0].fingerprint, units[0].fingerprint
+    if a is None or b is None or a.shape != b.shape:
+        return None
+    rows = np.flatnonzero(np.any(a != b, axis=1))
+    if len(rows) == 0 or len(rows) > 64:
+        return None  # nothing changed (the incremental path says so), or many blobs: recompute
+    (olo, ohi), (nlo, nhi) = old_el.support_boxes(), new_el.support_boxes()
+    widest = max(float((ohi - olo).max()), float((nhi - nlo).max()))
+    lo = np.minimum(olo[rows].min(axis=0), nlo[rows].min(axis=0)) - widest
+    hi = np.maximum(ohi[rows].max(axis=0), nhi[rows].max(axis=0)) + widest
+    margin = 1e-6 * float(np.max(box.hi - box.lo)) + 1e-9
+    if not (np.all(np.isfinite([lo, hi])) and np.all(lo > box.lo + margin) and np.all(hi < box.hi - margin)):
+        return None
+    return box
 
 
 # -- eligibility ----------------------------------------------------------------
