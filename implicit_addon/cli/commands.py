@@ -25,6 +25,7 @@ from pathlib import Path
 from ..animation.bake import VELOCITY_MODES
 from ..errors import ModelError
 from ..meshing.backends import MESHERS
+from ..scene.schema import MAX_NODES
 from . import bake, bench, host, scenes
 from .options import (
     EXIT_BAD_INPUT,
@@ -74,6 +75,13 @@ def build_parser():
         c.set_defaults(run=run)
         return c
 
+    def loading(c):
+        """The options of reading a scene: include confinement, node limit."""
+        c.add_argument("--allow-include-outside", action="store_true",
+                       help="let include nodes name files outside the including file's folder")
+        c.add_argument("--max-nodes", type=whole_number, default=MAX_NODES, metavar="N",
+                       help=f"most nodes of the tree with its includes expanded (default {MAX_NODES})")
+
     m = command("mesh", scenes.cmd_mesh, help="polygonize a scene into a PLY or OBJ mesh")
     m.add_argument("scene", help="scene file (.json), or - for standard input")
     m.add_argument("-o", "--output", required=True, help="output mesh: .ply or .obj")
@@ -92,21 +100,28 @@ def build_parser():
     m.add_argument("--allow-empty", action="store_true", help="write an empty mesh instead of failing")
     m.add_argument("--frame", type=finite_float, help="apply the scene's animation at this frame")
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    loading(m)
 
     i = command("info", scenes.cmd_info, help="print a scene's tree, bounds and element counts")
     i.add_argument("scene", help="scene file (.json), or - for standard input")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     i.add_argument("-v", "--verbose", action="store_true", help="element count and bounds of every node")
     i.add_argument("--frame", type=finite_float, help="apply the scene's animation at this frame")
+    i.add_argument("--budget", type=parse_bytes, metavar="SIZE", help="memory budget, e.g. 2GiB")
+    loading(i)
 
     c = command("check", scenes.cmd_check, help="validate scene files (one line each)")
     c.add_argument("scenes", nargs="+")
+    c.add_argument("--budget", type=parse_bytes, metavar="SIZE", help="memory budget, e.g. 2GiB")
+    loading(c)
 
     f = command("flatten", scenes.cmd_flatten, help="write a scene as one self-contained, normalized file")
     f.add_argument("scene", help="scene file (.json), or - for standard input")
     f.add_argument("-o", "--output", required=True, help="output scene (.json)")
     f.add_argument("--frame", type=finite_float,
                    help="bake the animation at this frame into a static scene (the tracks are dropped)")
+    f.add_argument("--budget", type=parse_bytes, metavar="SIZE", help="memory budget, e.g. 2GiB")
+    loading(f)
 
     b = command("bench", _bench, help="speed and agreement with Blender's metaballs",
                 description=bench.DESCRIPTION)

@@ -30,19 +30,32 @@ from ..errors import BudgetError, ModelError
 from ..field.bounds import Box
 from ..meshing import meshio
 from ..meshing.polygonize import polygonize
+from ..scene.files import too_large
 from ..scene.readers import read_scene
+from ..scene.schema import MAX_NODES, LoadLimits
 from ..scene.writers import dump_scene
 from .options import fail
 
 
-def load(path, frame=None):
+def limits_of(args):
+    """The :class:`~implicit_addon.scene.schema.LoadLimits` of a command's options."""
+    return LoadLimits(allow_include_outside=getattr(args, "allow_include_outside", False),
+                      max_nodes=getattr(args, "max_nodes", MAX_NODES),
+                      budget_bytes=getattr(args, "budget", None))
+
+
+def load(path, frame=None, limits=None):
     """``(scene, None)`` or ``(None, exit status)``; ``"-"`` reads the scene from stdin."""
     try:
         if path == "-":
-            scene = read_scene(sys.stdin.buffer.read(), frame)
+            limit = (limits or LoadLimits()).max_file_bytes
+            text = sys.stdin.buffer.read(limit + 1)
+            if len(text) > limit:
+                raise ModelError("", too_large("<stdin>", len(text), limit))
+            scene = read_scene(text, frame, limits)
             scene.source = "<stdin>"
             return scene, None
-        return read_scene(Path(path), frame), None
+        return read_scene(Path(path), frame, limits), None
     except ModelError as e:
         # Errors reading the file already name it; errors inside it carry .source.
         where = "<stdin>" if path == "-" else path
@@ -67,7 +80,7 @@ def cmd_mesh(args):
     if not os.access(parent, os.W_OK):
         return fail(args.output, f"directory {str(parent)!r} is not writable")
 
-    scene, rc = load(args.scene, args.frame)
+    scene, rc = load(args.scene, args.frame, limits_of(args))
     if scene is None:
         return rc
     settings = scene.mesh_settings()
@@ -185,7 +198,7 @@ def _fmt_vec(v):
 
 
 def cmd_info(args):
-    scene, rc = load(args.scene, args.frame)
+    scene, rc = load(args.scene, args.frame, limits_of(args))
     if scene is None:
         return rc
     s = scene_summary(scene)
@@ -227,7 +240,7 @@ def cmd_info(args):
 def cmd_check(args):
     worst = 0
     for path in args.scenes:
-        scene, rc = load(path)
+        scene, rc = load(path, limits=limits_of(args))
         if scene is None:
             worst = rc
             continue
@@ -243,7 +256,7 @@ def cmd_flatten(args):
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         return fail(args.output, f"directory {str(parent)!r} does not exist")
-    scene, rc = load(args.scene, args.frame)
+    scene, rc = load(args.scene, args.frame, limits_of(args))
     if scene is None:
         return rc
     if args.frame is not None:

@@ -1,23 +1,25 @@
-"""Reading scene files: strict JSON, value checks, includes, and the :class:`~.schema.Scene`.
+"""Reading scene files: strict JSON, value checks, includes, limits, and the :class:`~.schema.Scene`.
 
 Every problem with a scene raises :class:`~implicit_addon.errors.ModelError`
 whose path names the offending value exactly as it sits in the file
 (``root.children[3].radius: must be > 0``), so front-ends can print one
-clear line. Malformed JSON gives its line and column. JSON's non-standard
-``NaN`` / ``Infinity`` literals (which Python's :mod:`json` would accept),
-numbers too large for a double and numbers beyond
-:data:`~.schema.MAX_MAGNITUDE` are rejected with their path, and so are
-duplicate keys (JSON would silently keep the last one).
+clear line. The JSON itself is checked by :mod:`.parsing` (line and column
+of malformed text; non-finite, overflowing and out-of-range numbers,
+duplicate keys, too deep nesting, each with its path).
 
 An ``{"type": "include", "file": ...}`` node stands for the tree of another
-scene file; the loader expands it (see :func:`scene_from_dict`), so saving
-writes the tree inline.
+scene file; the loader expands it (:mod:`.includes`: confined to the
+including file's folder, each file read once, the expanded tree counted
+before it is built), so saving writes the tree inline.
+
+What one load may take is a :class:`~.schema.LoadLimits`: its memory budget
+is checked before the text is parsed and again before the tree is built
+(:mod:`.footprint`), a :class:`~implicit_addon.errors.BudgetError` naming
+what and how much.
 """
 
-import json
 import math
 import os
-import re
 from pathlib import Path
 
 from ..animation.tracks import Animation
@@ -27,134 +29,55 @@ from ..field.bounds import Box
 from ..field.model import Model
 from ..field.node import DEFAULT_THRESHOLD
 from ..meshing.backends import MESHERS
+from . import footprint
+from .files import read_file
+from .includes import Includes, base_path, has_include
+from .parsing import check_json_values, parse_json
 from .registry import build_node, register_node_types
 from .schema import (
     FORMAT,
-    INCLUDE,
-    MAX_INCLUDE_DEPTH,
-    MAX_MAGNITUDE,
     MAX_RESOLUTION,
     TOP_LEVEL_KEYS,
     VERSION,
+    LoadLimits,
     Scene,
 )
 
-
-# ----------------------------------------------------------------------
-# Parsing
-# ----------------------------------------------------------------------
-class _Object(dict):
-    """A JSON object that remembers keys it saw more than once."""
-
-    duplicates = ()
+__all__ = ["read_scene", "load_scene", "scene_from_dict", "expand_includes", "read_source", "parse_json",
+           "check_json_values"]
 
 
-def _pairs(pairs):
-    d = _Object()
-    dup = []
-    for k, v in pairs:
-        if k in d:
-            dup.append(k)
-        d[k] = v
-    if dup:
-        d.duplicates = dup
-    return d
+def read_source(source, limits=None):
+    """``(text, name)`` from a path, JSON text or bytes.
 
-
-class _NonFinite(float):
-    """A ``NaN``/``Infinity`` literal, kept so the checker can name it."""
-
-    literal = "NaN"
-
-
-def _constant(name):
-    v = _NonFinite(float(name.replace("Infinity", "inf")))
-    v.literal = name
-    return v
-
-
-def _float_literal(text):
-    """``parse_float`` that keeps an overflowing literal (``1e999``) nameable."""
-    v = float(text)
-    if math.isfinite(v):
-        return v
-    v = _NonFinite(v)
-    v.literal = f"{text} (too large for a double)"
-    return v
-
-
-#: Text that may hold a float literal too large for a double (an exponent of
-#: 3+ digits, or 300+ digits in a row): only then is the slower hook used.
-_MAYBE_OVERFLOW = re.compile(r"[eE][+]?0*[1-9][0-9]{2,}|[0-9]{300,}")
-
-
-def parse_json(text):
-    """Parse scene JSON text; malformed input raises ModelError with line:column."""
-    if isinstance(text, (bytes, bytearray)):
-        try:
-            text = bytes(text).decode("utf-8-sig")
-        except UnicodeDecodeError as e:
-            raise ModelError("", f"not UTF-8 text (byte {e.start}): not a JSON scene file") from None
-    try:
-        # float() turns 1e999 into inf silently; the hook marks it as a literal
-        hook = _float_literal if _MAYBE_OVERFLOW.search(text) else None
-        return json.loads(text, object_pairs_hook=_pairs, parse_constant=_constant, parse_float=hook)
-    except json.JSONDecodeError as e:
-        raise ModelError("", f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}") from None
-    except RecursionError:
-        raise ModelError("", "invalid JSON: nested too deeply") from None
-
-
-def check_json_values(v, path=""):
-    """Reject duplicate keys, non-finite and absurdly large numbers anywhere in ``v``.
-
-    Runs before any node is built, so the error names the exact spot even in
-    fields no node reads (``root.children[2].comment`` included).
+    A path must be a regular file no larger than ``limits.max_file_bytes``
+    (:func:`.files.read_file`).
     """
-    stack = [(v, path)]
-    while stack:
-        v, path = stack.pop()
-        if isinstance(v, dict):
-            for k in getattr(v, "duplicates", ()):
-                raise ModelError(validate.join(path, k), "duplicate key (JSON keeps only the last one)")
-            # Reverse so the first offending value in file order is reported.
-            stack.extend((c, validate.join(path, k)) for k, c in reversed(list(v.items())))
-        elif isinstance(v, list):
-            stack.extend((c, validate.join(path, i)) for i, c in reversed(list(enumerate(v))))
-        elif isinstance(v, float) and not math.isfinite(v):
-            if isinstance(v, _NonFinite):  # the JSON literal as written: NaN, Infinity, 1e999
-                raise ModelError(path, f"must be a finite number, got {v.literal}")
-            # a float built in code (the Blender layer, scripts): the node readers' wording
-            raise ModelError(path, "must be finite (got NaN or infinity)")
-        elif isinstance(v, (int, float)) and not isinstance(v, bool) and abs(v) > MAX_MAGNITUDE:
-            raise ModelError(path, f"{v:.3g} is out of range (a scene's numbers must be within "
-                             f"+-{MAX_MAGNITUDE:.0e})")
-
-
-def read_source(source):
-    """``(text, name)`` from a path, JSON text or bytes."""
     if isinstance(source, (bytes, bytearray)):
         return bytes(source), "<string>"
     if isinstance(source, os.PathLike) or (isinstance(source, str) and source.lstrip()[:1] not in ("{", "[")):
+        limits = LoadLimits() if limits is None else limits
         p = Path(source)
-        try:
-            return p.read_bytes(), str(p)
-        except IsADirectoryError:
-            raise ModelError("", f"{p}: is a directory, not a scene file") from None
-        except FileNotFoundError:
-            raise ModelError("", f"{p}: no such file") from None
-        except OSError as e:
-            raise ModelError("", f"{p}: cannot read ({e.strerror})") from None
+        return read_file(p, limits.max_file_bytes), str(p)
     if isinstance(source, str):
         return source, "<string>"
     raise TypeError(f"expected a path or JSON text, got {type(source).__name__}")
 
 
-def read_scene(source, frame=None):
+def read_scene(source, frame=None, limits=None, **limit_args):
     """Load a scene from a file path, JSON text (``str`` starting with ``{``) or bytes.
 
     ``frame`` applies the scene's animation tracks at that frame first
     (see :mod:`implicit_addon.animation.tracks`); without it the values are used as written.
+
+    Parameters
+    ----------
+    source : str, Path or bytes
+    frame : float, optional
+    limits : LoadLimits, optional
+        What the load may read and take; or give its fields as keywords
+        (``allow_include_outside=True``, ``max_nodes=``, ``max_file_bytes=``,
+        ``budget_bytes=``).
 
     Returns
     -------
@@ -164,13 +87,18 @@ def read_scene(source, frame=None):
     ------
     ModelError
         Anything wrong with the scene, with the path of the bad value.
+    BudgetError
+        Reading or building it would take more memory than the budget
+        (raised before that memory is taken).
     """
-    text, name = read_source(source)
+    limits = _limits(limits, limit_args)
+    text, name = read_source(source, limits)
     from_file = name != "<string>"
     base = Path(name).parent if from_file else Path.cwd()
     stack = (Path(name).resolve(),) if from_file else ()
     try:
-        scene = scene_from_dict(parse_json(text), frame, base_dir=base, _stack=stack)
+        footprint.check_parse(text, limits.budget_bytes)
+        scene = scene_from_dict(parse_json(text), frame, base_dir=base, limits=limits, _stack=stack)
     except ModelError as e:
         e.source = name  # front-ends print "file: path: message"
         raise
@@ -178,38 +106,62 @@ def read_scene(source, frame=None):
     return scene
 
 
-def load_scene(source, frame=None):
+def load_scene(source, frame=None, limits=None, **limit_args):
     """Load a scene and return its :class:`Model` (settings in ``model.scene``)."""
-    return read_scene(source, frame).model
+    return read_scene(source, frame, limits, **limit_args).model
 
 
-def scene_from_dict(d, frame=None, base_dir=None, _stack=()):
+def _limits(limits, kwargs):
+    if limits is None:
+        limits = LoadLimits(**kwargs)
+    elif kwargs:
+        raise TypeError("give limits or its fields as keywords, not both")
+    return limits
+
+
+def scene_from_dict(d, frame=None, base_dir=None, limits=None, _stack=(), _includes=None, **limit_args):
     """Build a :class:`Scene` from a parsed scene object (at ``frame`` if given).
 
     ``base_dir`` is where ``include`` nodes' relative file names start
-    (default: the current directory).
+    (default: the current directory); includes may not lead out of it
+    unless ``limits.allow_include_outside``. ``limits`` (or its fields as
+    keywords) as for :func:`read_scene`.
     """
+    limits = _limits(limits, limit_args)
     if not isinstance(d, dict):
         raise ModelError("", f"a scene must be a JSON object, got {validate.type_name(d)}")
     check_json_values(d)
     if "root" not in d and "type" in d:
         raise ModelError("root", 'missing: this looks like a bare node; put it under "root"')
-    if "root" in d and _has_include(d["root"]):
+    includes = Includes(limits, _build_part) if _includes is None else _includes
+    census = includes.census(d.get("root"), "root", base_path(base_dir), _stack)
+    includes.check(census, "root")
+    tree_bytes = footprint.check_tree(census, limits.budget_bytes)
+    if census.includes:
         d = dict(d)
-        d["root"] = _expand_includes(d["root"], "root", Path.cwd() if base_dir is None else Path(base_dir),
-                                     _stack, d.get("threshold", DEFAULT_THRESHOLD))
+        d["root"] = includes.expand(d["root"], "root", base_path(base_dir), _stack,
+                                    d.get("threshold", DEFAULT_THRESHOLD))
     animation = None
     if "animation" in d:
         animation = d["animation"]
         anim = Animation.from_dict(animation, d)
         if frame is not None:
             try:
-                return _build_scene(anim.apply(d, frame), animation, float(frame))
+                scene = _build_scene(anim.apply(d, frame), animation, float(frame))
             except ModelError as e:  # a track drove a value out of range: say when
                 raise ModelError(e.path, f"{e.message} (at frame {float(frame):g})") from None
+            scene.tree_bytes = tree_bytes
+            return scene
     elif frame is not None and not math.isfinite(frame):
         raise ModelError("frame", "must be finite")
-    return _build_scene(d, animation, None)
+    scene = _build_scene(d, animation, None)
+    scene.tree_bytes = tree_bytes
+    return scene
+
+
+def _build_part(d, base_dir, stack, includes):
+    """An included file's scene, validated on its own (its includes shared with the load)."""
+    return scene_from_dict(d, base_dir=base_dir, limits=includes.limits, _stack=stack, _includes=includes)
 
 
 def _build_scene(d, animation, frame):
@@ -273,71 +225,23 @@ def _build_scene(d, animation, frame):
 # ----------------------------------------------------------------------
 # include: a node that stands for the tree of another scene file
 # ----------------------------------------------------------------------
-def expand_includes(d, base_dir=None):
+def expand_includes(d, base_dir=None, limits=None, **limit_args):
     """Copy of the scene dict ``d`` with every ``include`` node replaced by its file's tree.
 
     ``base_dir`` is where relative file names start (default: the current
-    directory; pass the scene file's folder). Raises ModelError like the loader.
+    directory; pass the scene file's folder) and what they may not lead out
+    of (unless ``limits.allow_include_outside``). Raises ModelError like the
+    loader, and refuses an expansion over ``limits.max_nodes`` before making it.
     """
-    if not isinstance(d, dict) or "root" not in d or not _has_include(d["root"]):
+    limits = _limits(limits, limit_args)
+    if not isinstance(d, dict) or "root" not in d or not has_include(d["root"]):
         return d
+    includes = Includes(limits, _build_part)
+    includes.check(includes.census(d["root"], "root", base_path(base_dir)), "root")
     out = dict(d)
-    out["root"] = _expand_includes(d["root"], "root", Path.cwd() if base_dir is None else Path(base_dir), (),
-                                   d.get("threshold", DEFAULT_THRESHOLD))
+    out["root"] = includes.expand(d["root"], "root", base_path(base_dir), (),
+                                  d.get("threshold", DEFAULT_THRESHOLD))
     return out
-
-
-def _has_include(v):
-    stack = [v]
-    while stack:
-        v = stack.pop()
-        if isinstance(v, dict):
-            if v.get("type") == INCLUDE:
-                return True
-            stack.extend(v.values())
-        elif isinstance(v, list):
-            stack.extend(v)
-    return False
-
-
-def _expand_includes(v, path, base_dir, stack, threshold):
-    """Copy of the tree ``v`` with every include node replaced by its file's root."""
-    def sub(c, key):
-        return _expand_includes(c, validate.join(path, key), base_dir, stack, threshold)
-
-    if isinstance(v, list):
-        return [sub(c, i) for i, c in enumerate(v)]
-    if not isinstance(v, dict):
-        return v
-    if v.get("type") != INCLUDE:
-        return {k: sub(c, k) for k, c in v.items()}
-    validate.check_keys(v, path, {"file"})
-    fp = validate.join(path, "file")
-    name = validate.get_string(v, "file", path)
-    file = (base_dir / name).resolve()
-    if file in stack:
-        chain = " -> ".join(p.name for p in (*stack, file))
-        raise ModelError(fp, f"{name!r} includes itself ({chain})")
-    if len(stack) >= MAX_INCLUDE_DEPTH:
-        raise ModelError(fp, f"includes nested more than {MAX_INCLUDE_DEPTH} files deep")
-    try:
-        text, _ = read_source(file)
-        inner = parse_json(text)
-        if isinstance(inner, dict) and "animation" in inner:
-            raise ModelError("animation", "an included scene's animation is not applied; "
-                             "animate its nodes from the including scene")
-        # Validate the included scene on its own, so errors name paths in *its* file.
-        scene = scene_from_dict(inner, base_dir=file.parent, _stack=(*stack, file))
-    except ModelError as e:
-        raise ModelError(fp, f"{name}: {e}") from None
-    numeric = isinstance(threshold, (int, float)) and not isinstance(threshold, bool)
-    if "threshold" in inner and numeric and scene.model.threshold != threshold:
-        raise ModelError(fp, f"{name} is made for threshold {scene.model.threshold:g}, this scene uses "
-                         f"{threshold:g} (its shapes would change size)")
-    root = scene.model.root.to_dict()
-    if "name" in v:
-        root["name"] = validate.get_string(v, "name", path)
-    return root
 
 
 def _materials(d):

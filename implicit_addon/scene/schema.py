@@ -56,10 +56,48 @@ TOP_LEVEL_KEYS = {
     "comment": "a note for people (anything), kept on save",
 }
 
+#: Deepest nesting of JSON objects and arrays in a scene (the tree below
+#: ``root`` takes two levels per node, so about 127 node levels). Deeper
+#: documents are refused when read: every later stage (building, saving,
+#: Blender's import) walks the tree recursively.
+MAX_NESTING = 256
+
 #: Scene ``type`` of a node replaced at load time by another file's root.
 INCLUDE = "include"
 #: Deepest chain of files including files.
 MAX_INCLUDE_DEPTH = 16
+#: Largest scene file read (the top-level one or an included one).
+MAX_FILE_BYTES = 1 << 30
+#: Most nodes of a scene's tree once its includes are expanded, counted
+#: before anything is expanded or built (ten includes of ten includes...
+#: multiply: five levels of ten make 100 000 nodes from a few hundred bytes).
+#: A point cloud is one ``balls`` node whatever its size.
+MAX_NODES = 20_000
+
+
+@dataclass(frozen=True)
+class LoadLimits:
+    """What reading a scene may do: which files ``include`` reaches, and how much it may build.
+
+    Attributes
+    ----------
+    allow_include_outside : bool
+        Let ``include`` name absolute paths and files outside the folder of
+        the including file (default: confined to that folder and below).
+    max_file_bytes : int
+        Largest scene file read (:data:`MAX_FILE_BYTES`).
+    max_nodes : int
+        Most nodes of the expanded tree (:data:`MAX_NODES`).
+    budget_bytes : int or None
+        Memory the reading and building may take (default: the meshing
+        budget :data:`~implicit_addon.meshing.lattice.DEFAULT_BUDGET`);
+        ``0`` turns the check off.
+    """
+
+    allow_include_outside: bool = False
+    max_file_bytes: int = MAX_FILE_BYTES
+    max_nodes: int = MAX_NODES
+    budget_bytes: int = None
 
 
 @dataclass
@@ -90,6 +128,9 @@ class Scene:
         The top-level ``"comment"``, written back on save.
     source : str
         File name (or ``"<string>"``) it was read from.
+    tree_bytes : int
+        Estimated memory of the built tree (what the loader's budget check
+        counted; meshing it needs its own).
     """
 
     model: Model
@@ -105,6 +146,7 @@ class Scene:
     frame: float = None
     comment: object = None
     source: str = "<string>"
+    tree_bytes: int = 0
 
     def mesh_settings(self):
         """Keyword arguments for :func:`polygonize.polygonize` from the scene."""

@@ -426,8 +426,14 @@ def test_include_cycles_and_bad_include_nodes(tmp_path):
     write(tmp_path / "a.json", {"root": {"type": "include", "file": "sub/b.json"}})
     write(tmp_path / "sub" / "b.json", {"root": {"type": "sum", "children": [
         {"type": "include", "file": "../a.json"}]}})
-    e = error_of(str(tmp_path / "a.json"))
-    assert "includes itself (a.json -> b.json -> a.json)" in str(e)
+    # ../a.json leaves sub/: refused unless allowed, then the cycle is found
+    assert "leads outside the folder" in str(error_of(str(tmp_path / "a.json")))
+    with pytest.raises(ModelError) as e:
+        read_scene(tmp_path / "a.json", allow_include_outside=True)
+    assert "includes itself (a.json -> b.json -> a.json)" in str(e.value)
+    write(tmp_path / "x.json", {"root": {"type": "include", "file": "y.json"}})
+    write(tmp_path / "y.json", {"root": {"type": "sum", "children": [{"type": "include", "file": "x.json"}]}})
+    assert "includes itself (x.json -> y.json -> x.json)" in str(error_of(str(tmp_path / "x.json")))
     main = write(tmp_path / "c.json", {"root": {"type": "include", "file": "a.json", "scale": 2}})
     assert error_of(str(main)).path == "root.scale"
     main = write(tmp_path / "d.json", {"root": {"type": "include"}})
