@@ -18,13 +18,17 @@ engine prints one line too (``--debug`` or ``IMPLICIT_DEBUG=1`` show its
 traceback) and exits with status 1.
 """
 
+import contextlib
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from ..animation.bake import VELOCITY_MODES
 from ..errors import ModelError
 from ..meshing.backends import MESHERS
+from ..printable import one_line
 from ..scene.schema import MAX_NODES
 from . import bake, bench, host, scenes
 from .options import (
@@ -164,6 +168,32 @@ def main(argv=None):
         if hasattr(stream, "reconfigure"):
             stream.reconfigure(errors="backslashreplace")
     debug = "--debug" in argv[:1]
+    with _terminate_as_interrupt():
+        return _main(argv, debug)
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (``kill``, a job scheduler) stops a run like Ctrl-C: temporary files are removed.
+
+    Only where signals can be handled (the main thread); the previous
+    handler is restored after the run.
+    """
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "SIGTERM"):
+        yield
+        return
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv, debug):
     try:
         parser = build_parser()
         try:
@@ -184,6 +214,8 @@ def main(argv=None):
         return 0
     except ModelError as e:  # raised outside the usual places: still bad input
         return fail("", e)
+    except MemoryError:
+        return fail("", "out of memory: lower the resolution or --budget, or simplify the scene")
     except Exception as e:
         if debug or os.environ.get("IMPLICIT_DEBUG"):
             raise
@@ -197,8 +229,8 @@ def _internal(e):
         where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}"
         tb = tb.tb_next
     print(
-        f"error: internal error{where}: {type(e).__name__}: {e} "
-        "(please report it; rerun with --debug for a traceback)",
+        one_line(f"error: internal error{where}: {type(e).__name__}: {e} "
+                 "(please report it; rerun with --debug for a traceback)"),
         file=sys.stderr,
     )
     return EXIT_INTERNAL

@@ -14,6 +14,7 @@ import sys
 
 import numpy as np
 
+from ..printable import one_line
 from ..scene.schema import MAX_RESOLUTION
 
 #: Exit status for bad input (scene, options, budget), like argparse's.
@@ -36,9 +37,13 @@ class Parser(argparse.ArgumentParser):
 
 
 def fail(where, message):
-    """Print the one-line error and return the bad-input exit status."""
+    """Print the one-line error and return the bad-input exit status.
+
+    Line breaks in the message become spaces and other control characters
+    are escaped (a name from a file cannot add a line or drive the terminal).
+    """
     text = f"{where}: {message}" if where else str(message)
-    print("error: " + " ".join(str(text).split("\n")), file=sys.stderr)
+    print("error: " + one_line(text), file=sys.stderr)
     return EXIT_BAD_INPUT
 
 

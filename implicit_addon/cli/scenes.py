@@ -30,6 +30,7 @@ from ..errors import BudgetError, ModelError
 from ..field.bounds import Box
 from ..meshing import meshio
 from ..meshing.polygonize import polygonize
+from ..printable import printable
 from ..scene.files import too_large
 from ..scene.readers import read_scene
 from ..scene.schema import MAX_NODES, LoadLimits
@@ -207,10 +208,10 @@ def cmd_info(args):
         print(json.dumps(s, indent=2))
         return 0
     print(f"scene:      {scene.source}")
-    print(f"name:       {s['name']}")
+    print(f"name:       {printable(s['name'])}")
     print(f"threshold:  {s['threshold']:g}")
     if s["materials"]:
-        print("materials:  " + ", ".join(f"{i}={m}" for i, m in enumerate(s["materials"])))
+        print("materials:  " + ", ".join(f"{i}={printable(m)}" for i, m in enumerate(s["materials"])))
     print("tree:")
     for line in tree_lines(scene.model.root, verbose=args.verbose):
         print("  " + line)

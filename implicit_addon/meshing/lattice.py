@@ -27,6 +27,8 @@ BYTES_PER_SAMPLE = 48
 MAX_SIDE = 1 << 20
 #: Default resolution when neither ``voxel_size`` nor ``resolution`` is given.
 DEFAULT_RESOLUTION = 64
+#: Largest lattice index (exactly representable as a float64, far inside int64).
+MAX_INDEX = 2.0**52
 
 
 def domain(model, bounds):
@@ -74,6 +76,28 @@ def voxel_size_for(box, voxel_size=None, resolution=None):
     return side / int(res)
 
 
+def _check_indices(box, h):
+    """Refuse a voxel size whose lattice indices would not fit the integer lattice (before any cast).
+
+    Indices are ``coordinate / h``: a tiny ``h`` (``1e-20``) or coordinates
+    far from the origin overflow int64 (and lose exactness well before);
+    the lattice's side alone must also stay within :data:`MAX_SIDE`.
+    """
+    with np.errstate(all="ignore"):
+        lo = np.floor(box.lo / h - 0.5)
+        hi = np.ceil(box.hi / h - 0.5)
+    reach = float(max(np.abs(box.lo).max(), np.abs(box.hi).max()))
+    finite = np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
+    if not finite or max(np.abs(lo).max(), np.abs(hi).max()) > MAX_INDEX:
+        raise BudgetError("voxel_size", f"voxel size {h:.4g} is too small for a model reaching {reach:.4g} "
+                          "from the origin (lattice indices beyond 2^52); use a larger voxel_size")
+    side = hi - lo
+    if np.any(side > MAX_SIDE):
+        shape = "x".join(f"{s:.4g}" for s in side)
+        raise BudgetError("voxel_size", f"a lattice of {shape} voxels (voxel size {h:.4g}) is too large "
+                          f"(at most {MAX_SIDE} per side); use a larger voxel_size (lower resolution)")
+
+
 class Lattice:
     """The sampling lattice ``h * (g + 1/2)`` over a domain, cut into blocks."""
 
@@ -81,6 +105,7 @@ class Lattice:
         self.h = float(h)
         self.clip = box
         pad = box.grown(self.h)
+        _check_indices(pad, self.h)
         self.g0 = np.floor(pad.lo / self.h - 0.5).astype(np.int64)
         # Blocks sit on one world-anchored grid (lattice index multiple of
         # BLOCK), whatever the bounds: after an edit that moves the bounds

@@ -1,4 +1,4 @@
-"""Mesh files: PLY (binary or ASCII) and Wavefront OBJ, written and read back.
+r"""Mesh files: PLY (binary or ASCII) and Wavefront OBJ, written and read back.
 
 Writers take a :class:`~.mesh.Mesh` and a binary file object, or a path
 (written atomically with :func:`~implicit_addon.atomic.atomic_write`: on
@@ -7,6 +7,14 @@ any error the file is left as it was). Per-vertex normals are always written (PL
 ``v x y z r g b`` extension (both read by Blender's importers); the
 dominant element's material slot as a PLY vertex/face ``material``
 property and as OBJ ``usemtl`` groups.
+
+Names (the OBJ object and ``usemtl`` names, PLY comments and material
+names) are written through :func:`~implicit_addon.printable.printable`: a
+control character or line break is escaped (``\x0a``), so a name can never
+add a line of its own; a PLY header stays ASCII (other characters escaped as
+``\u00e9``), an OBJ file is UTF-8 with ``#`` and ``\`` escaped (a comment,
+a line continuation). :func:`~implicit_addon.printable.unprintable` reads
+them back.
 
 The readers exist for tests and round trips; they understand what the
 writers write and ordinary triangle/polygon files.
@@ -19,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_write
+from ..printable import printable
 from .mesh import Mesh
 
 _PLY_TYPES = {
@@ -90,9 +99,9 @@ def _write_ply(f, mesh, binary, attributes, comment, material_names=()):
     if fmat is not None and len(fmat) != len(faces):
         fmat = None
     header = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0"]
-    header += [f"comment {line}" for line in str(comment).splitlines() if line]
+    header += [f"comment {printable(line, ascii=True)}" for line in str(comment).splitlines() if line]
     if attributes:
-        header += [f"comment material {i} {' '.join(str(n).split())}" for i, n in enumerate(material_names)]
+        header += [f"comment material {i} {printable(n, ascii=True)}" for i, n in enumerate(material_names)]
     header.append(f"element vertex {len(mesh.vertices)}")
     header += [f"property {t} {name}" for name, t, _ in cols]
     header.append(f"element face {len(faces)}")
@@ -144,7 +153,7 @@ def _write_obj(f, mesh, attributes, material_names, object_name):
     faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
     out = io.StringIO()
     out.write("# Implicit Modeling\n")
-    out.write(f"o {object_name or 'implicit'}\n")
+    out.write(f"o {_obj_name(object_name or 'implicit')}\n")
     color = mesh.vertex_attributes.get("color") if attributes else None
     if color is not None and len(color) == len(v):
         np.savetxt(out, np.column_stack([v, np.asarray(color, dtype=np.float64)[:, :3]]),
@@ -166,11 +175,16 @@ def _write_obj(f, mesh, attributes, material_names, object_name):
         fmat = np.asarray(fmat, dtype=np.int64)
         for slot in np.unique(fmat):
             name = material_names[slot] if 0 <= slot < len(material_names) else f"slot{slot}"
-            out.write(f"usemtl {name}\n")
+            out.write(f"usemtl {_obj_name(name)}\n")
             emit(faces[fmat == slot])
     else:
         emit(faces)
     f.write(out.getvalue().encode("utf-8"))
+
+
+def _obj_name(name):
+    """A name on one OBJ line: controls, ``#`` (a comment) and ``\\`` (a continuation) escaped."""
+    return printable(name, also="#\\") or "_"
 
 
 def write_mesh(target, mesh, fmt=None, **kwargs):
@@ -212,7 +226,7 @@ def read_ply(source):
     if not data.startswith(b"ply") or end < 0:
         raise ValueError("not a PLY file")
     body_start = data.index(b"\n", end) + 1
-    header = data[:body_start].decode("ascii").splitlines()
+    header = data[:body_start].decode("utf-8", "replace").split("\n")
     fmt = None
     elements = []
     for line in header[1:]:
@@ -329,7 +343,8 @@ def read_obj(source):
     with its vertex's index (as :func:`write_obj` writes); colors from
     ``v x y z r g b`` lines land in ``vertex_attributes["color"]``.
     """
-    text = Path(source).read_text() if isinstance(source, (str, Path)) else source.read().decode()
+    data = Path(source).read_bytes() if isinstance(source, (str, Path)) else source.read()
+    text = data.decode("utf-8")
     verts, colors, vns, tris, corner_n, mats, names = [], [], [], [], [], [], {}
     current = 0
     for line in text.splitlines():

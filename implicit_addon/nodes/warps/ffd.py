@@ -21,7 +21,7 @@ from ...scene.registry import register
 from ..inner import boxes_affine
 from .base import FramedWarp
 from .bernstein import BernsteinLattice
-from .lattice_inverse import NEWTON_ITERATIONS, solve, to_cube_boundary
+from .lattice_inverse import NEWTON_ITERATIONS, inverse_jacobians, solve, to_cube_boundary
 
 
 @register
@@ -154,10 +154,8 @@ class FreeFormDeformation(FramedWarp):
         idx = np.nonzero(near)[0]
         s, conv = solve(self.lattice, q[idx], self.NEWTON_ITERATIONS)
         rest = self.lo + s * self.size
-        Jl = None
-        if jacobian and conv.any():
-            _, Jx = self.lattice.forward(s[conv], jacobian=True)
-            Jl = self.size[None, :, None] * np.linalg.inv(Jx)
+        # (0, 3, 3) when nothing converged: the rows below index it with empty masks
+        Jl = inverse_jacobians(self.lattice, s[conv]) if jacobian else None
         box_rows = inbox[idx]
         # Inside the rest box: the lattice pre-image, or the boundary one.
         main = box_rows & conv

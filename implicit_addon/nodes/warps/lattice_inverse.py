@@ -30,6 +30,28 @@ def solve(lattice, p, iterations=NEWTON_ITERATIONS):
     return s, conv
 
 
+def inverse_jacobians(lattice, s):
+    """``diag(size) (dX/ds)^-1`` at lattice coordinates ``s`` (N, 3): the Jacobian of the pre-image map.
+
+    Where ``dX/ds`` is singular (a fold of the lattice, or a lattice so
+    deformed that its determinant is lost to rounding) the pre-image has no
+    derivative: those rows are 0, like the points without a pre-image.
+    An empty ``s`` gives an empty (0, 3, 3) array.
+    """
+    out = np.zeros((len(s), 3, 3))
+    if len(s) == 0:
+        return out
+    _, J = lattice.forward(s, jacobian=True)
+    with np.errstate(all="ignore"):
+        det = np.linalg.det(J)
+        scale = np.abs(J).max(axis=(1, 2)) ** 3
+        ok = np.isfinite(det) & (np.abs(det) > 1e-12 * scale) & np.all(np.isfinite(J), axis=(1, 2))
+        if ok.any():
+            out[ok] = lattice.size[None, :, None] * np.linalg.inv(J[ok])
+    out[~np.all(np.isfinite(out), axis=(1, 2))] = 0.0
+    return out
+
+
 def cell_starts(lattice, p):
     """Newton restart per point: centre of the nearest cell whose image box holds it."""
     s0 = np.clip((p - lattice.lo) / lattice.size, 0.0, 1.0)
