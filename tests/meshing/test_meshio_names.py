@@ -90,7 +90,7 @@ def test_mesh_writers_given_a_path_are_atomic(tmp_path, writer):
     target.write_bytes(b"precious")
     bad = two_materials()
     bad.vertices = np.zeros((4, 2))  # fails half-way through the writer
-    with pytest.raises(Exception):
+    with pytest.raises((IndexError, ValueError)):
         getattr(meshio, writer)(target, bad)
     assert target.read_bytes() == b"precious"
     assert sorted(p.name for p in tmp_path.iterdir()) == [target.name]
