@@ -29,6 +29,8 @@ from ..atomic import atomic_write
 from ..errors import BudgetError, ModelError
 from ..field.bounds import Box
 from ..meshing import meshio
+from ..meshing.budget import format_bytes
+from ..meshing.lattice import DEFAULT_BUDGET
 from ..meshing.polygonize import polygonize
 from ..printable import printable
 from ..scene.files import too_large
@@ -97,13 +99,19 @@ def cmd_mesh(args):
     if args.adaptivity is not None:
         settings["adaptivity"] = args.adaptivity
 
+    # The budget covers the whole run: what the tree took is not the meshing's to spend.
+    budget = (DEFAULT_BUDGET if args.budget is None else args.budget) - scene.tree_bytes
+    if budget <= 0:
+        return fail(args.scene, BudgetError("budget_bytes", f"the tree alone takes about "
+                                            f"{format_bytes(scene.tree_bytes)}, the whole memory budget; "
+                                            "raise it with --budget"))
     start = time.perf_counter()
     try:
         mesh = polygonize(
             scene.model,
             attributes=not args.no_attributes,
             curvature=args.curvature,
-            budget_bytes=args.budget,
+            budget_bytes=budget,
             **settings,
         )
     except BudgetError as e:

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import BudgetError, ModelError
 from ..field.bounds import Box
+from .budget import MemoryPlan
 
 #: Cells per block side (blocks are sampled on ``(BLOCK + 1)^3`` points).
 BLOCK = 8
@@ -99,7 +100,15 @@ def _check_indices(box, h):
 
 
 class Lattice:
-    """The sampling lattice ``h * (g + 1/2)`` over a domain, cut into blocks."""
+    """The sampling lattice ``h * (g + 1/2)`` over a domain, cut into blocks.
+
+    ``plan`` is the :class:`~.budget.MemoryPlan` of the last :meth:`cull`
+    (its :meth:`sample` is checked against it too).
+    """
+
+    block_size = BLOCK
+    sample_bytes = BYTES_PER_SAMPLE
+    plan = None
 
     def __init__(self, box, h):
         self.h = float(h)
@@ -152,8 +161,12 @@ class Lattice:
     def cull(self, model, budget):
         """Blocks (8-cell, block units) that may straddle ``T``; plus wholly-inside boxes.
 
+        ``budget`` (bytes, or a :class:`~.budget.MemoryPlan`) is checked
+        before every level from the tree's elements (:mod:`.budget`).
         Returns ``(active (B, 3) int64, inside list of (lo_g, hi_g) lattice ranges)``.
         """
+        plan = budget.attach(self) if isinstance(budget, MemoryPlan) else MemoryPlan(model, self, budget)
+        self.plan, budget = plan, plan.budget
         level = self.levels()
         per = np.ceil(self.nblocks / 2**level).astype(np.int64)
         coords = np.stack(np.meshgrid(*[np.arange(n) for n in per], indexing="ij"), -1).reshape(-1, 3)
@@ -161,6 +174,7 @@ class Lattice:
         sample_bytes = (BLOCK + 1) ** 3 * BYTES_PER_SAMPLE
         while True:
             size = BLOCK * 2**level
+            plan.check_level(len(coords), size, np.ceil(self.nblocks / 2**level))
             keep, full = self.classify(model, coords, size)
             if full.any():
                 inside.append((coords[full] * size, coords[full] * size + size))
@@ -205,7 +219,12 @@ class Lattice:
         return keep, full & within
 
     def sample(self, model, blocks, clamp=True, frame=None):
-        """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points."""
+        """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points.
+
+        Checked first against the memory plan of the last :meth:`cull`, if any.
+        """
+        if self.plan is not None:
+            self.plan.check_samples(len(blocks))
         n = BLOCK + 1
         root, T = model.root, model.threshold
         g0 = self.g0 if frame is None else frame

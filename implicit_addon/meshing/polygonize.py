@@ -74,6 +74,7 @@ import numpy as np
 
 from ..errors import ModelError
 from .backends import extract_openvdb, extract_skimage, pick_mesher
+from .budget import MemoryPlan
 from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, domain, voxel_size_for
 from .marching import Extraction, extract_blocks
 from .mesh import Mesh
@@ -128,6 +129,9 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     if not (0.0 <= float(adaptivity) <= 1.0):
         raise ModelError("adaptivity", f"must be within [0, 1], got {adaptivity}")
 
+    plan = MemoryPlan(model, None, budget)  # refuses too many elements before anything is allocated
+    if bounds is None:
+        plan.check_bounds()
     box = domain(model, bounds)
     if box is None:
         return finish(Mesh.empty(), stats, backend, None, t_start)
@@ -137,7 +141,7 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     grid.check_size(budget)
 
     t0 = time.perf_counter()
-    blocks, inside_blocks = grid.cull(model, budget)
+    blocks, inside_blocks = grid.cull(model, plan)
     stats.update(active_blocks=len(blocks), seconds_cull=time.perf_counter() - t0)
     if len(blocks) == 0:
         return finish(Mesh.empty(), stats, backend, h, t_start)
@@ -146,6 +150,9 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     # Outside model.bounds() F <= T already; only a user box needs clamping.
     values = grid.sample(model, blocks, clamp=bounds is not None)
     stats["seconds_sample"] = time.perf_counter() - t0
+
+    grid.plan.check_mesh(values, attributes)  # the vertices the samples can make, before extraction
+    stats["memory_estimate"] = int(grid.plan.peak)
 
     t0 = time.perf_counter()
     if backend == "numpy":

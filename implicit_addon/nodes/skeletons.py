@@ -212,6 +212,14 @@ class SkeletalPrimitive(Primitive):
         self.kernel = self.kernel.bind(iso)
         self._finish()
 
+    def support_boxes(self):
+        """Per-element support boxes ``(lo (E, 3), hi (E, 3))`` in the primitive's frame.
+
+        The field is 0 outside them (the memory budget sizes the culling's
+        candidate lists from them, :mod:`implicit_addon.meshing.budget`).
+        """
+        return self._slo, self._shi
+
     def element_count(self):
         return len(self._elem_box[0])
 

@@ -14,6 +14,7 @@ import stat
 from pathlib import Path, PurePath
 
 from ..errors import ModelError
+from ..meshing.budget import format_bytes
 
 #: The option that lifts the confinement, named in the refusal.
 ALLOW_OUTSIDE_HINT = "--allow-include-outside, or allow_include_outside=True when loading"
@@ -94,12 +95,3 @@ def read_file(path, max_bytes, shown=None):
 def too_large(shown, size, limit):
     return (f"{shown}: {format_bytes(size)} is larger than the limit of {format_bytes(limit)} for a "
             "scene file (raise it with max_file_bytes when loading)")
-
-
-def format_bytes(n):
-    """``1.5 GiB``, ``12 MiB``, ``830 bytes``: sizes in messages."""
-    n = float(n)
-    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
-        if n >= size:
-            return f"{n / size:.3g} {unit}"
-    return f"{int(n)} bytes"

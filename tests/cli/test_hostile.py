@@ -1,0 +1,122 @@
+"""Hostile input through the command line (issue 12): every case exits 2 with one line and writes
+nothing, or succeeds; the memory budget holds for the whole run."""
+
+import json
+import os
+import tracemalloc
+from pathlib import Path
+
+import pytest
+from test_cli import assert_one_line_error, run_cli, run_main
+
+MiB = 1 << 20
+FIXTURES = Path(__file__).parents[1] / "fixtures" / "hostile"
+
+
+def write(path, d):
+    path.write_text(d if isinstance(d, str) else json.dumps(d))
+    return path
+
+
+SUM = '{"type": "sum", "children": ['
+
+
+@pytest.mark.parametrize("text, words", [
+    ('{"root": {"type": "ball", "radius": 1%s}}' % ("0" * 400), "an integer of 401 digits"),
+    ('{"root": {"type": "ball", "radius": 1%s}}' % ("0" * 5000), "an integer of 5001 digits"),
+    ('{"root": %s{"type": "ball"}%s}' % (SUM * 200, "]}" * 200), "nested too deeply"),
+    ('{"root": {"type": "ball"}, "metadata": %s1%s}' % ('{"a": ' * 600, "}" * 600),
+     "metadata: nested too deeply"),
+    ('{"root": {"type": "include", "file": "/etc/passwd"}}', "leads outside the folder"),
+    ('{"root": {"type": "include", "file": "../x.json"}}', "leads outside the folder"),
+])
+@pytest.mark.parametrize("command", ["check", "mesh", "flatten"])
+def test_hostile_scenes_are_one_line_errors(tmp_path, capsys, text, words, command):
+    scene = write(tmp_path / "s.json", text)
+    out = tmp_path / ("out.json" if command == "flatten" else "out.ply")
+    args = [command, scene] + ([] if command == "check" else ["-o", out])
+    assert_one_line_error(run_main(capsys, *args), words)
+    assert not out.exists()
+
+
+def test_include_amplification_is_refused_fast_with_the_limit(tmp_path, capsys):
+    write(tmp_path / "l0.json", '{"root":{"type":"ball"}}')
+    for lv in range(1, 6):
+        kids = ",".join(['{"type":"include","file":"l%d.json"}' % (lv - 1)] * 10)
+        write(tmp_path / f"l{lv}.json", '{"root":{"type":"sum","children":[%s]}}' % kids)
+    line = assert_one_line_error(run_main(capsys, "check", tmp_path / "l5.json"), "111111 nodes",
+                                 "limit of 20000", "--max-nodes")
+    assert "l5.json" in line
+    r = run_main(capsys, "check", tmp_path / "l3.json", "--max-nodes", "2000")
+    assert r.returncode == 0 and "1000 elements" in r.stdout
+
+
+def test_allow_include_outside_flag(tmp_path, capsys):
+    (tmp_path / "parts").mkdir()
+    write(tmp_path / "ball.json", {"root": {"type": "ball"}})
+    scene = write(tmp_path / "parts" / "s.json", {"root": {"type": "include", "file": "../ball.json"}})
+    assert_one_line_error(run_main(capsys, "check", scene), "leads outside")
+    assert run_main(capsys, "check", scene, "--allow-include-outside").returncode == 0
+
+
+def test_a_fifo_include_does_not_hang(tmp_path):
+    os.mkfifo(tmp_path / "fifo.json")
+    scene = write(tmp_path / "s.json", {"root": {"type": "include", "file": "fifo.json"}})
+    r = run_cli("check", scene)  # a subprocess: a hang would hit its timeout
+    assert_one_line_error(r, "not a regular file")
+
+
+def test_a_voxel_size_too_small_for_the_lattice(tmp_path, capsys):
+    scene = write(tmp_path / "s.json", {"root": {"type": "ball"}})
+    for extra in ([], ["--allow-empty"]):
+        out = tmp_path / "o.ply"
+        assert_one_line_error(run_main(capsys, "mesh", scene, "-o", out, "--voxel-size", "1e-20", *extra),
+                              "voxel_size", "too small")
+        assert not out.exists()
+
+
+def test_names_with_control_characters_in_the_outputs(tmp_path, capsys):
+    evil = "x\nv 1 2 3\nf 1 2 3\nmtllib evil.mtl"
+    scene = write(tmp_path / "s.json", {"name": evil, "materials": [evil, "é 名"], "root": {
+        "type": "sum", "children": [{"type": "ball", "material": 0},
+                                    {"type": "ball", "center": [1.5, 0, 0], "material": 1}]}})
+    for out in ("o.obj", "o.ply"):
+        r = run_main(capsys, "mesh", scene, "-o", tmp_path / out, "--resolution", "12")
+        assert r.returncode == 0, r.stderr
+    lines = (tmp_path / "o.obj").read_text("utf-8").splitlines()
+    assert not any(line.startswith("mtllib") for line in lines)
+    assert sum(line.startswith("o ") for line in lines) == 1
+    header = (tmp_path / "o.ply").read_bytes().split(b"end_header")[0]
+    header.decode("ascii")
+    r = run_main(capsys, "info", scene)
+    assert r.returncode == 0 and "mtllib evil.mtl" in r.stdout and "\nmtllib" not in r.stdout
+
+
+def test_the_ffd_whose_newton_converges_nowhere_meshes(tmp_path, capsys):
+    out = tmp_path / "o.ply"
+    r = run_main(capsys, "mesh", FIXTURES / "ffd_diverging.json", "-o", out, "--resolution", "8")
+    assert r.returncode == 0, r.stderr
+    assert out.exists()
+
+
+def two_million_balls(path):
+    """A 2 000 000-ball scene file (about 30 MB), written without building it in memory."""
+    centers = ",".join(f"[{x % 97 * 0.5},{x % 89 * 0.5},{x % 83 * 0.5}]" for x in range(1000))
+    with open(path, "w") as f:
+        f.write('{"root": {"type": "balls", "radii": 0.3, "centers": [')
+        f.write(",".join([centers] * 2000))
+        f.write("]}}")
+    return path
+
+
+def test_two_million_balls_under_256_mib_stay_within_the_budget(tmp_path, capsys):
+    scene = two_million_balls(tmp_path / "big.json")
+    out = tmp_path / "big.ply"
+    tracemalloc.start()
+    try:
+        r = run_main(capsys, "mesh", scene, "-o", out, "--budget", "256MiB")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert_one_line_error(r, "over the budget of 256 MiB", "--budget")
+    assert peak < 256 * MiB and not out.exists()
