@@ -47,6 +47,9 @@ from .options import (
     whole_number,
 )
 
+#: Default of ``mesh --max-work``: about an hour of the slowest kernels.
+MAX_WORK = 1e11
+
 
 class _CommandParser(Parser):
     """The top of the tree: an unknown option is reported with the help of its command."""
@@ -104,6 +107,10 @@ def build_parser():
     m.add_argument("--allow-empty", action="store_true", help="write an empty mesh instead of failing")
     m.add_argument("--frame", type=finite_float, help="apply the scene's animation at this frame")
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    m.add_argument("--progress", action="store_true",
+                   help="report progress on stderr (always on a terminal)")
+    m.add_argument("--max-work", type=positive_float, default=MAX_WORK, metavar="N",
+                   help=f"refuse a run projected to take more element evaluations (default {MAX_WORK:.0e})")
     loading(m)
 
     i = command("info", scenes.cmd_info, help="print a scene's tree, bounds and element counts")

@@ -106,12 +106,15 @@ def cmd_mesh(args):
                                             f"{format_bytes(scene.tree_bytes)}, the whole memory budget; "
                                             "raise it with --budget"))
     start = time.perf_counter()
+    line = ProgressLine(sys.stderr) if args.progress or sys.stderr.isatty() else None
     try:
         mesh = polygonize(
             scene.model,
             attributes=not args.no_attributes,
             curvature=args.curvature,
             budget_bytes=budget,
+            progress=line,
+            max_work=args.max_work,
             **settings,
         )
     except BudgetError as e:
@@ -120,6 +123,9 @@ def cmd_mesh(args):
         return fail(args.scene, e)
     except MemoryError:
         return fail(args.scene, "out of memory: use a coarser --voxel-size or --resolution")
+    finally:
+        if line is not None:
+            line.finish()
     seconds = time.perf_counter() - start
     if mesh.face_count == 0 and not args.allow_empty:
         return fail(
@@ -143,6 +149,50 @@ def cmd_mesh(args):
             f"mesher {mesher}, {seconds:.2f} s"
         )
     return 0
+
+
+class ProgressLine:
+    """The ``mesh`` command's progress on stderr: one line rewritten in place on a terminal,
+    a line per tenth of the run otherwise (``--progress`` into a file or pipe)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.shown = -1
+        self.width = 0
+
+    def __call__(self, fraction, stage):
+        if self.tty:
+            self._write(f"\rmeshing: {stage:<10s} {fraction:4.0%} (Ctrl+C stops)")
+        elif int(fraction * 10) > self.shown:
+            self.shown = int(fraction * 10)
+            self.stream.write(f"progress: {stage} {fraction:.0%}\n")
+            self.stream.flush()
+        return False
+
+    def projected(self, work):
+        """The engine's up-front projection: warn when it is large."""
+        if work > WARN_WORK:
+            self.finish()
+            self.stream.write(f"warning: about {work:.3g} element evaluations projected; this may take a "
+                              "while (Ctrl+C stops it; --max-work refuses such runs)\n")
+            self.stream.flush()
+
+    def _write(self, text):
+        self.stream.write(text + " " * max(0, self.width - len(text)))
+        self.width = len(text)
+        self.stream.flush()
+
+    def finish(self):
+        """End the line on a terminal (the next line starts clean)."""
+        if self.tty and self.width:
+            self.stream.write("\r" + " " * self.width + "\r")
+            self.stream.flush()
+            self.width = 0
+
+
+#: Up-front projected work (element evaluations) from which ``mesh`` warns.
+WARN_WORK = 1e8
 
 
 def tree_lines(node, prefix="", last=True, top=True, verbose=False):

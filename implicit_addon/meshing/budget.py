@@ -65,6 +65,8 @@ NODE_POINT_BYTES = 64
 EVAL_CHUNK = 200_000
 #: Vertices whose normals are evaluated at once (:func:`.vertex_data.vertex_data`).
 NORMAL_CHUNK = 262_144
+#: A leaf with at most this many elements counts all of them as crowding one point.
+_FEW = 64
 #: Elements the estimate walks at once (bounds its own memory).
 _CHUNK = 1 << 16
 
@@ -117,7 +119,7 @@ class MemoryPlan:
         self.peak = 0  # the largest estimate checked so far (reported in mesh.stats)
         self._check(self.elements * ELEMENT_BYTES, f"the {self.elements} elements of the tree")
         self._leaves = None
-        self._model = model
+        self.model = model
 
     def attach(self, grid):
         """Check against the lattice ``grid`` from now on (a plan made before the domain was known)."""
@@ -129,7 +131,7 @@ class MemoryPlan:
         """Per leaf its element boxes: support boxes where it has them, else its bounds (E times)."""
         if self._leaves is None:
             out = []
-            stack = [(self._model.root, 0)]
+            stack = [(self.model.root, 0)]
             while stack:
                 node, warps = stack.pop()
                 warps += hasattr(node, "preimage_boxes")  # a warp's pre-image boxes outgrow the blocks
@@ -212,7 +214,7 @@ class MemoryPlan:
         """``(bytes, pairs)`` of sampling ``blocks`` active blocks."""
         points = blocks * float((self.grid.block_size + 1) ** 3)
         need = points * self.grid.sample_bytes + self.elements * ELEMENT_BYTES
-        if getattr(self._model.root, "block_values", None) is not None:
+        if getattr(self.model.root, "block_values", None) is not None:
             # the block fast path: (block, element) pairs of the final level, kept by the
             # leaves; an inner node holds its children's lattices at once
             total, most = self.pairs(self.grid.block_size, self.grid.nblocks)
@@ -235,7 +237,7 @@ class MemoryPlan:
         samples = blocks * float((self.grid.block_size + 1) ** 3 * 4)  # the float32 samples stay
         v = float(vertices)
         chunk = min(v, NORMAL_CHUNK)
-        root = self._model.root
+        root = self.model.root
         if getattr(root, "evaluate_in_blocks", None) is not None and (
                 not attributes or getattr(root, "accumulate_attributes_in_blocks", None) is not None):
             pairs = 0.0  # the block fast paths reuse the samples' (block, element) pairs, kept already
@@ -294,8 +296,8 @@ def crowding(lo, hi):
     cells: ``per_box`` is the mean of those 5^3 sums (a bounds test's pairs
     per box). Every larger (or unbounded) box counts as holding every point.
     """
-    if len(lo) == 0:
-        return 0.0, 0.0, 0.0
+    if len(lo) <= _FEW:
+        return (float(len(lo)),) * 3  # all of them: exact enough, and no grid to build per small leaf
     with np.errstate(invalid="ignore", over="ignore"):
         ext = (hi - lo).max(axis=1)
     finite = np.isfinite(ext) & np.all(np.isfinite(lo), axis=1)

@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import BudgetError, ModelError
 from ..field.bounds import Box
 from .budget import MemoryPlan
+from .progress import WORK_PER_CHUNK, per_point
 
 #: Cells per block side (blocks are sampled on ``(BLOCK + 1)^3`` points).
 BLOCK = 8
@@ -77,7 +78,7 @@ def voxel_size_for(box, voxel_size=None, resolution=None):
     return side / int(res)
 
 
-def _check_indices(box, h):
+def check_indices(box, h):
     """Refuse a voxel size whose lattice indices would not fit the integer lattice (before any cast).
 
     Indices are ``coordinate / h``: a tiny ``h`` (``1e-20``) or coordinates
@@ -114,7 +115,7 @@ class Lattice:
         self.h = float(h)
         self.clip = box
         pad = box.grown(self.h)
-        _check_indices(pad, self.h)
+        check_indices(pad, self.h)
         self.g0 = np.floor(pad.lo / self.h - 0.5).astype(np.int64)
         # Blocks sit on one world-anchored grid (lattice index multiple of
         # BLOCK), whatever the bounds: after an edit that moves the bounds
@@ -158,16 +159,17 @@ class Lattice:
             "use a larger voxel_size (lower resolution) or raise budget_bytes",
         )
 
-    def cull(self, model, budget):
+    def cull(self, model, budget, progress=None):
         """Blocks (8-cell, block units) that may straddle ``T``; plus wholly-inside boxes.
 
         ``budget`` (bytes, or a :class:`~.budget.MemoryPlan`) is checked
-        before every level from the tree's elements (:mod:`.budget`).
+        before every level from the tree's elements (:mod:`.budget`);
+        ``progress`` (a :class:`~.progress.Progress`) is told after each.
         Returns ``(active (B, 3) int64, inside list of (lo_g, hi_g) lattice ranges)``.
         """
         plan = budget.attach(self) if isinstance(budget, MemoryPlan) else MemoryPlan(model, self, budget)
         self.plan, budget = plan, plan.budget
-        level = self.levels()
+        level = top = self.levels()
         per = np.ceil(self.nblocks / 2**level).astype(np.int64)
         coords = np.stack(np.meshgrid(*[np.arange(n) for n in per], indexing="ij"), -1).reshape(-1, 3)
         inside = []
@@ -176,6 +178,8 @@ class Lattice:
             size = BLOCK * 2**level
             plan.check_level(len(coords), size, np.ceil(self.nblocks / 2**level))
             keep, full = self.classify(model, coords, size)
+            if progress is not None:
+                progress("cull", top - level + 1, top + 1, force=True)
             if full.any():
                 inside.append((coords[full] * size, coords[full] * size + size))
             coords = coords[keep]
@@ -218,10 +222,14 @@ class Lattice:
         keep = meets & (keep | (full & ~within))
         return keep, full & within
 
-    def sample(self, model, blocks, clamp=True, frame=None):
+    def sample(self, model, blocks, clamp=True, frame=None, progress=None):
         """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points.
 
         Checked first against the memory plan of the last :meth:`cull`, if any.
+        With ``progress`` (a :class:`~.progress.Progress`) point evaluation
+        goes in chunks of about :data:`~.progress.WORK_PER_CHUNK` element
+        evaluations, reported (and stoppable) between them; the block fast
+        path is one call.
         """
         if self.plan is not None:
             self.plan.check_samples(len(blocks))
@@ -238,10 +246,14 @@ class Lattice:
             ramp = np.arange(n)
             local = np.stack(np.meshgrid(ramp, ramp, ramp, indexing="ij"), -1).reshape(-1, 3)
             chunk = max(1, 200_000 // n**3)
+            if progress and self.plan is not None:
+                chunk = min(chunk, max(1, int(WORK_PER_CHUNK // max(n**3 * per_point(self.plan), 1.0))))
             for s in range(0, len(blocks), chunk):
                 g = (blocks[s:s + chunk, None, :] * BLOCK + local[None]).reshape(-1, 3)
                 pts = (g + g0 + 0.5) * self.h
                 vals[s:s + chunk] = root.values(pts).reshape(-1, n, n, n)
+                if progress:
+                    progress("sample", s + chunk, len(blocks))
         vals -= np.float32(T)
         if clamp:
             self._clamp_outside(vals, blocks, g0)

@@ -73,16 +73,19 @@ import time
 import numpy as np
 
 from ..errors import ModelError
+from ..field.attributes import AttributeAccumulator
+from ..field.bounds import Box
 from .backends import extract_openvdb, extract_skimage, pick_mesher
 from .budget import MemoryPlan
-from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, domain, voxel_size_for
+from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, check_indices, domain, voxel_size_for
 from .marching import Extraction, extract_blocks
 from .mesh import Mesh
+from .progress import WORK_PER_CHUNK, Progress, check_work, per_point, upfront_work
 from .vertex_data import vertex_data
 
 
 def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="auto", adaptivity=0.0,
-               attributes=True, curvature=False, budget_bytes=None):
+               attributes=True, curvature=False, budget_bytes=None, progress=None, max_work=None):
     """Mesh the surface ``F = T`` of ``model``.
 
     Parameters
@@ -105,7 +108,14 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     curvature : bool
         Also compute ``"mean_curvature"`` and ``"gaussian_curvature"``.
     budget_bytes : int, optional
-        Memory budget (default :data:`DEFAULT_BUDGET`).
+        Memory budget (default :data:`DEFAULT_BUDGET`), for everything the
+        run allocates (:mod:`.budget`).
+    progress : callable, optional
+        ``progress(fraction, stage)``, called between blocks of work;
+        returning true stops the run (:class:`.progress.Interrupted`).
+    max_work : float, optional
+        Refuse a run projected to take more element evaluations
+        (:func:`.progress.projected_work`), before sampling.
 
     Returns
     -------
@@ -115,7 +125,9 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     ------
     BudgetError
         The request would exceed the memory budget (raised before the
-        memory is allocated).
+        memory is allocated) or ``max_work``.
+    Interrupted
+        ``progress`` asked to stop.
     ModelError
         Bad parameters (non-positive voxel size, unbounded model without
         ``bounds``, unknown mesher...).
@@ -130,6 +142,13 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
         raise ModelError("adaptivity", f"must be within [0, 1], got {adaptivity}")
 
     plan = MemoryPlan(model, None, budget)  # refuses too many elements before anything is allocated
+    report = Progress(progress)
+    report("bounds", force=True)  # a first chance to stop, before the bounds (long for many leaves)
+    if max_work is not None or report:
+        work = upfront(model, plan, bounds, voxel_size, resolution)
+        check_work(plan, None, max_work, work)
+        if hasattr(progress, "projected"):
+            progress.projected(work)
     if bounds is None:
         plan.check_bounds()
     box = domain(model, bounds)
@@ -141,22 +160,27 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     grid.check_size(budget)
 
     t0 = time.perf_counter()
-    blocks, inside_blocks = grid.cull(model, plan)
+    blocks, inside_blocks = grid.cull(model, plan, report)
+    if report:
+        report.per_point = per_point(plan)  # element evaluations per vertex: the chunks' size
     stats.update(active_blocks=len(blocks), seconds_cull=time.perf_counter() - t0)
     if len(blocks) == 0:
         return finish(Mesh.empty(), stats, backend, h, t_start)
+    stats["work_estimate"] = check_work(plan, len(blocks), max_work)
 
     t0 = time.perf_counter()
     # Outside model.bounds() F <= T already; only a user box needs clamping.
-    values = grid.sample(model, blocks, clamp=bounds is not None)
+    values = grid.sample(model, blocks, clamp=bounds is not None, progress=report)
     stats["seconds_sample"] = time.perf_counter() - t0
 
-    grid.plan.check_mesh(values, attributes)  # the vertices the samples can make, before extraction
-    stats["memory_estimate"] = int(grid.plan.peak)
+    plan.check_mesh(values, attributes)  # the vertices the samples can make, before extraction
+    stats["memory_estimate"] = int(plan.peak)
+    report("extract", force=True)
 
     t0 = time.perf_counter()
     if backend == "numpy":
-        mesh, _ = mesh_blocks(model, grid, blocks, values, attributes, curvature, stats)
+        mesh, _ = mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, progress=report)
+        report("attributes", 1, 1, force=True)
         return finish(mesh, stats, backend, h, t_start)
     if backend == "skimage":
         lat, faces = extract_skimage(values, blocks)
@@ -165,18 +189,38 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     stats["seconds_extract"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     mesh = Mesh(grid.to_world(lat), faces.astype(np.int64, copy=False))
-    vertex_data(model, mesh, attributes, curvature)
+    vertex_data(model, mesh, attributes, curvature, *reporting(model, None, None, report))
     stats["seconds_attributes"] = time.perf_counter() - t0
+    report("attributes", 1, 1, force=True)
     return finish(mesh, stats, backend, h, t_start)
 
 
-def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame=None, details=False):
+def upfront(model, plan, bounds, voxel_size, resolution):
+    """:func:`.progress.upfront_work` with the lattice spacing the run will use, from the leaves'
+    own boxes (or ``bounds``) before the model's bounds are computed."""
+    if bounds is not None:
+        box = domain(model, bounds)
+    else:
+        lo = [leaf.lo.min(axis=0) for leaf in plan.leaves() if len(leaf.lo)]
+        hi = [leaf.hi.max(axis=0) for leaf in plan.leaves() if len(leaf.hi)]
+        box = Box(np.min(lo, axis=0), np.max(hi, axis=0)) if lo else None
+    if box is None or box.is_empty or not np.all(np.isfinite(box.size)):
+        return 0.0
+    h = voxel_size_for(box, voxel_size, resolution)
+    check_indices(box.grown(h), h)  # a voxel size the lattice cannot hold is that, not "much work"
+    return upfront_work(plan, h, passes=4)
+
+
+def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame=None, details=False,
+                progress=None):
     """NumPy marching cubes of sampled blocks, then the per-vertex data.
 
     ``frame`` (lattice index of lattice point 0, a multiple of ``BLOCK``;
     default ``grid.g0``) says in which frame ``blocks`` are given. Returns
     ``(mesh, extraction)``; the :class:`.marching.Extraction` says which
-    block made each face only with ``details``.
+    block made each face only with ``details``. ``progress`` (a
+    :class:`.progress.Progress`) is told between chunks of normals and
+    attributes.
     """
     t0 = time.perf_counter()
     if details:
@@ -203,9 +247,53 @@ def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame
     if fast_acc is not None:
         def accumulate(p, acc):
             fast_acc(p, acc, ex.vertex_blocks, origins, grid.h, BLOCK + 1)
-    vertex_data(model, mesh, attributes, curvature, evaluate, accumulate)
+    vertex_data(model, mesh, attributes, curvature, *reporting(model, evaluate, accumulate, progress))
     stats["seconds_attributes"] = time.perf_counter() - t0
     return mesh, ex
+
+
+def reporting(model, evaluate, accumulate, progress):
+    """``(evaluate, accumulate)`` for :func:`.vertex_data.vertex_data` that report to ``progress``.
+
+    Normals go in chunks of about :data:`.progress.WORK_PER_CHUNK` element
+    evaluations, and so do the attributes when the tree's own
+    ``accumulate_attributes`` does them (the block fast path is one call).
+    Without ``progress`` both are returned unchanged.
+    """
+    if not progress:
+        return evaluate, accumulate
+    step = max(1, int(WORK_PER_CHUNK // max(getattr(progress, "per_point", 1.0), 1.0)))
+    inner = evaluate or (lambda p, rows: model.evaluate(p))
+
+    def evaluate_reporting(p, rows):
+        start = rows.start or 0
+        if len(p) <= step:
+            out = inner(p, rows)
+            progress("normals", rows.stop, rows.stop)
+            return out
+        v, g = [], []
+        for s in range(0, len(p), step):
+            e = min(s + step, len(p))
+            vs, gs = inner(p[s:e], slice(start + s, start + e))
+            v.append(vs)
+            g.append(gs)
+            progress("normals", start + e, start + len(p))
+        return (None if v[0] is None else np.concatenate(v)), np.concatenate(g)
+
+    if accumulate is None:
+        def accumulate(p, acc):
+            # Chunks of vertices, each into its own accumulator (element ids are
+            # given per call in the same leaf order, so every chunk numbers them
+            # alike), copied into the rows of ``acc``, which are disjoint.
+            for s in range(0, len(p), step):
+                e = min(s + step, len(p))
+                part = AttributeAccumulator(e - s)
+                model.root.accumulate_attributes(p[s:e], part)
+                for key in ("weight", "color", "best", "element", "material"):
+                    getattr(acc, key)[s:e] = getattr(part, key)
+                acc.names = part.names
+                progress("attributes", e, len(p))
+    return evaluate_reporting, accumulate
 
 
 def finish(mesh, stats, backend, h, t_start):

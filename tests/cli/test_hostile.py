@@ -120,3 +120,54 @@ def test_two_million_balls_under_256_mib_stay_within_the_budget(tmp_path, capsys
         tracemalloc.stop()
     assert_one_line_error(r, "over the budget of 256 MiB", "--budget")
     assert peak < 256 * MiB and not out.exists()
+
+
+def cauchy_scene(path, n, seed=1):
+    """``n`` overlapping Cauchy convolution segments at resolution 20 (the slow case of the report)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-1, 1, (n, 3))
+    b = a + rng.normal(0, 0.5, (n, 3))
+    root = {"type": "sum", "children": [
+        {"type": "segment", "start": p.tolist(), "end": q.tolist(), "radius": 0.3, "surface": "convolution",
+         "kernel": "cauchy"} for p, q in zip(a, b)]}
+    return write(path, {"root": root, "resolution": 20})
+
+
+def test_progress_lines_and_the_work_limit(tmp_path, capsys):
+    scene = cauchy_scene(tmp_path / "c.json", 8)
+    out = tmp_path / "c.ply"
+    r = run_main(capsys, "mesh", scene, "-o", out, "--progress")
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    assert lines[0] == "progress: bounds 0%" and lines[-1] == "progress: attributes 100%"
+    out.unlink()
+    assert_one_line_error(run_main(capsys, "mesh", scene, "-o", out, "--max-work", "1000"),
+                          "max_work", "element evaluations, over the limit of 1e+03", "--max-work")
+    assert not out.exists()
+
+
+def test_the_thousand_cauchy_segments_are_warned_up_front_and_stop_on_ctrl_c(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    from test_cli import ROOT
+
+    scene = cauchy_scene(tmp_path / "c.json", 1000)
+    out = tmp_path / "c.ply"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "implicit_addon", "mesh", str(scene), "-o", str(out),
+                             "--progress"], stderr=subprocess.PIPE, text=True, env=env)
+    seen = []
+    for line in proc.stderr:  # the warning comes before any long work
+        seen.append(line)
+        if line.startswith("warning: about"):
+            break
+    proc.send_signal(signal.SIGINT)
+    _, rest = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert any("element evaluations projected" in s for s in seen), seen
+    assert rest.strip().splitlines()[-1] == "error: interrupted; nothing written"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
