@@ -108,9 +108,10 @@ def cmd_mesh(args):
     start = time.perf_counter()
     line = ProgressLine(sys.stderr) if args.progress or sys.stderr.isatty() else None
     try:
+        if args.no_attributes:
+            settings["attributes"] = False
         mesh = polygonize(
             scene.model,
-            attributes=not args.no_attributes,
             curvature=args.curvature,
             budget_bytes=budget,
             progress=line,

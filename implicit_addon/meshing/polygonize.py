@@ -23,7 +23,8 @@ Pipeline
    sparse grid built from the active blocks, with ``adaptivity``.
 4. **Per-vertex data** (:mod:`.vertex_data`): normals from the analytic
    gradient (``-grad F / |grad F|``), blended colors, dominant element and
-   material (:meth:`~implicit_addon.field.node.Node.accumulate_attributes`),
+   material, rest coordinates and texture coordinates
+   (:meth:`~implicit_addon.field.node.Node.accumulate_attributes`),
    optionally mean and Gaussian curvature from the Hessian.
 
 Guarantee
@@ -72,6 +73,7 @@ import time
 
 import numpy as np
 
+from .. import jit
 from ..errors import ModelError
 from ..field.attributes import AttributeAccumulator
 from ..field.bounds import Box
@@ -81,7 +83,7 @@ from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, check_indices, domain, voxe
 from .marching import Extraction, extract_blocks
 from .mesh import Mesh
 from .progress import WORK_PER_CHUNK, Progress, check_work, per_point, upfront_work
-from .vertex_data import vertex_data
+from .vertex_data import attribute_set, vertex_data
 
 
 def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="auto", adaptivity=0.0,
@@ -102,9 +104,13 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
         Extraction backend; ``mesh.stats["mesher"]`` says which ran.
     adaptivity : float in [0, 1]
         OpenVDB only: merge faces in flat regions (0 = uniform mesh).
-    attributes : bool
-        Compute ``"color"``, ``"material"``, ``"element"`` per vertex and
-        ``"material"`` per face.
+    attributes : bool, str or iterable of str
+        Attribute groups (:data:`.vertex_data.ATTRIBUTE_GROUPS`): ``"color"``
+        computes ``"color"``, ``"material"``, ``"element"`` per vertex and
+        ``"material"`` per face; ``"rest"`` the coordinates that stick,
+        ``"rest_position"`` (V, 3) and ``"uv"`` (V, 2) (see
+        ``docs/user-guide.md``, "Texture coordinates that stick"). ``True``
+        (the default) is both, ``False`` none.
     curvature : bool
         Also compute ``"mean_curvature"`` and ``"gaussian_curvature"``.
     budget_bytes : int, optional
@@ -134,6 +140,7 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     """
     t_start = time.perf_counter()
     stats = {}
+    attributes = attribute_set(attributes)  # a bad name fails before any work
     budget = DEFAULT_BUDGET if budget_bytes is None else int(budget_bytes)
     if budget <= 0:
         raise ModelError("budget_bytes", "must be > 0")
@@ -223,7 +230,7 @@ def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame
     attributes.
     """
     t0 = time.perf_counter()
-    if details:
+    if details or jit.enabled():  # the compiled extraction also gives the mesh's edges
         ex = extract_blocks(values, blocks, BLOCK, details=True)
     else:
         v, f, vb = extract_blocks(values, blocks, BLOCK, return_blocks=True)
@@ -231,7 +238,7 @@ def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame
     stats["seconds_extract"] = time.perf_counter() - t0
     frame = grid.g0 if frame is None else frame
     t0 = time.perf_counter()
-    mesh = Mesh(grid.to_world(ex.vertices, frame), ex.faces)
+    mesh = Mesh(grid.to_world(ex.vertices, frame), ex.faces, edges=ex.edges, corner_edges=ex.corner_edges)
     evaluate = accumulate = None
     # Reuse the (block, element) pairs of the sampling pass.
     origins = grid.block_lo(blocks, frame=frame)
@@ -287,13 +294,28 @@ def reporting(model, evaluate, accumulate, progress):
             # alike), copied into the rows of ``acc``, which are disjoint.
             for s in range(0, len(p), step):
                 e = min(s + step, len(p))
-                part = AttributeAccumulator(e - s)
+                part = AttributeAccumulator(e - s, rest=acc.rest is not None)
                 model.root.accumulate_attributes(p[s:e], part)
-                for key in ("weight", "color", "best", "element", "material"):
-                    getattr(acc, key)[s:e] = getattr(part, key)
-                acc.names = part.names
+                for key in ("weight", "color", "best", "element", "material", "rest"):
+                    if getattr(acc, key) is not None:
+                        getattr(acc, key)[s:e] = getattr(part, key)
+                acc.names, acc.charts = part.names, part.charts
                 progress("attributes", e, len(p))
     return evaluate_reporting, accumulate
+
+
+def _warm_up_kernels():
+    """Every compiled kernel once, with the argument types of a real run (:func:`.jit.add_warm_up`)."""
+    from ..field.model import Model
+    from ..nodes.balls import Balls
+
+    model = Model(Balls([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0]], [1.0, 0.8], [2.0, -0.2], kernel="blender"), 0.6)
+    polygonize(model, resolution=12, attributes=True)
+    # a domain box cut through the model: the extraction's fix-up path for unsampled owners
+    polygonize(model, resolution=12, bounds=(np.array([-1.2, -1.2, -1.2]), np.array([0.3, 1.2, 1.2])))
+
+
+jit.add_warm_up(_warm_up_kernels)
 
 
 def finish(mesh, stats, backend, h, t_start):

@@ -21,8 +21,9 @@ Everything here is evaluated exactly, in closed form:
   (``D = tau^2 + q^2``) are theirs; over a triangle we use their
   angular decomposition (a fan of triangles around the foot point of ``p``
   in the triangle's plane, each integrated in polar coordinates).
-* **Polynomial kernels** ``blender`` ``(1 - s^2)^3`` and ``wyvill``
-  ``1 - 22/9 s^2 + 17/9 s^4 - 4/9 s^6``. These are polynomials in ``s^2``,
+* **Polynomial kernels** ``blender`` ``(1 - s^2)^3``, ``wyvill``
+  ``1 - 22/9 s^2 + 17/9 s^4 - 4/9 s^6`` and ``sixth_order``
+  ``(1 - s^2)^3 (1 + 3 s^2)``. These are polynomials in ``s^2``,
   so along a segment, once the segment is clipped to the kernel's support
   ball, the integrand is a polynomial of degree <= 7 in the arc length
   (derived here). Gauss-Legendre quadrature with 5 nodes integrates
@@ -31,7 +32,13 @@ Everything here is evaluated exactly, in closed form:
   at nearby ends). Over a triangle, the same fan decomposition reduces the
   area integral to a line integral of ``Psi(r^2) = Phi(r) / r^2``, a
   polynomial (``Phi`` the radial antiderivative, in closed form; derived
-  here), again integrated exactly by Gauss-Legendre.
+  here), again integrated exactly by Gauss-Legendre (``n + 2`` nodes for a
+  polynomial of degree ``n`` in ``s^2``).
+* **Kernels with odd powers of s and the Gaussian** (``cubic``,
+  ``nishimura``, ``bspline``, ``gaussian``): :mod:`.profiles` (closed forms
+  on shells of the kernel's pieces; erf for the Gaussian, whose fan-line
+  integral over triangles is the one quadrature, of documented accuracy).
+  ``inverse_power`` has no closed-form integral and is refused.
 
 Linear densities. Along a segment the density ``lambda = lambda_h + beta tau``
 only adds the first moment. Over a triangle, ``lambda(y) = lambda(p') +
@@ -79,10 +86,10 @@ import math
 
 import numpy as np
 
-from ..field.kernels import CauchyKernel
+from ..field.kernels import CauchyKernel, make_kernel
+from . import profiles
 from .geometry import TriangleGeometry
-
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
+from .line_profile import LineProfile
 
 #: Polynomial kernels as coefficients of ``k`` in powers of ``v = 1 - s^2``
 #: (derived: ``(1 - s^2)^3 = v^3``; Wyvill's ``1 - 22/9 u + 17/9 u^2 - 4/9 u^3``
@@ -92,10 +99,14 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
 POLYNOMIALS = {
     "blender": (0.0, 0.0, 0.0, 1.0),
     "wyvill": (0.0, 0.0, 5.0 / 9.0, 4.0 / 9.0),
+    # (1 - s^2)^3 (1 + 3 s^2) = v^3 (4 - 3 v): the v^4 term never exceeds 3/4 of the v^3 term.
+    "sixth_order": (0.0, 0.0, 0.0, 4.0, -3.0),
 }
 
-#: Kernels whose convolution has a closed form here.
-CONVOLUTION_KERNELS = ("blender", "cauchy", "wyvill")
+#: Kernels whose convolution has a closed form here (along segments, and over triangles except
+#: the Gaussian's one quadrature, see :mod:`.profiles`), in the order the docs list them.
+CONVOLUTION_KERNELS = ("blender", "wyvill", "sixth_order", "cubic", "nishimura", "bspline", "gaussian",
+                       "cauchy")
 
 
 def _poly(c, u):
@@ -103,49 +114,6 @@ def _poly(c, u):
     for a in c[-2::-1]:
         out = out * u + a
     return out
-
-
-class LineProfile:
-    """Integrals of one kernel along lines and over planes (unnormalized).
-
-    ``f(d2) = k(sqrt(d2) / R)`` as a function of the squared distance.
-    Subclasses implement the moments; this class holds the constants.
-    """
-
-    name = ""
-    support = 1.0
-    edge_value = 0.0  # k(support): 0 for compact kernels
-
-    # -- along a line: tau is the coordinate from the foot point ------------
-    def line_moments(self, rho2, ta, tb, R, derivative=True):
-        """``M_k = int tau^k f`` (k = 0, 1) and ``N_k = int tau^k f'`` (k = 0..2; ``None``
-        without ``derivative``)."""
-        raise NotImplementedError
-
-    # -- over a plane, fan decomposition ------------------------------------
-    def fan_line(self, d, z, s1, s2, R, derivative=True):
-        """``d * int_{s1}^{s2} Psi(d^2 + s^2) ds`` for ``f`` and (if asked) for ``f'``."""
-        raise NotImplementedError
-
-    def radial(self, rc, z, R):
-        """``Phi(rc) = int_0^rc f(r^2 + z^2) r dr`` for ``f`` and ``f'``."""
-        raise NotImplementedError
-
-    def edge_phi(self, d, z, s1, s2, R, derivative=True):
-        """``int_{s1}^{s2} Phi(sqrt(d^2 + s^2)) ds`` for ``f`` and (if asked) ``f'``."""
-        raise NotImplementedError
-
-    # -- normalization -------------------------------------------------------
-    @property
-    def line_norm(self):
-        """``C_1``: integral of ``k`` along a full line through the center (R = 1)."""
-        m = self.line_moments(np.zeros(1), np.array([-self.support]), np.array([self.support]), 1.0)
-        return float(m[0][0])
-
-    @property
-    def plane_norm(self):
-        """``C_2``: integral of ``k`` over a full plane through the center (R = 1)."""
-        return float(2.0 * math.pi * self.radial(np.array([self.support]), np.zeros(1), 1.0)[0][0])
 
 
 class PolynomialProfile(LineProfile):
@@ -158,13 +126,17 @@ class PolynomialProfile(LineProfile):
         self.name = name
         self.c = np.asarray(POLYNOMIALS[name], dtype=np.float64)
         self.dc = -self.c[1:] * np.arange(1, len(self.c))  # dk/du = -dQ/dv
+        # Degree n in v: every integrand below is a polynomial of degree <= 2 n + 2 in the
+        # arc length (edge_phi's r^2 Psi), integrated exactly by n + 2 Gauss-Legendre nodes
+        # (5 for the cubics in v, 6 for sixth_order).
+        self._gx, self._gw = np.polynomial.legendre.leggauss(len(self.c) + 1)
 
     def line_moments(self, rho2, ta, tb, R, derivative=True):
         mid = 0.5 * (ta + tb)[:, None]
         half = 0.5 * (tb - ta)[:, None]
-        tau = mid + half * _GL_X
+        tau = mid + half * self._gx
         v = ((R * R - rho2)[:, None] - tau * tau) / (R * R)
-        w = half * _GL_W
+        w = half * self._gw
         f = _poly(self.c, v) * w
         if not derivative:
             return f.sum(1), (f * tau).sum(1), None, None, None
@@ -194,11 +166,11 @@ class PolynomialProfile(LineProfile):
     def fan_line(self, d, z, s1, s2, R, derivative=True):
         mid = 0.5 * (s1 + s2)[:, None]
         half = 0.5 * (s2 - s1)[:, None]
-        s = mid + half * _GL_X
+        s = mid + half * self._gx
         rc2 = (R * R - z * z)[:, None]
         alpha = rc2 / (R * R)
         v = (rc2 - d[:, None] ** 2 - s * s) / (R * R)  # >= 0 on the clipped chord
-        w = half * _GL_W * d[:, None]
+        w = half * self._gw * d[:, None]
         f = (self._psi(self.c, alpha, v) * w).sum(1)
         if not derivative:
             return f, None
@@ -208,11 +180,11 @@ class PolynomialProfile(LineProfile):
         # Phi(r) = r^2 Psi(r^2): a polynomial of degree 8 in s, integrated exactly.
         mid = 0.5 * (s1 + s2)[:, None]
         half = 0.5 * (s2 - s1)[:, None]
-        s = mid + half * _GL_X
+        s = mid + half * self._gx
         rc2 = (R * R - z * z)[:, None]
         r2 = d[:, None] ** 2 + s * s
         v = (rc2 - r2) / (R * R)
-        w = half * _GL_W * r2
+        w = half * self._gw * r2
         f = (self._psi(self.c, rc2 / (R * R), v) * w).sum(1)
         if not derivative:
             return f, None
@@ -307,9 +279,23 @@ def profile(kernel):
             f"convolution surfaces need a kernel with a closed-form integral "
             f"({', '.join(CONVOLUTION_KERNELS)}), got {name!r}; use surface 'distance' for it"
         )
-    if name not in _PROFILES:
-        _PROFILES[name] = CauchyProfile() if name == "cauchy" else PolynomialProfile(name)
-    return _PROFILES[name]
+    params = kernel.params() if hasattr(kernel, "params") else {}
+    key = (name, tuple(sorted(params.items())), getattr(kernel, "iso", None))
+    if key not in _PROFILES:
+        if name == "cauchy":
+            prof = CauchyProfile()
+        elif name in POLYNOMIALS:
+            prof = PolynomialProfile(name)
+        elif name == "gaussian":
+            # In the bound kernel's units (its peak depends on the threshold); the primitive's
+            # normalization divides the amplitude out again.
+            if not hasattr(kernel, "peak"):
+                kernel = make_kernel(name)
+            prof = profiles.GaussianProfile(kernel.blobbiness, kernel.peak)
+        else:
+            prof = profiles.PowerProfile(name)
+        _PROFILES[key] = prof
+    return _PROFILES[key]
 
 
 # ---------------------------------------------------------------------------
@@ -503,7 +489,7 @@ def decay_table(prof, dim):
     whole line (plane) of unit weight and density can produce at distance
     ``D``; a segment (triangle) produces less.
     """
-    key = (prof.name, dim)
+    key = (prof.key, dim)
     if key not in _TABLES:
         sig = np.linspace(0.0, prof.support, 4097)
         if dim == 1:

@@ -15,7 +15,8 @@ Public functions (reused by the runtime, the operators and the bake):
 - :func:`model_objects`, :func:`source_tree`,
 - :func:`scene_dict_for` (model, depsgraph, render) -> scene dict,
 - :func:`model_from_scene_dict` (scene dict) -> engine ``Scene``,
-- :func:`polygonize_settings` (model, render) -> keyword arguments.
+- :func:`polygonize_settings` (model, render) -> keyword arguments,
+- :func:`resolve_voxel_size`, :func:`meshing_box` (a relative resolution's voxel size).
 """
 
 import numpy as np
@@ -24,6 +25,7 @@ from mathutils.geometry import interpolate_bezier
 
 from ...implicit_addon.choices import (
     BLEND_CHOICES,
+    CSG_MODE_CHOICES,
     KERNEL_CHOICES,
     MESHER_CHOICES,
     MORPH_MODE_CHOICES,
@@ -33,6 +35,8 @@ from ...implicit_addon.choices import (
 )
 from ...implicit_addon.scene import schema as scene_schema
 from ...implicit_addon.scene.readers import scene_from_dict
+from ..properties import resolution_mode, upgrade
+from . import resolution
 
 ROLES_IN_TREE = {"SOURCE", "GROUP", "WARP"}
 
@@ -203,6 +207,13 @@ def _common(src, obj):
 
 def _surface(src):
     return SURFACE_CHOICES.name_of(src.surface)
+
+
+def convolves(kernel_item):
+    """True if the kernel enum item has a convolution surface (a closed-form integral)."""
+    from ...implicit_addon.nodes.convolution import CONVOLUTION_KERNELS
+
+    return KERNEL_NAMES[kernel_item] in CONVOLUTION_KERNELS
 
 
 # ---------------------------------------------------------------------------
@@ -495,11 +506,144 @@ def _point_thickness(obj, mesh, src):
     return np.ones(n)
 
 
+#: Per-blob attributes of mesh-vertex and point-cloud sources: setting -> (accepted data types, kind).
+BLOB_ATTRIBUTES = {
+    "weight_attribute": ({"FLOAT", "INT"}, "float"),
+    "color_attribute": ({"FLOAT_COLOR", "BYTE_COLOR"}, "color"),
+    "material_attribute": ({"INT", "INT8"}, "integer"),
+}
+
+
+def _checked_attribute(obj, attributes, setting, src):
+    """The named point attribute a blob setting reads, or ``None`` (no name, or no such attribute)."""
+    name = getattr(src, setting)
+    attr = attributes.get(name) if name else None
+    if attr is None:
+        return None
+    kinds, kind = BLOB_ATTRIBUTES[setting]
+    if attr.domain != "POINT" or attr.data_type not in kinds:
+        raise ValueError(f"{obj.name}: attribute {name!r} must be a {kind} point attribute "
+                         f"(it is {attr.data_type} on {attr.domain})")
+    return attr
+
+
+def blob_attributes(obj, attributes, n, src):
+    """Per-blob ``(weights, colors, materials)`` of a source whose points are blobs.
+
+    Each comes from the point attribute its setting names (``weight_attribute``
+    scaling the source's Weight, ``color_attribute``, ``material_attribute``
+    giving the material slot), or is the source's own value when the
+    attribute is absent.
+    """
+    weights = np.full(n, float(src.weight))
+    attr = _checked_attribute(obj, attributes, "weight_attribute", src)
+    if attr is not None:
+        w = np.zeros(n, dtype=np.float64 if attr.data_type == "FLOAT" else np.int64)
+        attr.data.foreach_get("value", w)
+        weights = weights * w
+    colors = np.tile(np.asarray(src.color, dtype=np.float64), (n, 1))
+    attr = _checked_attribute(obj, attributes, "color_attribute", src)
+    if attr is not None:
+        c = np.zeros(n * 4)
+        attr.data.foreach_get("color", c)  # scene-linear for byte colors too
+        colors = c.reshape(n, 4)
+    materials = np.full(n, int(src.material_slot), dtype=np.int64)
+    attr = _checked_attribute(obj, attributes, "material_attribute", src)
+    if attr is not None:
+        attr.data.foreach_get("value", materials)
+        materials = np.maximum(materials, 0)
+    return weights, colors, materials
+
+
+def reads_edit_mesh(obj):
+    """True when a mesh source's blobs come from its edit mesh (:func:`edit_mesh_blobs`):
+    it is in Edit Mode and has no modifiers between the edit mesh and what it shows."""
+    return obj.mode == "EDIT" and obj.data.is_editmode and not any(m.show_viewport for m in obj.modifiers)
+
+
+def _srgb_to_linear(c):
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def edit_mesh_blobs(obj):
+    """Points and per-blob values of a mesh source in Edit Mode, read through ``bmesh``.
+
+    In Edit Mode the mesh lives in its ``BMesh`` (``obj.data`` holds the
+    geometry from before Edit Mode until it is left), so the surface follows
+    every move, radius or weight change as it is made. Returns ``(points
+    (N, 3) in the object's space, radius factors, weights, colors,
+    materials)``, the same values :func:`mesh_source` reads from the mesh
+    outside Edit Mode.
+    """
+    import bmesh
+
+    src = obj.implicit.source
+    bm = bmesh.from_edit_mesh(obj.data)
+    verts = bm.verts
+    n = len(verts)
+    co = np.array([v.co[:] for v in verts], dtype=np.float64).reshape(-1, 3)
+    layers = verts.layers
+
+    def layer(setting_name, kinds):
+        """The bmesh layer of the attribute a setting names, checked like the mesh's."""
+        name = getattr(src, setting_name)
+        if not name:
+            return None, None
+        for kind, coll in kinds:
+            lay = coll.get(name)
+            if lay is not None:
+                return kind, lay
+        attr = obj.data.attributes.get(name)  # another type or domain: the same message as outside
+        if attr is not None and setting_name in BLOB_ATTRIBUTES:
+            _checked_attribute(obj, obj.data.attributes, setting_name, src)
+        return None, None
+
+    radius = np.ones(n)
+    if src.thickness == "VERTEX_GROUP" and src.vertex_group:
+        vg = obj.vertex_groups.get(src.vertex_group)
+        if vg is None:
+            raise ValueError(f"{obj.name}: vertex group {src.vertex_group!r} not found")
+        deform = layers.deform.active
+        radius = np.zeros(n)
+        if deform is not None:
+            radius = np.array([v[deform].get(vg.index, 0.0) for v in verts], dtype=np.float64)
+    elif src.thickness == "ATTRIBUTE" and src.attribute:
+        _, lay = layer("attribute", (("float", layers.float), ("int", layers.int)))
+        if lay is None:
+            raise ValueError(f"{obj.name}: no float point attribute {src.attribute!r}")
+        radius = np.array([v[lay] for v in verts], dtype=np.float64)
+    weights = np.full(n, float(src.weight))
+    _, lay = layer("weight_attribute", (("float", layers.float), ("int", layers.int)))
+    if lay is not None:
+        weights = weights * np.array([v[lay] for v in verts], dtype=np.float64)
+    colors = np.tile(np.asarray(src.color, dtype=np.float64), (n, 1))
+    kind, lay = layer("color_attribute", (("float", layers.float_color), ("byte", layers.color)))
+    if lay is not None:
+        colors = np.array([v[lay][:] for v in verts], dtype=np.float64).reshape(n, 4)
+        if kind == "byte":  # bmesh gives a byte color's stored (sRGB) values; the mesh gives linear
+            colors[:, :3] = _srgb_to_linear(colors[:, :3])
+    materials = np.full(n, int(src.material_slot), dtype=np.int64)
+    _, lay = layer("material_attribute", (("int", layers.int),))
+    if lay is not None:
+        materials = np.maximum(np.array([v[lay] for v in verts], dtype=np.int64), 0)
+    return co, radius, weights, colors, materials
+
+
 def mesh_source(obj, obj_eval, to_model, src):
-    """Mesh object -> point blobs (vertices), segments (edges) or triangles (faces)."""
+    """Mesh object -> point blobs (vertices), segments (edges) or triangles (faces).
+
+    Vertex blobs take per-vertex weights, colors and material slots from the
+    point attributes the source names (:func:`blob_attributes`); in Edit Mode
+    they are read from the edit mesh (:func:`edit_mesh_blobs`).
+    """
+    m = _np_matrix(to_model.of(obj_eval))
+    if src.mesh_elements == "VERTICES" and reads_edit_mesh(obj):
+        co, factor, weights, colors, materials = edit_mesh_blobs(obj)
+        return _balls(src, obj, _apply(m, co), factor * src.radius * _mean_scale(m), weights, colors,
+                      materials)
     mesh = obj_eval.to_mesh()
     try:
-        m = _np_matrix(to_model.of(obj_eval))
         n = len(mesh.vertices)
         co = np.zeros(n * 3)
         mesh.vertices.foreach_get("co", co)
@@ -507,7 +651,7 @@ def mesh_source(obj, obj_eval, to_model, src):
         radii = _point_thickness(obj, mesh, src) * src.radius * _mean_scale(m)
         d = _common(src, obj)
         if src.mesh_elements == "VERTICES":
-            return _balls(src, obj, pts, radii)
+            return _balls(src, obj, pts, radii, *blob_attributes(obj, mesh.attributes, n, src))
         if src.mesh_elements == "EDGES":
             e = np.zeros(len(mesh.edges) * 2, dtype=np.int64)
             mesh.edges.foreach_get("vertices", e)
@@ -552,15 +696,23 @@ def armature_source(obj, obj_eval, to_model, src):
     return _union(nodes, src, obj.name)
 
 
-def _balls(src, obj, centers, radii):
-    """Many point blobs as one vectorized ``balls`` node (or nothing)."""
+def _balls(src, obj, centers, radii, weights=None, colors=None, materials=None):
+    """Many point blobs as one vectorized ``balls`` node (or nothing).
+
+    ``weights``, ``colors``, ``materials``: per blob (default: the source's
+    own). Blobs of zero radius add nothing and are left out.
+    """
     keep = radii > 0
     n = int(keep.sum())
     if not n:
         return []
     d = _common(src, obj)
+    weight, color, material = d.pop("weight"), d.pop("color"), d.pop("material")
     d.update(type="balls", centers=np.asarray(centers)[keep].tolist(), radii=radii[keep].tolist(),
-             weights=d.pop("weight"), colors=[d.pop("color")] * n, materials=[d.pop("material")] * n)
+             weights=weight if weights is None else np.asarray(weights, dtype=np.float64)[keep].tolist(),
+             colors=[color] * n if colors is None else np.asarray(colors, dtype=np.float64)[keep].tolist(),
+             materials=[material] * n if materials is None else
+             np.asarray(materials, dtype=np.int64)[keep].tolist())
     return [d]
 
 
@@ -603,7 +755,9 @@ def particle_source(obj, obj_eval, to_model, src):
 
 
 def pointcloud_source(obj, obj_eval, to_model, src):
-    """Point cloud object -> point blobs with its ``radius`` attribute."""
+    """Point cloud object -> point blobs with its ``radius`` attribute (and per-point
+    weights, colors and material slots, :func:`blob_attributes`). Edit Mode edits the
+    point cloud itself, so the evaluated one is current there too."""
     m = _np_matrix(to_model.of(obj_eval))
     pc = obj_eval.data
     n = len(pc.points)
@@ -612,7 +766,8 @@ def pointcloud_source(obj, obj_eval, to_model, src):
     r = np.full(n, 1.0)
     if "radius" in pc.attributes:
         pc.attributes["radius"].data.foreach_get("value", r)
-    return _balls(src, obj, _apply(m, co.reshape(-1, 3)), r * src.radius * _mean_scale(m))
+    return _balls(src, obj, _apply(m, co.reshape(-1, 3)), r * src.radius * _mean_scale(m),
+                  *blob_attributes(obj, pc.attributes, n, src))
 
 
 def source_nodes(obj, obj_eval, to_model):
@@ -654,6 +809,12 @@ BLEND_FIELDS = {
     "SHELL": lambda g: {"thickness": float(g.shell_thickness)},
     "SUPER_ELLIPTIC": lambda g: {
         "radius": float(g.blend_radius), "thumbweight": float(g.thumbweight), "improved": bool(g.improved)},
+    "POLYNOMIAL": lambda g: {
+        "radius": float(g.blend_radius), "n": int(g.poly_n), "a": float(g.poly_a), "b": float(g.poly_b),
+        "mode": CSG_MODE_CHOICES.name_of(g.csg_mode)},
+    "P_NORM": lambda g: {
+        "radius": float(g.blend_radius), "exponent": float(g.pnorm_exponent),
+        "mode": CSG_MODE_CHOICES.name_of(g.csg_mode)},
 }
 
 
@@ -672,10 +833,11 @@ SINGLE_CHILD = {"offset", "shell"}
 #: Blends that add or compare raw densities: a signed-distance child would
 #: swamp them (T - d is hugely negative far away), so such children join by
 #: hard union instead (see :func:`group_node`).
-DENSITY_BLENDS = {"sum", "max", "ricci"}
+DENSITY_BLENDS = {"sum", "max", "ricci", "branch"}
 #: Nodes that keep their children's signed-distance style (F = T + phi).
 SDF_PRESERVING = {"union", "intersection", "difference", "smooth_union", "smooth_intersection",
-                  "smooth_difference", "offset", "shell", "morph", "twist", "bend", "taper", "ffd"}
+                  "smooth_difference", "offset", "shell", "morph", "twist", "bend", "taper", "ffd",
+                  "polynomial_blend", "pnorm_blend"}
 
 
 def is_sdf(d):
@@ -844,19 +1006,74 @@ def polygonize_settings(model, render=False, depsgraph=None):
     """Keyword arguments for ``polygonize`` from the model's settings.
 
     ``bounds`` is the model's bounds box when "Limit to Box" is on, else
-    ``None`` (the engine derives the region from the field).
+    ``None`` (the engine derives the region from the field). ``voxel_size`` is
+    the viewport's (or with ``render`` the render's); a relative resolution is
+    resolved against the model's meshing box, which needs its scene dict (and
+    a depsgraph). The attribute groups travel in the scene dict (:func:`scene_dict_for`).
     """
     ms = (model.evaluated_get(depsgraph) if depsgraph is not None else model).implicit.model
-    kw = {
-        "voxel_size": float(ms.render_voxel_size if render else ms.voxel_size),
+    res = resolution.spec(ms, render, mode=resolution_mode(ms))
+    kw = dict(voxel_size=res.get("voxel_size"), **meshing_settings(ms))
+    if kw["voxel_size"] is None:
+        import bpy
+
+        dg = depsgraph if depsgraph is not None else bpy.context.evaluated_depsgraph_get()
+        kw["voxel_size"] = scene_dict_for(model, dg, render=render)["voxel_size"]
+    return kw
+
+
+def meshing_settings(ms):
+    """``polygonize`` keyword arguments of model settings ``ms`` but the voxel size:
+    mesher, adaptivity, memory budget, and the Bounds box when "Limit to Box" is on."""
+    return {
         "mesher": MESHER_NAMES[ms.mesher],
         "adaptivity": float(ms.adaptivity),
         "budget_bytes": int(ms.memory_limit) * (1 << 20),
-        "bounds": None,
+        "bounds": bounds_box(ms) if ms.use_bounds else None,
     }
-    if ms.use_bounds:
-        kw["bounds"] = bounds_box(ms)
-    return kw
+
+
+def meshing_box(engine_model, ms, bounds=None):
+    """The box a model is meshed in: ``bounds`` if given, else the field's own
+    bounds, else (an unbounded field: planes, quadrics) the model's Bounds box
+    grown to hold every bounded leaf's support, so compact sources are never
+    cut by it. ``(lo, hi)`` lists, or ``None`` when the field is empty.
+    """
+    if bounds is not None:
+        return bounds
+    b = engine_model.bounds()
+    if b is not None:
+        return None if b.is_empty else (b.lo.tolist(), b.hi.tolist())
+    lo, hi = (np.asarray(v, dtype=np.float64) for v in bounds_box(ms))
+    for leaf in engine_model.root.leaves():
+        lb = leaf.support() or leaf.bounds(leaf.iso)
+        if lb is not None and not lb.is_empty:
+            lo, hi = np.minimum(lo, lb.lo), np.maximum(hi, lb.hi)
+    return lo.tolist(), hi.tolist()
+
+
+def resolve_voxel_size(d, ms, engine_model=None, bounds=None):
+    """Give scene dict ``d`` its ``voxel_size`` (a relative resolution needs the model's box).
+
+    ``engine_model`` (the engine model of ``d``, built here if not given) and
+    ``bounds`` (the explicit meshing box) spare a second build. Returns the
+    voxel size; ``d`` is changed in place.
+    """
+    if d.get("voxel_size") is not None:
+        return d["voxel_size"]
+    res = d["metadata"]["blender"]["resolution"]
+    box = None
+    if d["root"] is not None:
+        if engine_model is None:
+            engine_model = model_from_scene_dict(dict(d, root=pack_balls(d["root"]))).model
+        box = meshing_box(engine_model, ms, bounds if bounds is not None else d.get("bounds"))
+    d["voxel_size"] = resolution.voxel_size(res, box)
+    return d["voxel_size"]
+
+
+def attribute_groups(ms):
+    """The engine attribute groups of model settings ``ms``: colors always, rest coordinates by choice."""
+    return ["color", "rest"] if ms.rest_coordinates else ["color"]
 
 
 def bounds_box(ms):
@@ -871,35 +1088,48 @@ def bounds_box(ms):
     return lo.tolist(), hi.tolist()
 
 
-def scene_dict_for(model, depsgraph, render=False):
+def scene_dict_for(model, depsgraph, render=False, resolve=True):
     """The full engine scene dict of ``model`` read through ``depsgraph``.
 
-    ``render`` picks the render voxel size. ``root`` is ``None`` for a
+    ``render`` picks the render resolution. ``root`` is ``None`` for a
     model without (enabled) sources. Raises ``ValueError`` for Blender-side
     problems (a missing vertex group or lattice), naming the object.
+
+    ``metadata.blender.resolution`` records the resolution spec
+    (:mod:`.resolution`). With a relative resolution the voxel size depends on
+    the model's box, so ``resolve=False`` leaves ``voxel_size`` out (the live
+    updater checks for changes first and resolves while meshing, from the
+    engine model it builds anyway: :func:`resolve_voxel_size`).
     """
+    upgrade(model)  # a model from before resolution modes: say so once, before reading it
     model_eval = model.evaluated_get(depsgraph)
     ms = model_eval.implicit.model
-    settings_ = polygonize_settings(model, render, depsgraph)
+    res = resolution.spec(ms, render, mode=resolution_mode(ms))
     materials = [s.material.name if s.material else "" for s in model_eval.material_slots]
     d = {
         "format": scene_schema.FORMAT,
         "version": scene_schema.VERSION,
         "name": model.name,
         "threshold": float(ms.threshold),
-        "voxel_size": settings_["voxel_size"],
-        "mesher": settings_["mesher"],
-        "adaptivity": settings_["adaptivity"],
+        "voxel_size": res.get("voxel_size"),
+        "mesher": MESHER_NAMES[ms.mesher],
+        "adaptivity": float(ms.adaptivity),
         "root": root_dict(model, depsgraph),
         # Blender-side settings the mesh depends on (kept as is by the engine;
         # part of the live updater's change signature)
         "metadata": {"blender": {"object": model.name, "memory_limit_mb": int(ms.memory_limit),
-                                 "smooth_shading": bool(ms.smooth_shading)}},
+                                 "smooth_shading": bool(ms.smooth_shading), "resolution": res}},
     }
+    if d["voxel_size"] is None:
+        del d["voxel_size"]
     if materials:
         d["materials"] = materials
-    if settings_["bounds"] is not None:
-        d["bounds"] = list(settings_["bounds"])
+    if not ms.rest_coordinates:  # the default groups otherwise (files stay short)
+        d["attributes"] = attribute_groups(ms)
+    if ms.use_bounds:
+        d["bounds"] = list(bounds_box(ms))
+    if resolve:
+        resolve_voxel_size(d, ms)
     return d
 
 

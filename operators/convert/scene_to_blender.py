@@ -26,6 +26,7 @@ from mathutils import Matrix, Quaternion, Vector
 
 from ...implicit_addon.choices import (
     BLEND_CHOICES,
+    CSG_MODE_CHOICES,
     KERNEL_CHOICES,
     MESHER_CHOICES,
     MORPH_MODE_CHOICES,
@@ -215,6 +216,12 @@ def _set_group(g, d):
     if d["type"] == "super_elliptic":
         g.thumbweight = d.get("thumbweight", 2.0)
         g.improved = d.get("improved", False)
+    if d["type"] == "polynomial_blend":
+        g.poly_n, g.poly_a, g.poly_b = int(d.get("n", 1)), d.get("a", 1.0), d.get("b", 0.0)
+    if d["type"] == "pnorm_blend":
+        g.pnorm_exponent = d.get("exponent", 2.0)
+    if d["type"] in {"polynomial_blend", "pnorm_blend"}:
+        g.csg_mode = CSG_MODE_CHOICES.identifier_of(d.get("mode", "union"))
     if d["type"] == "offset":
         g.offset_distance = d["distance"]
     if d["type"] == "shell":
@@ -375,6 +382,7 @@ def import_scene_dict(context, d, name="Imported Model", base_dir=None):
         ms.render_voxel_size = min(ms.render_voxel_size, canon["voxel_size"])
     ms.mesher = MESHER_CHOICES.identifier_of(canon.get("mesher", "auto"))
     ms.adaptivity = canon.get("adaptivity", 0.0)
+    ms.rest_coordinates = "rest" in canon.get("attributes", ["rest"])  # colors are always on in Blender
     if canon.get("bounds"):  # the author chose the region: keep it
         ms.bounds_min, ms.bounds_max = canon["bounds"]
         ms.use_bounds = True

@@ -4,6 +4,7 @@ Object properties panel, and the source list."""
 import bpy
 
 from ..convert import scene_from_blender as sfb
+from ..properties import resolution_mode
 from ..runtime import cache
 
 _ICONS = {"SOURCE": "OUTLINER_OB_EMPTY", "GROUP": "GROUP", "WARP": "MOD_SIMPLEDEFORM"}
@@ -56,14 +57,21 @@ def draw_model_settings(layout, model):
     col.use_property_split = True
     col.use_property_decorate = True
     col.prop(ms, "threshold")
-    col.prop(ms, "voxel_size")
-    col.prop(ms, "render_voxel_size")
+    col.prop(ms, "resolution_mode")
+    if resolution_mode(ms) == "RELATIVE":
+        col.prop(ms, "resolution")
+        col.prop(ms, "render_resolution")
+    else:
+        col.prop(ms, "voxel_size")
+        col.prop(ms, "render_voxel_size")
+    col.prop(ms, "preview")
     col.prop(ms, "mesher")
     sub = col.column()
     sub.active = ms.mesher in {"OPENVDB", "AUTO"}
     sub.prop(ms, "adaptivity")
     col.prop(ms, "update_mode")
     col.prop(ms, "smooth_shading")
+    col.prop(ms, "rest_coordinates")
     col.prop(ms, "memory_limit")
     col.prop(ms, "use_bounds")
     sub = col.column()
@@ -75,8 +83,21 @@ def draw_model_settings(layout, model):
 
 
 def draw_group_params(col, g):
-    if g.blend in {"SMOOTH_UNION", "SMOOTH_INTERSECTION", "SMOOTH_DIFFERENCE", "SUPER_ELLIPTIC"}:
+    if g.blend in {"SMOOTH_UNION", "SMOOTH_INTERSECTION", "SMOOTH_DIFFERENCE", "SUPER_ELLIPTIC", "POLYNOMIAL",
+                   "P_NORM"}:
         col.prop(g, "blend_radius")
+    if g.blend in {"POLYNOMIAL", "P_NORM"}:
+        col.prop(g, "csg_mode")
+    if g.blend == "POLYNOMIAL":
+        col.prop(g, "poly_n")
+        col.prop(g, "poly_a")
+        col.prop(g, "poly_b")
+        if g.poly_a + g.poly_b < 0:
+            col.label(text="a + b must be >= 0", icon="ERROR")
+    if g.blend == "P_NORM":
+        col.prop(g, "pnorm_exponent")
+    if g.blend == "BRANCH":
+        col.label(text="First child (by name) is the parent limb", icon="INFO")
     if g.blend == "RICCI":
         col.prop(g, "ricci_exponent")
         col.prop(g, "ricci_mode")
@@ -105,6 +126,21 @@ def draw_stats(layout, model):
               + (f" ({ms.last_mesher})" if ms.last_mesher else ""), icon="TIME")
     if ms.last_remesh.startswith("incremental"):
         box.label(text=f"Re-meshed {ms.last_remesh[len('incremental: '):]}", icon="MOD_REMESH")
+    level = level_text(ms)
+    if level:
+        box.label(text=level, icon="SHADING_WIRE" if ms.last_level == "PREVIEW" else "SHADING_SOLID")
+    if ms.update_mode == "MANUAL":
+        box.label(text="Manual: edits show after Update Now", icon="INFO")
+
+
+def level_text(ms):
+    """Which level is on screen: ``"Preview, voxel 0.297 (refines when edits stop)"``, ..."""
+    if not ms.last_level:
+        return ""
+    text = f"{ms.last_level.title()}, voxel {ms.last_voxel_size:.3g}"
+    if ms.last_level == "PREVIEW":
+        text += " (refines when edits stop)"
+    return text
 
 
 def _wrap(text, width):
@@ -135,6 +171,10 @@ def draw_object_settings(layout, obj):
                 col.prop_search(src, "vertex_group", obj, "vertex_groups")
             elif src.thickness == "ATTRIBUTE":
                 col.prop(src, "attribute")
+        if (obj.type == "MESH" and src.mesh_elements == "VERTICES") or obj.type == "POINTCLOUD":
+            col.prop(src, "weight_attribute")  # per-blob values (absent attributes: the settings below)
+            col.prop(src, "color_attribute")
+            col.prop(src, "material_attribute")
         if obj.type == "ARMATURE":
             col.prop(src, "deform_bones_only")
         if obj.type == "CURVE":
@@ -148,6 +188,8 @@ def draw_object_settings(layout, obj):
                 col.prop(src, "exponent")
             if obj.type != "EMPTY":
                 col.prop(src, "surface")
+                if src.surface == "CONVOLUTION" and not sfb.convolves(src.kernel):
+                    col.label(text="No closed-form convolution for this kernel", icon="ERROR")
         col.prop(src, "radius", text="Radius" if obj.type == "EMPTY" else "Radius Scale")
         if obj.type == "EMPTY" and src.shape == "POINT":
             col.prop(src, "extent")
@@ -241,6 +283,9 @@ class IMPLICIT_PT_sources(_ImplicitPanel, bpy.types.Panel):
         row.operator_menu_enum("implicit.add_group", "blend", text="Group", icon="GROUP")
         row.operator_menu_enum("implicit.add_warp", "warp", text="Warp", icon="MOD_SIMPLEDEFORM")
         layout.operator("implicit.make_source", text="Make Selected Sources", icon="LINKED")
+        row = layout.row(align=True)
+        row.operator("implicit.join_blobs", icon="STICKY_UVS_LOC")
+        row.operator("implicit.separate_blobs", icon="STICKY_UVS_DISABLE")
         obj = context.object
         if obj is not model and sfb.role(obj) in sfb.ROLES_IN_TREE:
             box = layout.box()
@@ -286,6 +331,9 @@ class IMPLICIT_PT_animation(_ImplicitPanel, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         layout.prop(cs, "velocity")
+        sub = layout.column()
+        sub.active = cs.velocity != "NONE"
+        sub.prop(cs, "velocity_use")
         layout.prop(cs, "use_cache")
         layout.prop(cs, "directory")
         row = layout.row(align=True)
