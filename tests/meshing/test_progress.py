@@ -73,7 +73,11 @@ def test_slow_kernels_report_between_chunks_and_the_mesh_is_the_same(monkeypatch
     np.testing.assert_allclose(mesh.vertices, plain.vertices)
     np.testing.assert_array_equal(mesh.faces, plain.faces)
     np.testing.assert_allclose(mesh.normals, plain.normals, atol=1e-12)
-    np.testing.assert_array_equal(mesh.vertex_attributes["element"], plain.vertex_attributes["element"])
+    for key in ("element", "material"):
+        np.testing.assert_array_equal(mesh.vertex_attributes[key], plain.vertex_attributes[key])
+    for key in ("color", "rest_position", "uv"):
+        np.testing.assert_allclose(mesh.vertex_attributes[key], plain.vertex_attributes[key], atol=1e-12)
+    assert mesh.element_names == plain.element_names
 
 
 def test_work_far_beyond_the_limit_is_refused_up_front(monkeypatch):
