@@ -207,7 +207,7 @@ class ImplicitModelSettings(bpy.types.PropertyGroup):
     """Settings of an implicit model (on the model's mesh object)."""
 
     threshold: FloatProperty(
-        name="Threshold", default=0.5, min=1e-6, soft_max=5.0, precision=3,
+        name="Threshold", default=0.5, soft_min=1e-3, soft_max=5.0, precision=3,
         description="Iso-value T of the surface F = T (inside is F > T)", update=_tag_update,
     )
     resolution_mode: EnumProperty(
@@ -215,22 +215,24 @@ class ImplicitModelSettings(bpy.types.PropertyGroup):
         description="How the mesh's grid spacing is given: relative to the model's size, or in scene units",
     )
     resolution: IntProperty(
-        name="Viewport Resolution", default=96, min=8, soft_max=512, max=4096, update=_set_relative,
+        name="Viewport Resolution", default=96, min=2, soft_min=8, soft_max=512, max=4096,
+        update=_set_relative,
         description="Voxels across the longest side of the model's bounds in the viewport (the voxel size "
                     "snaps to steps of 2^(1/4), so small edits keep it)",
     )
     render_resolution: IntProperty(
-        name="Render Resolution", default=256, min=8, soft_max=1024, max=8192, update=_set_relative,
+        name="Render Resolution", default=256, min=2, soft_min=8, soft_max=1024, max=8192,
+        update=_set_relative,
         description="Voxels across the longest side of the model's bounds in final renders and bakes",
     )
     voxel_size: FloatProperty(
-        name="Viewport Voxel Size", default=0.05, min=1e-4, soft_max=1.0, precision=4,
+        name="Viewport Voxel Size", default=0.05, min=1e-9, soft_min=1e-4, soft_max=1.0, precision=4,
         subtype="DISTANCE", unit="LENGTH", update=_set_absolute,
         description="Grid spacing of the mesh in the viewport (smaller = finer, slower); setting it "
                     "switches Resolution to Voxel Size",
     )
     render_voxel_size: FloatProperty(
-        name="Render Voxel Size", default=0.02, min=1e-4, soft_max=1.0, precision=4,
+        name="Render Voxel Size", default=0.02, min=1e-9, soft_min=1e-4, soft_max=1.0, precision=4,
         subtype="DISTANCE", unit="LENGTH", update=_set_absolute,
         description="Grid spacing used when rendering (final frames); setting it switches Resolution "
                     "to Voxel Size",
@@ -320,7 +322,8 @@ class ImplicitSourceSettings(bpy.types.PropertyGroup):
     )
     surface: EnumProperty(name="Surface", items=SURFACE_ITEMS, default="DISTANCE", update=_tag_update)
     radius: FloatProperty(
-        name="Radius", default=1.0, min=1e-4, soft_max=10.0, subtype="DISTANCE", unit="LENGTH",
+        name="Radius", default=1.0, min=1e-12, soft_min=1e-4, soft_max=10.0, subtype="DISTANCE",
+        unit="LENGTH",
         update=_tag_update,
         description="Radius of influence (empties); scale of the per-point radii (curves, meshes, bones)",
     )

@@ -17,8 +17,14 @@ into the same node:
   Sum group empty at that frame, its subtree parented below it.
 
 A node type with no Blender counterpart is refused with its path before
-anything is created.
+anything is created. A value the engine accepts but a Blender property
+cannot hold (a material slot past 32766, a color channel above 1) is never
+clamped silently: every property is set through :class:`Checked`, which reads
+the value back, and the import is undone with a message naming the node, the
+value and the property's range (:func:`import_scene_dict`).
 """
+
+import contextvars
 
 import bpy
 import numpy as np
@@ -37,6 +43,48 @@ from ...implicit_addon.choices import (
 )
 from ...implicit_addon.errors import ModelError
 from .visibility import hide_from_cameras
+
+#: Path of the node being built (for messages about values Blender cannot hold).
+_NODE = contextvars.ContextVar("node", default="root")
+
+
+class Checked:
+    """A Blender property group whose assignments are read back: a value the property clamps
+    (its hard range) raises ModelError at the node being built instead of changing silently."""
+
+    def __init__(self, group):
+        object.__setattr__(self, "_group", group)
+
+    def __getattr__(self, name):
+        return getattr(self._group, name)
+
+    def __setattr__(self, name, value):
+        group = self._group
+        setattr(group, name, value)
+        got = getattr(group, name)
+        if not _holds(got, value):
+            prop = group.bl_rna.properties[name]
+            lo, hi = getattr(prop, "hard_min", None), getattr(prop, "hard_max", None)
+            span = f" ({_num(lo)}..{_num(hi)})" if lo is not None else ""
+            raise ModelError(_NODE.get(), f"{_num(value)} does not fit Blender's {prop.name}{span}, which "
+                                          f"would make it {_num(got)}; nothing was imported")
+
+
+def _holds(got, value):
+    """``got`` (read back from Blender) is ``value`` to the precision of a float32 property."""
+    if isinstance(value, str) or isinstance(got, str):
+        return got == value
+    a = np.asarray(got, dtype=np.float64).ravel()
+    b = np.asarray(value, dtype=np.float64).ravel()
+    return a.shape == b.shape and bool(np.all(np.abs(a - b) <= 1e-6 * np.maximum(np.abs(b), 1e-30) + 1e-37))
+
+
+def _num(v):
+    if isinstance(v, str) or v is None:
+        return repr(v)
+    a = np.asarray(v, dtype=np.float64).ravel()
+    return f"{a[0]:.6g}" if a.size == 1 else "(" + ", ".join(f"{x:.6g}" for x in a) + ")"
+
 
 _BLENDS = set(BLEND_CHOICES.names())
 _WARPS = set(WARP_CHOICES.names())
@@ -61,7 +109,7 @@ def _m(d, key="transform"):
 
 
 def _common(obj, d):
-    src = obj.implicit.source
+    src = Checked(obj.implicit.source)
     obj.implicit.role = "SOURCE"
     src.kernel = KERNEL_CHOICES.identifier_of(d.get("kernel", "blender"))
     params = d.get("kernel_params", {})
@@ -97,7 +145,7 @@ def _mesh_object(name, points, edges=(), faces=()):
 def _radius_attribute(obj, radii):
     attr = obj.data.attributes.new("radius", "FLOAT", "POINT")
     attr.data.foreach_set("value", np.asarray(radii, dtype=np.float32))
-    src = obj.implicit.source
+    src = Checked(obj.implicit.source)
     src.thickness = "ATTRIBUTE"
     src.attribute = "radius"
     src.radius = 1.0
@@ -170,7 +218,7 @@ def leaf(d, name):
     # algebraic (signed-distance) shapes: no kernel, weight 1
     obj = _empty(name, "PLAIN_AXES" if t == "halfspace" else "SPHERE")
     obj.implicit.role = "SOURCE"
-    src = obj.implicit.source
+    src = Checked(obj.implicit.source)
     col = list(d.get("color", (0.8, 0.8, 0.8, 1.0)))
     src.color = tuple(col) + (1.0,) * (4 - len(col))
     src.material_slot = int(d.get("material", 0))
@@ -256,7 +304,7 @@ def _warp(d, name):
         return obj, m
     obj = _empty(name, "SINGLE_ARROW", 0.5)
     obj.implicit.role = "WARP"
-    wp = obj.implicit.warp
+    wp = Checked(obj.implicit.warp)
     wp.warp = WARP_CHOICES.identifier_of(t)
     wp.axis = d.get("axis", "x" if t == "bend" else "z").upper()
     wp.amount = d.get("amount", 0.0)
@@ -270,15 +318,17 @@ def _warp(d, name):
     return obj, m
 
 
-def _build(d, parent, parent_matrix, index, coll, frame=None):
-    """Create the objects of node ``d`` below ``parent`` (model-space ``parent_matrix``).
+def _build(d, parent, parent_matrix, index, coll, frame=None, path="root"):
+    """Create the objects of node ``d`` (at ``path``) below ``parent`` (model-space ``parent_matrix``).
 
     ``frame`` maps the node's own coordinates to the model (the product of
     the ``transform`` nodes above it; identity without them).
     """
+    _NODE.set(path)
     t = d["type"]
     name = f"{index:03d} {d.get('name') or t}"
     kids = []
+    child_path = f"{path}.children"
     frame = Matrix.Identity(4) if frame is None else frame
     if t == "transform":  # an affine placement: a Sum group empty at that frame (Blender parenting)
         frame = frame @ Matrix(d["matrix"])
@@ -291,6 +341,7 @@ def _build(d, parent, parent_matrix, index, coll, frame=None):
         obj.implicit.role = "GROUP"
         obj.implicit.group.blend = "SUM"
         kids = _split_balls(d)
+        child_path = f"{path}.centers"
     elif t == "balls":
         obj, m = _mesh_object(name, d["centers"]), frame @ _m(d)
         _common(obj, d).mesh_elements = "VERTICES"
@@ -302,7 +353,7 @@ def _build(d, parent, parent_matrix, index, coll, frame=None):
     elif t in _BLENDS:
         obj, m = _empty(name, "CUBE", 0.2), parent_matrix
         obj.implicit.role = "GROUP"
-        _set_group(obj.implicit.group, d)
+        _set_group(Checked(obj.implicit.group), d)
         kids = d["children"]
     else:
         obj, m = leaf(d, name)
@@ -312,7 +363,7 @@ def _build(d, parent, parent_matrix, index, coll, frame=None):
     obj.matrix_parent_inverse = Matrix.Identity(4)
     obj.matrix_basis = parent_matrix.inverted_safe() @ m
     for i, c in enumerate(kids):
-        _build(c, obj, m, i, coll, frame)
+        _build(c, obj, m, i, coll, frame, f"{child_path}[{i}]")
     return obj
 
 
@@ -358,59 +409,102 @@ def _split_balls(d):
     return out
 
 
-def import_scene_dict(context, d, name="Imported Model", base_dir=None):
+def import_scene_dict(context, d, name="Imported Model", base_dir=None, limits=None):
     """Create a model from a scene dict; returns the model object.
 
-    The dict is validated (and its includes expanded) by the engine first:
-    a bad file creates nothing.
+    The dict is validated (and its includes expanded, within ``limits``, a
+    :class:`~implicit_addon.scene.schema.LoadLimits`) by the engine first,
+    and a value Blender cannot hold is refused (:class:`Checked`): a bad file
+    creates nothing.
     """
     from ...implicit_addon.scene.readers import scene_from_dict
     from ...implicit_addon.scene.writers import scene_to_dict
 
-    scene = scene_from_dict(d, base_dir=base_dir)
+    scene = scene_from_dict(d, base_dir=base_dir, limits=limits)
     canon = scene_to_dict(scene)
     root = canon["root"]
     check_importable(root)
+    before = _datablocks()
+    try:
+        return _create(context, canon, name)
+    except BaseException:
+        _remove_new(before)  # nothing half-made stays in the file
+        raise
+    finally:
+        _NODE.set("root")
+
+
+#: The datablock collections an import adds to.
+_KINDS = ("objects", "meshes", "curves", "lattices", "materials")
+
+
+def _datablocks():
+    return {kind: {id.as_pointer() for id in getattr(bpy.data, kind)} for kind in _KINDS}
+
+
+def _remove_new(before):
+    """Remove every datablock created since ``before`` (:func:`_datablocks`)."""
+    for kind in _KINDS:
+        coll = getattr(bpy.data, kind)
+        for id in [i for i in coll if i.as_pointer() not in before[kind]]:
+            coll.remove(id)
+
+
+#: Material slots a Blender mesh holds (``MAXMAT``; more would abort Blender).
+MAX_MATERIAL_SLOTS = 32767
+
+
+def _create(context, canon, name):
+    root = canon["root"]
+    materials = canon.get("materials") or []
+    if len(materials) > MAX_MATERIAL_SLOTS:
+        raise ModelError("materials", f"{len(materials)} material slots, more than a Blender mesh holds "
+                                      f"({MAX_MATERIAL_SLOTS}); nothing was imported")
     model_name = canon.get("name") or name
     me = bpy.data.meshes.new(model_name)
     model = bpy.data.objects.new(model_name, me)
     model.implicit.role = "MODEL"
-    ms = model.implicit.model
+    ms = Checked(model.implicit.model)
     ms.threshold = canon.get("threshold", 0.5)
     if canon.get("voxel_size"):
         ms.voxel_size = canon["voxel_size"]
         ms.render_voxel_size = min(ms.render_voxel_size, canon["voxel_size"])
+    elif canon.get("resolution"):
+        ms.resolution = canon["resolution"]
+        ms.render_resolution = max(ms.render_resolution, canon["resolution"])
     ms.mesher = MESHER_CHOICES.identifier_of(canon.get("mesher", "auto"))
     ms.adaptivity = canon.get("adaptivity", 0.0)
     ms.rest_coordinates = "rest" in canon.get("attributes", ["rest"])  # colors are always on in Blender
     if canon.get("bounds"):  # the author chose the region: keep it
         ms.bounds_min, ms.bounds_max = canon["bounds"]
         ms.use_bounds = True
-    for mat_name in canon.get("materials") or []:
+    for mat_name in materials:
         me.materials.append(bpy.data.materials.get(mat_name) or bpy.data.materials.new(mat_name))
     coll = context.collection or context.scene.collection
     coll.objects.link(model)
     identity = Matrix.Identity(4)
     if root["type"] in _BLENDS:
-        _set_group(model.implicit.group, root)
+        _set_group(Checked(model.implicit.group), root)
         for i, c in enumerate(root["children"]):
-            _build(c, model, identity, i, coll)
+            _build(c, model, identity, i, coll, path=f"root.children[{i}]")
     else:
         _build(root, model, identity, 0, coll)
     return model
 
 
-def import_scene_file(context, path):
-    """Import a scene file (relative ``include`` files resolve next to it)."""
+def import_scene_file(context, path, allow_include_outside=False):
+    """Import a scene file (relative ``include`` files resolve next to it, confined to its folder
+    unless ``allow_include_outside``); the file must be a regular one (a FIFO would block)."""
     import os
 
+    from ...implicit_addon.scene.files import read_file
+    from ...implicit_addon.scene.footprint import check_parse
     from ...implicit_addon.scene.readers import parse_json
+    from ...implicit_addon.scene.schema import LoadLimits
 
-    try:
-        with open(path, "rb") as f:
-            text = f.read()
-    except OSError as e:
-        raise ModelError("", f"{path}: cannot read ({e.strerror})") from None
+    limits = LoadLimits(allow_include_outside=allow_include_outside)
+    text = read_file(path, limits.max_file_bytes)
+    check_parse(text, limits.budget_bytes)
     d = parse_json(text)
     return import_scene_dict(context, d, name=bpy.path.display_name_from_filepath(path),
-                             base_dir=os.path.dirname(os.path.abspath(path)))
+                             base_dir=os.path.dirname(os.path.abspath(path)), limits=limits)

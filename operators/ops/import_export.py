@@ -9,6 +9,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ...implicit_addon.atomic import atomic_write
 from ...implicit_addon.errors import ModelError
+from ...implicit_addon.printable import one_line
 from ...implicit_addon.scene.writers import format_json
 from ..convert import metaballs, scene_to_blender
 from ..convert import scene_from_blender as sfb
@@ -59,6 +60,11 @@ class IMPLICIT_OT_import_scene(bpy.types.Operator, ImportHelper):
 
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
+    allow_include_outside: BoolProperty(
+        name="Allow Includes Outside", default=False,
+        description="Let the file's include nodes read files outside its folder (absolute paths, "
+                    "'..'): only for files you trust",
+    )
 
     @classmethod
     def poll(cls, context):
@@ -66,9 +72,12 @@ class IMPLICIT_OT_import_scene(bpy.types.Operator, ImportHelper):
 
     def execute(self, context):
         try:
-            model = scene_to_blender.import_scene_file(context, self.filepath)
+            model = scene_to_blender.import_scene_file(context, self.filepath, self.allow_include_outside)
         except (ModelError, ValueError, OSError) as e:
-            self.report({"ERROR"}, str(e))
+            self.report({"ERROR"}, one_line(e))
+            return {"CANCELLED"}
+        except (MemoryError, RecursionError, OverflowError, ArithmeticError) as e:  # never a traceback
+            self.report({"ERROR"}, one_line(f"Cannot import {self.filepath}: {type(e).__name__}: {e}"))
             return {"CANCELLED"}
         select_only(context, model)
         update_model(model, force=True)

@@ -118,8 +118,8 @@ def test_fixing_the_value_clears_the_error(scene):
 
 def test_radius_below_zero_is_clamped_and_a_vanished_surface_says_why(scene):
     bad, ball, _, _ = meshed_pair()
-    ball.implicit.source.radius = -1.0  # RNA clamps to its minimum (1e-4)
-    assert ball.implicit.source.radius == pytest.approx(1e-4)
+    ball.implicit.source.radius = -1.0  # RNA clamps to its minimum (1e-12: any radius > 0 the engine takes)
+    assert ball.implicit.source.radius == pytest.approx(1e-12)
     bpy.context.view_layer.update()
     ms = bad.implicit.model
     assert len(bad.data.vertices) == 0  # a ball far below one voxel: honestly nothing
