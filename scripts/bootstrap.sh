@@ -6,7 +6,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
 REQS="$ROOT/scripts/requirements-dev.txt"
-CHECK="import bpy, numpy, numba, skimage.measure, PIL, imageio, pytest; assert numpy.__version__ < '2'"
+CHECK="import bpy, numpy, numba, skimage.measure, PIL, imageio, pytest, hypothesis; assert numpy.__version__ < '2'"
 
 if [ -x "$VENV/bin/python" ] && "$VENV/bin/python" -c "$CHECK" >/dev/null 2>&1 \
    && [ -x "$VENV/bin/ruff" ]; then
