@@ -1,17 +1,22 @@
-"""Bake and Clear Cache: every frame's render mesh into a cache folder beside the .blend.
+"""Bake, Clear Cache and Play Bake: every frame's render mesh into a cache folder beside the .blend.
 
 :class:`IMPLICIT_OT_bake` writes the render-resolution mesh of every frame
-of a range into ``//implicit_cache/<model name>/`` (the engine's cache
-format, :mod:`implicit_addon.animation.bake`; folder: :mod:`..runtime.cache`),
-with velocities from central differences at sub-frames. Playback and
-rendering load a frame from it while it is current
-(:mod:`..runtime.frames`). :class:`IMPLICIT_OT_clear_cache` deletes it.
-Several ``blender -b`` processes may bake chunks of one range into the same
-cache (``bpy.ops.implicit.bake(frame_start=.., frame_end=..)``).
+of a range into ``//implicit_cache/<cache id>/`` (folder:
+:mod:`..runtime.cache`) in the model's format: USD (the engine's writer on
+Blender's ``pxr``), Alembic (Blender's exporter, :mod:`.alembic_frame`) or
+``.npz`` (:mod:`implicit_addon.animation.cache`), with velocities from central
+differences at sub-frames. USD and Alembic bakes then play through a Mesh
+Sequence Cache modifier (also without the add-on); the frame handler
+(:mod:`..runtime.frames`) checks each frame and meshes live where the cache
+is stale or damaged. :class:`IMPLICIT_OT_clear_cache` deletes the cache and
+the modifier. Several ``blender -b`` processes may bake chunks of one range
+into the same cache (``bpy.ops.implicit.bake(frame_start=.., frame_end=..,
+play=False)``); :class:`IMPLICIT_OT_play_bake` then checks the whole range and
+attaches the cache (docs/animation.md, *Render farms*).
 """
 
 import bpy
-from bpy.props import EnumProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty
 
 from ...implicit_addon.animation import bake as engine_bake
 from ...implicit_addon.choices import VELOCITY_CHOICES
@@ -20,6 +25,7 @@ from ..convert import scene_from_blender as sfb
 from ..runtime import cache, frames
 from ..runtime.state import STATE
 from ..runtime.update import error_message, mesh_model
+from . import alembic_frame
 from .common import active_model
 
 _WHICH = [("ACTIVE", "Active", "The active model"), ("ALL", "All", "Every model of the scene")]
@@ -52,25 +58,31 @@ def velocity_between(points, d_now, d_before, d_after, dt, mode, fps):
 
 
 def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettings.velocity_dt,
-               report=None):
+               report=None, play=True):
     """Bake ``model``'s render meshes for ``frame_start..frame_end`` into its cache.
 
-    Returns the :class:`~implicit_addon.animation.bake.Cache`. The scene's frame is
+    Writes the model's chosen format (``implicit_cache.format``) and, for
+    USD and Alembic, makes the model play the cache through a Mesh Sequence
+    Cache modifier (``play``; :func:`..runtime.cache.attach`). Returns the
+    :class:`~implicit_addon.animation.cache.Cache`. The scene's frame is
     restored afterwards. Raises ModelError (bad model at some frame, a
-    cache of other settings) and ValueError (unsaved file).
+    cache that cannot be written) and ValueError (unsaved file, no frames).
     """
     scene = context.scene
-    d = cache.cache_dir(model)
-    if d is None:
+    if int(frame_end) < int(frame_start):
+        raise ValueError(f"no frames: end frame {frame_end} is before start frame {frame_start}")
+    if cache.cache_dir(model) is None and cache.cache_root(model) is None:
         raise ValueError("save the .blend first: the cache goes next to it (//implicit_cache/)")
+    d = cache.ensure_cache_id(model)
     ms = model.implicit.model
     mode = model.implicit_cache.velocity
+    fmt = cache.frame_format(model)
     res = sfb.resolution.spec(ms, render=True, mode=sfb.resolution_mode(ms))  # recorded in the index
     settings = engine_bake.BakeSettings(
         voxel_size=res.get("voxel_size"), resolution=res.get("voxels"), mesher=sfb.MESHER_NAMES[ms.mesher],
         adaptivity=float(ms.adaptivity), velocity=VELOCITY_CHOICES.name_of(mode), velocity_dt=dt)
     fps = frames.scene_fps(scene)
-    writer = engine_bake.CacheWriter(d, settings, fps, source_hash=None, overwrite=True)
+    writer = engine_bake.CacheWriter(d, settings, fps, source_hash=None, overwrite=True, frame_format=fmt)
     frame0, sub0 = scene.frame_current, scene.frame_subframe
 
     def dict_at(frame, subframe=0.0):
@@ -78,7 +90,7 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
         return sfb.scene_dict_for(model, context.evaluated_depsgraph_get(), render=True)
 
     try:
-        with STATE.frames_suspended():  # this loop meshes each frame itself
+        with writer, STATE.frames_suspended():  # this loop meshes each frame itself
             for f in range(int(frame_start), int(frame_end) + 1):
                 now = dict_at(f)
                 depsgraph = context.evaluated_depsgraph_get()
@@ -94,7 +106,14 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
                     if v is not None:
                         mesh.vertex_attributes["velocity"] = v
                 try:
-                    writer.write(f, mesh, engine_bake.scene_hash(now))
+                    if fmt == "abc":
+                        scene.frame_set(f)
+                        def export(path, m=mesh, f=f):
+                            alembic_frame.export(context, model, m, f, path)
+
+                        writer.write_file(f, mesh, engine_bake.scene_hash(now), export)
+                    else:
+                        writer.write(f, mesh, engine_bake.scene_hash(now))
                 except ModelError as e:
                     raise _at_frame(e, f, now) from None
                 if report:
@@ -104,8 +123,21 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
     baked = engine_bake.Cache(d)
     model.implicit_cache.baked_frames = len(baked.frames)
     model.implicit_cache.last_bake = f"{frame_start}-{frame_end} into {d}"
+    model.implicit_cache.last_problem = ""
     STATE.forget_frame(model)
+    STATE.forget_cache(d)
+    if play:
+        play_cache(model, baked)
     return baked
+
+
+def play_cache(model, baked):
+    """Play ``baked`` natively (USD, Alembic) or through the add-on (``.npz``: no modifier)."""
+    if baked.frame_format == "npz":
+        cache.detach(model)
+    else:
+        cache.attach(model, baked)
+    STATE.forget_frame(model)
 
 
 def _at_frame(error, frame, scene_dict):
@@ -134,6 +166,9 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
     frame_start: IntProperty(name="Start", default=-1, description="First frame (-1: the scene's)")
     frame_end: IntProperty(name="End", default=-1, description="Last frame (-1: the scene's)")
     models: EnumProperty(name="Models", items=_WHICH, default="ACTIVE")
+    play: BoolProperty(name="Play the Bake", default=True,
+                       description="Make the model play the cache (Mesh Sequence Cache for USD and Alembic); "
+                                   "farm chunks turn it off and a final Play Bake checks all frames")
 
     @classmethod
     def poll(cls, context):
@@ -171,7 +206,7 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
                     done += 1
                     wm.progress_update(done)
 
-                bake_model(context, model, start, end, report=step)
+                bake_model(context, model, start, end, report=step, play=self.play)
         except (ModelError, ValueError, OSError) as e:
             # "Blob: root.children[0].radius: ... (at frame 2)"
             self.report({"ERROR"}, f"{model.name}: {error_message(e)}")
@@ -201,16 +236,79 @@ class IMPLICIT_OT_clear_cache(bpy.types.Operator):
     def execute(self, context):
         removed = 0
         for model in target_models(context, self.models):
+            cache.detach(model)  # live meshing again, also where the add-on is not installed
             d = cache.cache_dir(model)
             if d is not None:
-                removed += engine_bake.clear_cache(d)
+                try:
+                    removed += engine_bake.clear_cache(d)
+                except ModelError as e:  # a folder that is not a cache: never deleted
+                    self.report({"ERROR"}, f"{model.name}: {e}")
+                    return {"CANCELLED"}
                 STATE.forget_cache(d)
-            model.implicit_cache.baked_frames = 0
-            model.implicit_cache.last_bake = ""
+            cs = model.implicit_cache
+            cs.baked_frames, cs.last_bake, cs.last_problem = 0, "", ""
             STATE.forget_frame(model)
         frames.on_frame_change(context.scene, context.evaluated_depsgraph_get())
         self.report({"INFO"}, f"Removed {removed} cache file(s)")
         return {"FINISHED"}
 
 
-CLASSES = (IMPLICIT_OT_bake, IMPLICIT_OT_clear_cache)
+def check_range(baked, start, end):
+    """``None`` when every frame of ``start..end`` is in ``baked`` and verifies, else the first problem."""
+    problems = baked.problems(range(int(start), int(end) + 1))
+    if not problems:
+        return None
+    missing = [f for f in problems if f not in baked.frames]
+    head = f"{len(problems)} of {int(end) - int(start) + 1} frames bad or missing"
+    if missing:
+        head += f" (first missing: {min(missing)})"
+    return f"{head}; {problems[min(problems)]}"
+
+
+class IMPLICIT_OT_play_bake(bpy.types.Operator):
+    """Check that every frame of the range is baked and intact, then play the cache (farm's last step)"""
+
+    bl_idname = "implicit.play_bake"
+    bl_label = "Play Bake"
+    bl_options = {"REGISTER", "UNDO"}  # adds a modifier and a cache file datablock
+
+    frame_start: IntProperty(name="Start", default=-1, description="First frame (-1: the scene's)")
+    frame_end: IntProperty(name="End", default=-1, description="Last frame (-1: the scene's)")
+    models: EnumProperty(name="Models", items=_WHICH, default="ACTIVE")
+
+    @classmethod
+    def poll(cls, context):
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Only in Object Mode")
+            return False
+        if not frames.models_in(context.scene):
+            cls.poll_message_set("The scene has no Implicit Model")
+            return False
+        return True
+
+    def execute(self, context):
+        scene = context.scene
+        start = scene.frame_start if self.frame_start < 0 else self.frame_start
+        end = scene.frame_end if self.frame_end < 0 else self.frame_end
+        models = target_models(context, self.models)
+        if not models:
+            self.report({"ERROR"}, "No Implicit Model (select one, or choose All)")
+            return {"CANCELLED"}
+        for model in models:
+            d = cache.cache_dir(model)
+            baked = engine_bake.Cache.open(d) if d else None
+            if baked is None:
+                self.report({"ERROR"}, f"{model.name}: not baked (no cache in {d or 'its cache folder'})")
+                return {"CANCELLED"}
+            problem = check_range(baked, start, end)
+            if problem:
+                self.report({"ERROR"}, f"{model.name}: {problem}")
+                return {"CANCELLED"}
+            play_cache(model, baked)
+            model.implicit_cache.baked_frames = len(baked.frames)
+        frames.on_frame_change(scene, context.evaluated_depsgraph_get())
+        self.report({"INFO"}, f"Playing frames {start}-{end} of {len(models)} model(s) from their caches")
+        return {"FINISHED"}
+
+
+CLASSES = (IMPLICIT_OT_bake, IMPLICIT_OT_clear_cache, IMPLICIT_OT_play_bake)
