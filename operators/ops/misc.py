@@ -4,12 +4,14 @@ import bpy
 from bpy.props import BoolProperty
 
 from ..convert import scene_from_blender as sfb
+from ..runtime.background import BackgroundUpdates
 from ..runtime.update import update_model
 from .common import active_model, link, poll_model, select_only
 
 
 class IMPLICIT_OT_update(bpy.types.Operator):
-    """Re-mesh the active model now (or every model)"""
+    """Re-mesh the active model now (or every model); from the UI it shows its progress and Esc
+    stops it (the model keeps its last good mesh)"""
 
     bl_idname = "implicit.update"
     bl_label = "Update Now"
@@ -27,17 +29,61 @@ class IMPLICIT_OT_update(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context):
+    def targets(self, context):
         active = active_model(context)
-        models = sfb.model_objects() if self.all or active is None else [active]
+        return sfb.model_objects() if self.all or active is None else [active]
+
+    def execute(self, context):
+        """Mesh in place (scripts, headless runs, redo): nothing to stop."""
         errors = []
-        for m in models:
+        for m in self.targets(context):
             update_model(m, force=True)
             if m.implicit.model.last_error and not m.implicit.model.last_error.startswith("no sources"):
                 errors.append(f"{m.name}: {m.implicit.model.last_error}")
         if errors:
             self.report({"WARNING"}, "; ".join(errors))
         return {"FINISHED"}
+
+    def invoke(self, context, event):
+        """From the UI: mesh in a worker thread (:mod:`..runtime.background`), Esc stops."""
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        self._jobs = BackgroundUpdates(self.targets(context))
+        wm = context.window_manager
+        if not self._jobs.start():
+            return self._end(context)
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if self._jobs.handle(event.type, event.value) == "DONE":
+            return self._end(context)
+        context.window_manager.progress_update(int(100 * self._jobs.fraction))
+        context.workspace.status_text_set(self._jobs.status())
+        # every event is ours while it meshes: an edit or a frame change now would race the worker
+        return {"RUNNING_MODAL"}
+
+    def cancel(self, context):  # a file load or a closed window: stop and wait for the worker
+        self._jobs.close()
+        self._end(context)
+
+    def _end(self, context):
+        wm = context.window_manager
+        if getattr(self, "_timer", None) is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+            wm.progress_end()
+            if context.workspace is not None:
+                context.workspace.status_text_set(None)
+        jobs = self._jobs
+        if jobs.errors:
+            self.report({"WARNING"}, "; ".join(jobs.errors))
+        if jobs.stopped:
+            self.report({"INFO"}, f"Stopped: {len(jobs.finished)} of {jobs.total} model(s) meshed "
+                                  "(a stopped model keeps its last mesh)")
+        return {"FINISHED"} if jobs.finished else {"CANCELLED"}  # an undo step for what was written
 
 
 class IMPLICIT_OT_convert_to_mesh(bpy.types.Operator):

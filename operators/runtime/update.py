@@ -28,6 +28,7 @@ import numpy as np
 
 from ...implicit_addon.errors import BudgetError, ModelError
 from ...implicit_addon.meshing.mesh import Mesh
+from ...implicit_addon.meshing.progress import Interrupted
 from ..convert import mesh_writer, resolution
 from ..convert import scene_from_blender as sfb
 from .state import STATE
@@ -148,6 +149,22 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None,
     caller has it already. Raises ModelError/BudgetError (with the path of
     the bad value) and ValueError for Blender-side problems.
     """
+    run, d, elements = plan_mesh(model, depsgraph, render, scene_dict, level, fresh, packed_root)
+    return run(), d, elements
+
+
+def plan_mesh(model, depsgraph=None, render=False, scene_dict=None, level=None, fresh=False,
+              packed_root=None):
+    """:func:`mesh_model` in two halves: what reads Blender, now; the meshing, later.
+
+    Returns ``(run, scene_dict, element_count)``: ``run(progress=None)``
+    returns the mesh and touches no Blender data, so it may run in a worker
+    thread (:mod:`.background`); ``progress`` is the engine's
+    ``progress(fraction, stage)`` callback (a true return stops it with
+    :class:`~implicit_addon.meshing.progress.Interrupted`), called when the
+    run meshes from scratch (``fresh`` or ``render``: the incremental
+    re-mesher reports no progress).
+    """
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
     level = "RENDER" if render else (level or "VIEWPORT")
@@ -155,7 +172,7 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None,
                                                                      resolve=False)
     if d["root"] is None:
         sfb.resolve_voxel_size(d, None)
-        return Mesh.empty(), d, 0
+        return (lambda progress=None: Mesh.empty()), d, 0
     # many point blobs: one vectorized node
     meshed = dict(d, root=sfb.pack_balls(d["root"]) if packed_root is None else packed_root)
     try:
@@ -176,19 +193,26 @@ def mesh_model(model, depsgraph=None, render=False, scene_dict=None, level=None,
         if level == "PREVIEW":
             h *= resolution.preview_factor(ms)
         groups = True if scene.attributes is None else scene.attributes  # the model's Rest Coordinates
-        if render or fresh:
-            if fresh and not render:
-                remesher = STATE.existing_remesher(model, level)
-                if remesher is not None:
-                    remesher.reset()  # what it kept is older than what is now shown
-            mesh = _polygonize()(scene.model, voxel_size=h, attributes=groups, **kwargs)
-        else:
-            mesh = STATE.remesher(model, _new_remesher, level).polygonize(scene.model, voxel_size=h,
-                                                                           attributes=groups, **kwargs)
+        if fresh and not render:
+            remesher = STATE.existing_remesher(model, level)
+            if remesher is not None:
+                remesher.reset()  # what it kept is older than what is now shown
+        incremental = not (render or fresh) and STATE.remesher(model, _new_remesher, level)
     except ModelError as e:
         e.scene_dict = meshed  # its paths are those of the packed tree
         raise
-    return mesh, d, scene.model.root.element_count()
+
+    def run(progress=None):
+        try:
+            if not incremental:
+                return _polygonize()(scene.model, voxel_size=h, attributes=groups, progress=progress,
+                                     **kwargs)
+            return incremental.polygonize(scene.model, voxel_size=h, attributes=groups, **kwargs)
+        except ModelError as e:
+            e.scene_dict = meshed
+            raise
+
+    return run, d, scene.model.root.element_count()
 
 
 #: After a frame whose incremental re-mesh fell back to a full one (most of the model moved
@@ -288,10 +312,82 @@ def flush_queue(force=False, depsgraph=None):
 
 
 def _update(model, depsgraph, render, force, level="VIEWPORT"):
+    job = prepare_update(model, depsgraph, render, force, level)
+    return job is not None and job.finish(job.compute())
+
+
+class Update:
+    """One model's update in steps, so that the meshing may run elsewhere.
+
+    :func:`prepare_update` reads the model's scene (main thread).
+    :meth:`compute` meshes it through :func:`mesh_model`; or, after
+    :meth:`plan` (main thread: what the meshing reads of Blender),
+    ``compute(progress)`` touches no Blender data, so a worker thread may run
+    it with a ``progress`` callback that can stop it (:mod:`.background`).
+    :meth:`finish` writes the mesh or the error (main thread). ``compute``
+    returns what ``finish`` takes: a mesh, or the exception that stopped it.
+    """
+
+    def __init__(self, model, depsgraph, scene_dict, packed, render, level, t0):
+        self.model, self.depsgraph, self.scene_dict, self.packed = model, depsgraph, scene_dict, packed
+        self.render, self.level, self.t0 = render, level, t0
+        self.elements, self._run, self._error = 0, None, None
+
+    def plan(self):
+        """Read what the meshing needs from Blender now (before :meth:`compute` runs elsewhere); the
+        meshing will be from scratch, reporting progress."""
+        try:
+            self._run, _, self.elements = plan_mesh(self.model, self.depsgraph, self.render, self.scene_dict,
+                                                    self.level, fresh=True, packed_root=self.packed)
+        except Exception as e:
+            self._error = e
+        return self
+
+    def compute(self, progress=None):
+        try:
+            if self._error is not None:
+                return self._error
+            if self._run is not None:
+                return self._run(progress)
+            mesh, _, self.elements = mesh_model(self.model, self.depsgraph, self.render,
+                                                scene_dict=self.scene_dict, level=self.level,
+                                                packed_root=self.packed)
+            return mesh
+        except Exception as e:  # reported by finish, on the main thread
+            return e
+
+    def finish(self, result):
+        """Write ``result`` (a mesh or an exception) to the model. True if its mesh was rewritten."""
+        model, ms = self.model, self.model.implicit.model
+        if isinstance(result, BaseException):
+            _record_error(ms, result, self.scene_dict)
+            return False
+        mesh_writer.write_mesh(model.data, result, smooth=ms.smooth_shading)
+        seconds = time.perf_counter() - self.t0
+        STATE.note_cost(model, self.level, seconds)
+        record(ms, seconds=seconds, mesh=result, elements=self.elements,
+               error=_empty_note(self.scene_dict, result), level=self.level)
+        return True
+
+
+def _record_error(ms, e, scene_dict):
+    if isinstance(e, Interrupted):  # the user stopped it: the last good mesh stays
+        record(ms, error=f"stopped by the user, {e} (the previous mesh is kept)")
+    elif isinstance(e, (ModelError, ValueError, MemoryError)):
+        record(ms, error=error_message(e, scene_dict))
+    else:  # an engine bug must not break Blender or other models
+        traceback.print_exception(e)
+        record(ms, error=f"internal error: {type(e).__name__}: {e}")
+
+
+def prepare_update(model, depsgraph=None, render=False, force=True, level="VIEWPORT"):
+    """What :func:`update_model` reads from Blender before meshing: an :class:`Update`, or
+    ``None`` when there is nothing to mesh (unchanged, an instance, not writable, an error: the
+    error is recorded)."""
     ms = model.implicit.model
     level = "RENDER" if render else level
     if model.mode == "EDIT":
-        return False
+        return None
     if depsgraph is None:
         depsgraph = bpy.context.evaluated_depsgraph_get()
     if not is_writable(model):  # library data: it shows what its file saved
@@ -299,11 +395,11 @@ def _update(model, depsgraph, render, force, level="VIEWPORT"):
             lib = model.data.library or model.data.override_library.reference.library
             record(ms, error=f"{model.name}: its mesh is linked from library {lib.name if lib else '?'}; "
                    "make it local to re-mesh here (Object > Relations > Make Local > Object and Data)")
-        return False
+        return None
     if not model.evaluated_get(depsgraph).is_evaluated:
         # not in this view layer (another scene, an excluded collection, disabled):
         # its sources are not evaluated either, so meshing would wipe its mesh
-        return False
+        return None
     t0 = time.perf_counter()
     d = None
     try:
@@ -312,31 +408,21 @@ def _update(model, depsgraph, render, force, level="VIEWPORT"):
         # test, so fixing them (removing shape keys, Make Single User) retries
         if is_instance(model, d):
             record(ms, error="")
-            return False
+            return None
         if STATE.take_conflict(model):  # resolved since: re-check even if unchanged
             force = True
         packed = sfb.pack_balls(d["root"])
         sig = signature(d, packed)
         if not force and STATE.is_unchanged(model, sig, level):
             STATE.not_an_edit(model)
-            return False
+            return None
         STATE.remember_signature(model, sig, level)
         STATE.set_last_scene(model, d)
         STATE.note_members(model, sfb.source_tree(model))
-        mesh, _, elements = mesh_model(model, depsgraph, render, scene_dict=d, level=level,
-                                       packed_root=packed)
-    except (ModelError, ValueError, MemoryError) as e:
-        record(ms, error=error_message(e, d))
-        return False
-    except Exception as e:  # an engine bug must not break Blender or other models
-        traceback.print_exc()
-        record(ms, error=f"internal error: {type(e).__name__}: {e}")
-        return False
-    mesh_writer.write_mesh(model.data, mesh, smooth=ms.smooth_shading)
-    seconds = time.perf_counter() - t0
-    STATE.note_cost(model, level, seconds)
-    record(ms, seconds=seconds, mesh=mesh, elements=elements, error=_empty_note(d, mesh), level=level)
-    return True
+    except Exception as e:
+        _record_error(ms, e, d)
+        return None
+    return Update(model, depsgraph, d, packed, render, level, t0)
 
 
 def is_instance(model, scene_dict):
