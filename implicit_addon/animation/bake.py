@@ -231,11 +231,15 @@ def _worker(args):
         return ("error", e.path, e.message)
 
 
-def prepare(scene):
-    """A scene dict (or file) ready to bake: parsed, includes expanded, validated."""
+def prepare(scene, limits=None):
+    """A scene dict (or file) ready to bake: parsed, includes expanded, validated.
+
+    ``limits``: the :class:`~implicit_addon.scene.schema.LoadLimits` of the
+    load (includes outside the scene's folder, the node limit, the file size).
+    """
     base_dir = None
     if not isinstance(scene, dict):
-        text, name = read_source(scene)
+        text, name = read_source(scene, limits)
         scene = parse_json(text)
         if name != "<string>":
             base_dir = Path(name).resolve().parent
@@ -243,13 +247,13 @@ def prepare(scene):
     # Include nodes name files relative to the scene file: expand them here, so
     # workers (and the frame hashes) see one self-contained tree whatever the
     # current directory.
-    scene = expand_includes(scene, base_dir)
-    scene_from_dict(scene)  # validates the scene and its animation before anything is written
+    scene = expand_includes(scene, base_dir, limits)
+    scene_from_dict(scene, limits=limits)  # validates the scene and its animation before anything is written
     return scene
 
 
 def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=False, progress=None,
-         frame_format=DEFAULT_FORMAT, scheduler=None, chunk_size=1, before_frame=None):
+         frame_format=DEFAULT_FORMAT, scheduler=None, chunk_size=1, before_frame=None, limits=None):
     """Bake frames of an animated scene into a cache folder.
 
     Parameters
@@ -279,12 +283,14 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
     before_frame : callable, optional
         Called on the Dask worker with each frame number before it is meshed
         (instrumentation; tests kill a worker from it).
+    limits : LoadLimits, optional
+        What reading the scene file may do (:func:`prepare`).
 
     Returns
     -------
     Cache
     """
-    scene = prepare(scene)
+    scene = prepare(scene, limits)
     anim = Animation.of_scene(scene)
     frames = anim.frames if frames is None else parse_frames(frames)
     if not frames:

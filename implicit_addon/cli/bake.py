@@ -13,6 +13,7 @@ import time
 
 from ..animation.bake import BakeSettings, Cache, bake, clear_cache, parse_frames
 from ..errors import ModelError
+from ..scene.schema import LoadLimits
 from .options import EXIT_BAD_INPUT, EXIT_INTERRUPTED, fail
 
 DESCRIPTION = ("Mesh every frame of an animated scene into a cache folder: one USD layer per frame "
@@ -92,7 +93,8 @@ def cmd_bake(args):
                                 budget_bytes=args.budget)
         cache = bake(args.scene, args.out, frames=args.frames, jobs=args.jobs, settings=settings,
                      overwrite=args.overwrite, progress=report, frame_format=args.format,
-                     scheduler=args.scheduler, chunk_size=args.chunk_size)
+                     scheduler=args.scheduler, chunk_size=args.chunk_size,
+                     limits=LoadLimits(allow_include_outside=args.allow_include_outside))
     except ModelError as e:
         where = getattr(e, "source", None) or (args.scene if e.path or "animation" in str(e) else None)
         if e.path in ("format", "scheduler", "chunk_size"):

@@ -4,6 +4,7 @@ or refused with what Blender could not hold."""
 
 import json
 import os
+import threading
 
 import bpy
 import pytest
@@ -40,13 +41,35 @@ def test_hostile_files_are_refused_without_a_traceback(scene, tmp_path, text, wo
     assert counts() == before
 
 
+def unblock_later(fifo, seconds=10.0):
+    """A reader blocked on ``fifo`` (the bug) gets a scene after ``seconds``, so the test fails
+    on the message instead of hanging the suite."""
+    def feed():
+        try:
+            fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)  # fails at once when nobody reads it
+        except OSError:
+            return
+        os.write(fd, b'{"root": {"type": "ball"}}')
+        os.close(fd)
+
+    timer = threading.Timer(seconds, feed)
+    timer.start()
+    return timer
+
+
 def test_a_fifo_is_refused_at_once(scene, tmp_path):
-    os.mkfifo(tmp_path / "fifo.json")
-    with pytest.raises(RuntimeError, match="not a regular file"):
-        bpy.ops.implicit.import_scene(filepath=str(tmp_path / "fifo.json"))
-    path = scene_file(tmp_path, {"type": "include", "file": "fifo.json"})
-    with pytest.raises(RuntimeError, match="not a regular file"):
-        bpy.ops.implicit.import_scene(filepath=path)
+    fifo = tmp_path / "fifo.json"
+    os.mkfifo(fifo)
+    timer = unblock_later(fifo)
+    try:
+        with pytest.raises(RuntimeError, match="not a regular file"):
+            bpy.ops.implicit.import_scene(filepath=str(fifo))
+        path = scene_file(tmp_path, {"type": "include", "file": "fifo.json"})
+        with pytest.raises(RuntimeError, match="not a regular file"):
+            bpy.ops.implicit.import_scene(filepath=path)
+        assert timer.is_alive()  # refused before the watchdog had to unblock anything
+    finally:
+        timer.cancel()
 
 
 def test_includes_outside_the_folder_need_the_option(scene, tmp_path):

@@ -75,6 +75,32 @@ def test_a_voxel_size_too_small_for_the_lattice(tmp_path, capsys):
         assert not out.exists()
 
 
+ANIMATED = {"root": {"type": "ball", "name": "B", "radius": 1.0},
+            "animation": {"frame_start": 1, "frame_end": 2,
+                          "tracks": [{"path": "root.radius", "keys": [[1, 1.0], [2, 1.2]]}]}}
+
+
+def test_bake_refuses_a_voxel_size_too_small_for_the_lattice_and_writes_nothing(tmp_path, capsys):
+    """Item 6 through ``bake``: it exited 0 with empty meshes."""
+    scene = write(tmp_path / "s.json", ANIMATED)
+    out = tmp_path / "cache"
+    assert_one_line_error(run_main(capsys, "bake", scene, "--out", out, "--format", "npz",
+                                   "--voxel-size", "1e-20"), "voxel_size", "too small")
+    assert not out.exists()
+
+
+def test_bake_confines_includes_unless_allowed(tmp_path, capsys):
+    (tmp_path / "parts").mkdir()
+    write(tmp_path / "ball.json", {"root": ANIMATED["root"]})
+    outside = {"type": "include", "file": "../ball.json"}
+    scene = write(tmp_path / "parts" / "s.json", dict(ANIMATED, root=outside))
+    out = tmp_path / "cache"
+    assert_one_line_error(run_main(capsys, "bake", scene, "--out", out, "--format", "npz"), "leads outside")
+    assert not out.exists()
+    r = run_main(capsys, "bake", scene, "--out", out, "--format", "npz", "--allow-include-outside")
+    assert r.returncode == 0 and "baked 2 frames" in r.stdout, r.stderr
+
+
 def test_names_with_control_characters_in_the_outputs(tmp_path, capsys):
     evil = "x\nv 1 2 3\nf 1 2 3\nmtllib evil.mtl"
     scene = write(tmp_path / "s.json", {"name": evil, "materials": [evil, "é 名"], "root": {
