@@ -252,7 +252,7 @@ class Bench:
     def _same_as_scratch(self, model):
         bpy, sfb = self.bpy, self.sfb
         d = sfb.scene_dict_for(model, bpy.context.evaluated_depsgraph_get())
-        engine = sfb.model_from_scene_dict(dict(d, root=sfb.pack_balls(d["root"]))).model
+        engine = sfb.model_from_scene_dict(d).model
         fresh = self.polygonize(engine, voxel_size=d["voxel_size"], attributes=True)
         me = model.data
         va = np.zeros(len(me.vertices) * 3, dtype=np.float32)

@@ -139,6 +139,8 @@ def build_parser():
 
     b = command("bench", _bench, help="speed and agreement with Blender's metaballs",
                 description=bench.DESCRIPTION)
+    b.add_argument("--cases", type=bench.case_list, default=list(bench.CASES),
+                   help=f"scenes to run, comma separated, of {', '.join(bench.CASES)} (default all)")
     b.add_argument("--balls", type=integer_list(1, 1_000_000), default=[10, 100, 1000],
                    help="ball counts (comma separated)")
     b.add_argument("--res", type=integer_list(8, 1024), default=[64, 128, 256],

@@ -61,6 +61,13 @@ VERTEX_BYTES = 1024
 #: gradients, its children's while it combines them), counted for the
 #: widest node's children and the nodes on the deepest path.
 NODE_POINT_BYTES = 64
+#: Bytes per lattice value of a pack's block fill (:func:`..packed.blocks.block_values`) for a
+#: distance surface: the pair terms and their temporaries (a convolution surface's closed
+#: forms take :data:`POINT_PAIR_BYTES` per value).
+PACK_VALUE_BYTES = 48
+#: Lattice values a pack's block fill computes at once: ``packed.blocks.CHUNK_VALUES``, times 4
+#: where the pairs go innermost (distance surfaces).
+PACK_CHUNK_VALUES = 262_144
 #: Points the generic sampling evaluates at once (:meth:`.lattice.Lattice.sample`).
 EVAL_CHUNK = 200_000
 #: Vertices whose normals are evaluated at once (:func:`.vertex_data.vertex_data`).
@@ -120,6 +127,7 @@ class MemoryPlan:
         self._check(self.elements * ELEMENT_BYTES, f"the {self.elements} elements of the tree")
         self._leaves = None
         self.model = model
+        self.skeletal, self.closed_forms = _surfaces(model.root)
 
     def attach(self, grid):
         """Check against the lattice ``grid`` from now on (a plan made before the domain was known)."""
@@ -221,6 +229,11 @@ class MemoryPlan:
             cap = float(blocks) * max(self.elements, 1)
             total, most = min(total, cap), min(most, cap)
             need += most * PAIR_BYTES + total * CACHED_PAIR_BYTES + points * 4.0 * (self.widest + self.depth)
+            if self.skeletal:  # a skeletal pack fills its pairs' lattices a chunk at a time
+                per_block = (self.grid.block_size + 1) ** 3
+                chunk, each = ((PACK_CHUNK_VALUES, POINT_PAIR_BYTES) if self.closed_forms
+                               else (4 * PACK_CHUNK_VALUES, PACK_VALUE_BYTES))
+                need += min(total * per_block, chunk + per_block * max(self.elements, 1)) * each
             return need, total
         chunk = min(points, EVAL_CHUNK)  # point evaluation, chunk by chunk, leaf by leaf
         pairs = self.point_pairs(chunk, 1)
@@ -266,6 +279,20 @@ class MemoryPlan:
                               f"memory budget of {format_bytes(self.budget)}; use a larger voxel_size (lower "
                               "resolution), fewer elements, or raise the budget (--budget, budget_bytes, "
                               "Memory Limit)")
+
+
+def _surfaces(root):
+    """``(skeletal, convolution)``: does the tree hold skeletal leaves (packed block fills of
+    pair terms), and convolution surfaces among them (whose closed forms take the most)?"""
+    skeletal = convolution = False
+    stack = [root]
+    while stack:
+        node = stack.pop()
+        surface = getattr(node, "surface", None)
+        skeletal |= surface is not None
+        convolution |= surface == "convolution"
+        stack.extend(node.children or ())
+    return skeletal, convolution
 
 
 def _shape(root):

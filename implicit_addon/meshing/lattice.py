@@ -31,6 +31,9 @@ MAX_SIDE = 1 << 20
 DEFAULT_RESOLUTION = 64
 #: Largest lattice index (exactly representable as a float64, far inside int64).
 MAX_INDEX = 2.0**52
+#: The block fast path (per-block fills) evaluates this many times faster than the point path,
+#: so its progress chunks are this many times larger.
+FAST_PATH_CHUNKS = 8
 
 
 def domain(model, bounds):
@@ -229,7 +232,8 @@ class Lattice:
         With ``progress`` (a :class:`~.progress.Progress`) point evaluation
         goes in chunks of about :data:`~.progress.WORK_PER_CHUNK` element
         evaluations, reported (and stoppable) between them; the block fast
-        path is one call.
+        path in chunks :data:`FAST_PATH_CHUNKS` times larger (one call when
+        they would be one).
         """
         if self.plan is not None:
             self.plan.check_samples(len(blocks))
@@ -240,7 +244,21 @@ class Lattice:
         if fast is not None:
             # Lattice coordinates are formed from integers the same way in
             # every block, so shared face samples are bitwise identical.
-            vals = fast(self.block_lo(blocks, frame=g0), self.h, n)
+            lo = self.block_lo(blocks, frame=g0)
+            chunk = len(blocks)
+            if progress and self.plan is not None:  # whole blocks per chunk: the same samples
+                per_block = max(n**3 * per_point(self.plan), 1.0)
+                chunk = max(1, int(FAST_PATH_CHUNKS * WORK_PER_CHUNK // per_block))
+            if chunk >= len(blocks):
+                vals = fast(lo, self.h, n)
+                if progress:
+                    progress("sample", len(blocks), len(blocks))
+            else:
+                # (the leaves then keep the last chunk's pairs only: the normals query theirs)
+                vals = np.empty((len(blocks), n, n, n), dtype=np.float32)
+                for s in range(0, len(blocks), chunk):
+                    vals[s:s + chunk] = fast(lo[s:s + chunk], self.h, n)
+                    progress("sample", s + chunk, len(blocks))
         else:
             vals = np.empty((len(blocks), n, n, n), dtype=np.float32)
             ramp = np.arange(n)

@@ -251,21 +251,27 @@ def mesh_blocks(model, grid, blocks, values, attributes, curvature, stats, frame
         def evaluate(p, rows):
             return fast(p, ex.vertex_blocks[rows], origins, grid.h, BLOCK + 1, dtype=dtype, values=False)
     fast_acc = getattr(model.root, "accumulate_attributes_in_blocks", None)
+    rows_acc = None
     if fast_acc is not None:
+        def rows_acc(p, acc, rows):
+            fast_acc(p, acc, ex.vertex_blocks[rows], origins, grid.h, BLOCK + 1)
+
         def accumulate(p, acc):
-            fast_acc(p, acc, ex.vertex_blocks, origins, grid.h, BLOCK + 1)
-    vertex_data(model, mesh, attributes, curvature, *reporting(model, evaluate, accumulate, progress))
+            rows_acc(p, acc, slice(None))
+    vertex_data(model, mesh, attributes, curvature,
+                *reporting(model, evaluate, accumulate, progress, rows_acc))
     stats["seconds_attributes"] = time.perf_counter() - t0
     return mesh, ex
 
 
-def reporting(model, evaluate, accumulate, progress):
+def reporting(model, evaluate, accumulate, progress, rows_acc=None):
     """``(evaluate, accumulate)`` for :func:`.vertex_data.vertex_data` that report to ``progress``.
 
     Normals go in chunks of about :data:`.progress.WORK_PER_CHUNK` element
-    evaluations, and so do the attributes when the tree's own
-    ``accumulate_attributes`` does them (the block fast path is one call).
-    Without ``progress`` both are returned unchanged.
+    evaluations, and so do the attributes: through ``rows_acc(p, acc, rows)``
+    (the block fast path, for the vertices ``rows``) when given, else the
+    tree's own ``accumulate_attributes``. Without ``progress`` both are
+    returned unchanged.
     """
     if not progress:
         return evaluate, accumulate
@@ -287,7 +293,7 @@ def reporting(model, evaluate, accumulate, progress):
             progress("normals", start + e, start + len(p))
         return (None if v[0] is None else np.concatenate(v)), np.concatenate(g)
 
-    if accumulate is None:
+    if accumulate is None or rows_acc is not None:
         def accumulate(p, acc):
             # Chunks of vertices, each into its own accumulator (element ids are
             # given per call in the same leaf order, so every chunk numbers them
@@ -295,7 +301,10 @@ def reporting(model, evaluate, accumulate, progress):
             for s in range(0, len(p), step):
                 e = min(s + step, len(p))
                 part = AttributeAccumulator(e - s, rest=acc.rest is not None)
-                model.root.accumulate_attributes(p[s:e], part)
+                if rows_acc is not None:
+                    rows_acc(p[s:e], part, slice(s, e))
+                else:
+                    model.root.accumulate_attributes(p[s:e], part)
                 for key in ("weight", "color", "best", "element", "material", "rest"):
                     if getattr(acc, key) is not None:
                         getattr(acc, key)[s:e] = getattr(part, key)
@@ -308,11 +317,21 @@ def _warm_up_kernels():
     """Every compiled kernel once, with the argument types of a real run (:func:`.jit.add_warm_up`)."""
     from ..field.model import Model
     from ..nodes.balls import Balls
+    from ..nodes.blends import Max, Sum
+    from ..nodes.skeletons import Polyline, Segment
 
     model = Model(Balls([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0]], [1.0, 0.8], [2.0, -0.2], kernel="blender"), 0.6)
     polygonize(model, resolution=12, attributes=True)
     # a domain box cut through the model: the extraction's fix-up path for unsampled owners
     polygonize(model, resolution=12, bounds=(np.array([-1.2, -1.2, -1.2]), np.array([0.3, 1.2, 1.2])))
+    # segment packs (bones, capsules: one segment a leaf; curves: several), both blends, both radii
+    bones = [Segment([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], radius=0.5, weight=2.0),
+             Segment([0.0, 0.0, 0.0], [0.0, 1.0, 0.0], radius=[0.5, 0.4], weight=2.0)]
+    curves = [Polyline([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]], radius=0.5, weight=2.0),
+              Polyline([[0.0, 0.0, 0.5], [0.0, 1.0, 0.5]], radius=[0.5, 0.4], weight=2.0)]
+    for blend in (Sum, Max):
+        polygonize(Model(blend(bones), 0.6), resolution=12)
+        polygonize(Model(blend(curves), 0.6), resolution=12)
 
 
 jit.add_warm_up(_warm_up_kernels)

@@ -63,7 +63,7 @@ def test_render_resolution_is_relative_and_finer(scene, addon):
     from implicit_modeling.operators.convert import resolution
     from implicit_modeling.operators.convert import scene_from_blender as sfb
 
-    box = sfb.model_from_scene_dict(dict(d_view, root=sfb.pack_balls(d_view["root"]))).model.bounds()
+    box = sfb.model_from_scene_dict(d_view).model.bounds()
     side = float((box.hi - box.lo).max())
     assert d_view["voxel_size"] == resolution.relative_voxel_size(side, ms.resolution)
     assert d_render["voxel_size"] == resolution.relative_voxel_size(side, ms.render_resolution)

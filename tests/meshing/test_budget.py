@@ -8,7 +8,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from implicit_addon import BudgetError
+from implicit_addon import BudgetError, jit
 from implicit_addon.meshing import budget as B
 from implicit_addon.meshing.polygonize import polygonize
 from implicit_addon.scene.readers import scene_from_dict
@@ -18,7 +18,11 @@ RNG_SEED = 12
 
 
 def peak_of(run):
-    """``(result or the exception, peak bytes)`` of ``run()`` under tracemalloc."""
+    """``(result or the exception, peak bytes)`` of ``run()`` under tracemalloc.
+
+    The compiled kernels are made first: their one-time compilation (a background thread
+    that imports numba) is not the run's memory."""
+    jit.wait()
     tracemalloc.start()
     try:
         try:
@@ -124,7 +128,6 @@ def test_crossings_bound_the_vertices(rng):
 def test_pairs_estimate_bounds_the_candidate_lists():
     # balls on a regular grid: each support box meets at most prod(extent / block + 3) blocks
     from implicit_addon.meshing.lattice import BLOCK, Lattice, domain, voxel_size_for
-    from implicit_addon.nodes.balls import _block_pairs
 
     g = np.stack(np.meshgrid(*[np.arange(6.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
     model = scene_from_dict({"root": {"type": "balls", "centers": g.tolist(), "radii": 0.8}}).model
@@ -133,8 +136,7 @@ def test_pairs_estimate_bounds_the_candidate_lists():
     plan = B.MemoryPlan(model, grid, 1 << 40)
     blocks = np.stack(np.meshgrid(*[np.arange(n) for n in grid.nblocks], indexing="ij"), -1).reshape(-1, 3)
     lo = grid.block_lo(blocks)
-    slo, shi = model.root.support_boxes()
-    bi, _ = _block_pairs(lo, lo + BLOCK * grid.h, slo, shi)
+    bi, _ = model.root.pack.elements.block_pairs(lo, lo + BLOCK * grid.h)
     total, largest = plan.pairs(BLOCK, grid.nblocks)
     assert len(bi) <= total == largest <= 30 * len(bi)
 
