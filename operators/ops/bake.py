@@ -67,6 +67,26 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
     :class:`~implicit_addon.animation.cache.Cache`. The scene's frame is
     restored afterwards. Raises ModelError (bad model at some frame, a
     cache that cannot be written) and ValueError (unsaved file, no frames).
+    ``report(frame, mesh)`` is called after each frame is written.
+    """
+    steps = bake_steps(context, model, frame_start, frame_end, dt, play)
+    while True:
+        try:
+            f, mesh = next(steps)
+        except StopIteration as done:
+            return done.value
+        if report:
+            report(f, mesh)
+
+
+def bake_steps(context, model, frame_start, frame_end, dt=engine_bake.BakeSettings.velocity_dt, play=True):
+    """:func:`bake_model` one frame at a time: a generator that yields ``(frame, mesh)`` after
+    each frame is written and returns the Cache.
+
+    Closing it early (Esc in the modal :class:`IMPLICIT_OT_bake`) stops the
+    bake: the frames written so far stay in the cache (its index lists
+    them), the scene's frame is restored, and the model keeps playing what
+    it played before.
     """
     scene = context.scene
     if int(frame_end) < int(frame_start):
@@ -116,8 +136,7 @@ def bake_model(context, model, frame_start, frame_end, dt=engine_bake.BakeSettin
                         writer.write(f, mesh, engine_bake.scene_hash(now))
                 except ModelError as e:
                     raise _at_frame(e, f, now) from None
-                if report:
-                    report(f, mesh)
+                yield f, mesh
     finally:
         scene.frame_set(frame0, subframe=sub0)  # (handlers back on: the viewport follows)
     baked = engine_bake.Cache(d)
@@ -183,10 +202,15 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
             return False
         return True
 
-    def execute(self, context):
+    def frame_range(self, context):
         scene = context.scene
         start = scene.frame_start if self.frame_start < 0 else self.frame_start
         end = scene.frame_end if self.frame_end < 0 else self.frame_end
+        return start, end
+
+    def execute(self, context):
+        """Bake in place (scripts, ``blender -b``, farms): nothing to stop."""
+        start, end = self.frame_range(context)
         if end < start:
             self.report({"ERROR"}, f"End frame {end} is before start frame {start}")
             return {"CANCELLED"}
@@ -194,7 +218,7 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
         if not models:
             self.report({"ERROR"}, "No Implicit Model to bake (select one, or bake All)")
             return {"CANCELLED"}
-        scene.render.use_lock_interface = True
+        context.scene.render.use_lock_interface = True
         wm = context.window_manager
         total = (end - start + 1) * len(models)
         wm.progress_begin(0, total)
@@ -215,6 +239,117 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
             wm.progress_end()
         self.report({"INFO"}, f"Baked frames {start}-{end} of {len(models)} model(s)")
         return {"FINISHED"}
+
+    def invoke(self, context, event):
+        """From the UI: one frame per timer event (:class:`BakeSteps`), the status bar says which,
+        and Esc stops between two frames (the frames baked so far stay in the cache)."""
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        start, end = self.frame_range(context)
+        if end < start:
+            self.report({"ERROR"}, f"End frame {end} is before start frame {start}")
+            return {"CANCELLED"}
+        models = target_models(context, self.models)
+        if not models:
+            self.report({"ERROR"}, "No Implicit Model to bake (select one, or bake All)")
+            return {"CANCELLED"}
+        self._steps = BakeSteps(context, models, start, end, self.play)
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.05, window=context.window)
+        wm.progress_begin(0, self._steps.total)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        steps = self._steps
+        steps.context = context  # the modal's own context, not the invoke's
+        if steps.handle(event.type, event.value) == "RUNNING":
+            context.window_manager.progress_update(steps.done)
+            context.workspace.status_text_set(steps.status())
+            return {"RUNNING_MODAL"}  # every event is ours: an edit or a frame change would race the bake
+        return self._end(context)
+
+    def cancel(self, context):  # a file load or a closed window
+        self._steps.stop()
+        self._end(context)
+
+    def _end(self, context):
+        wm = context.window_manager
+        if getattr(self, "_timer", None) is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+            wm.progress_end()
+            if context.workspace is not None:
+                context.workspace.status_text_set(None)
+        steps = self._steps
+        if steps.error:
+            self.report({"ERROR"}, steps.error)
+            return {"CANCELLED"}
+        self.report({"INFO"}, steps.summary())
+        return {"FINISHED"}
+
+
+class BakeSteps:
+    """The modal bake's work: one frame of one model per :meth:`handle` ``TIMER``; ``ESC`` stops.
+
+    ``done`` frames so far of ``total``; ``error`` the one-line message of a
+    failure (the bake stops there; the frames before it stay); ``stopped``
+    after Esc. Headless tests drive :meth:`handle` with the events the
+    operator's ``modal`` receives.
+    """
+
+    def __init__(self, context, models, start, end, play=True):
+        self.context, self.models, self.start, self.end, self.play = context, list(models), start, end, play
+        self.n_models = len(self.models)
+        self.total = (end - start + 1) * self.n_models
+        self.done, self.frame, self.error, self.stopped = 0, None, "", False
+        self._model, self._steps = None, None
+        self.context.scene.render.use_lock_interface = True
+
+    def handle(self, event_type, value="PRESS"):
+        """One modal event: ``"RUNNING"`` while frames are left, ``"DONE"`` when it is over."""
+        if event_type == "ESC" and value == "PRESS":
+            self.stop()
+        elif event_type == "TIMER" and not self.finished:
+            self._step()
+        return "DONE" if self.finished else "RUNNING"
+
+    @property
+    def finished(self):
+        return self.stopped or bool(self.error) or (self._steps is None and not self.models)
+
+    def stop(self):
+        """Stop between two frames: the frames written stay in the cache, the frame is restored."""
+        if self.finished:
+            return
+        if self._steps is not None:
+            self._steps.close()  # its finally: the scene's frame back, the writer closed
+            self._steps = None
+        self.stopped = True
+
+    def _step(self):
+        try:
+            if self._steps is None:
+                self._model = self.models.pop(0)
+                self._steps = bake_steps(self.context, self._model, self.start, self.end, play=self.play)
+            try:
+                self.frame, _ = next(self._steps)
+                self.done += 1
+            except StopIteration:
+                self._steps = None
+        except (ModelError, ValueError, OSError) as e:
+            self._steps = None
+            self.error = f"{self._model.name}: {error_message(e)}"
+
+    def status(self):
+        name = self._model.name if self._model is not None else ""
+        return f"Implicit: baking {name} frame {self.frame} ({self.done}/{self.total}) - Esc to stop"
+
+    def summary(self):
+        if self.stopped:
+            return (f"Stopped after {self.done} of {self.total} frame(s): the frames baked so far are in "
+                    "the cache")
+        return f"Baked frames {self.start}-{self.end} of {self.n_models} model(s)"
 
 
 class IMPLICIT_OT_clear_cache(bpy.types.Operator):

@@ -161,3 +161,68 @@ def test_the_operator_without_a_window_meshes_in_place(scene):
     bpy.context.view_layer.objects.active = model
     assert bpy.ops.implicit.update("INVOKE_DEFAULT") == {"FINISHED"}
     assert verts(model)[:, 0].min() < -1.7
+
+
+def shot(tmp_path, frames=5):
+    """A saved .blend with one blob whose radius is keyed over ``frames`` frames (npz bakes)."""
+    model = new_model(voxel=0.25, name="Model")
+    src = add_empty(model, "Blob", radius=1.0)
+    for f in range(1, frames + 1):
+        src.implicit.source.radius = 1.0 + 0.1 * f
+        src.keyframe_insert("implicit.source.radius", frame=f)
+    model.implicit_cache.format = "NPZ"
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
+    return bpy.data.objects["Model"]
+
+
+def cached_frames(addon, model):
+    from implicit_modeling.operators.runtime import cache
+
+    return addon.implicit_addon.animation.bake.Cache(cache.cache_dir(model)).frames
+
+
+def test_esc_stops_the_modal_bake_between_frames_and_keeps_the_frames_baked(scene, addon, tmp_path):
+    from implicit_modeling.operators.ops.bake import BakeSteps
+
+    model = shot(tmp_path)
+    bpy.context.scene.frame_set(4)
+    steps = BakeSteps(bpy.context, [model], 1, 5)
+    assert steps.handle("TIMER") == "RUNNING" and steps.handle("TIMER") == "RUNNING"
+    assert (steps.done, steps.frame) == (2, 2)
+    assert steps.handle("ESC") == "DONE"
+    assert steps.stopped and steps.summary().startswith("Stopped after 2 of 5 frame(s)")
+    assert bpy.context.scene.frame_current == 4  # the scene's frame is back
+    assert cached_frames(addon, model) == [1, 2]  # what was baked stays, indexed
+    assert steps.handle("TIMER") == "DONE" and steps.done == 2  # nothing after the stop
+    # without Esc every frame is baked, as the in-place bake does
+    steps = BakeSteps(bpy.context, [model], 1, 5)
+    drive(steps)
+    assert not steps.stopped and steps.error == "" and steps.done == 5
+    assert cached_frames(addon, model) == [1, 2, 3, 4, 5]
+    assert model.implicit_cache.baked_frames == 5
+
+
+def test_a_bad_frame_ends_the_modal_bake_with_its_message(scene, addon, tmp_path):
+    from implicit_modeling.operators.ops.bake import BakeSteps
+
+    model = shot(tmp_path, frames=3)
+    ms = model.implicit.model
+    for f, h in ((1, ms.render_voxel_size), (2, 1e-4)):  # frame 2 on: far over the memory limit
+        ms.render_voxel_size = h
+        model.keyframe_insert("implicit.model.render_voxel_size", frame=f)
+    action = model.animation_data.action
+    for fc in [fc for layer in action.layers for strip in layer.strips
+               for bag in strip.channelbags for fc in bag.fcurves]:  # Blender 5 layered actions
+        for k in fc.keyframe_points:
+            k.interpolation = "CONSTANT"
+    steps = BakeSteps(bpy.context, [model], 1, 3)
+    drive(steps)
+    assert steps.done == 1 and steps.error.startswith("Model: ") and "(at frame 2)" in steps.error
+    assert cached_frames(addon, model) == [1]
+
+
+def test_the_bake_operator_without_a_window_bakes_in_place(scene, addon, tmp_path):
+    model = shot(tmp_path, frames=2)
+    bpy.context.view_layer.objects.active = model
+    assert bpy.ops.implicit.bake("INVOKE_DEFAULT", frame_start=1, frame_end=2) == {"FINISHED"}
+    assert cached_frames(addon, model) == [1, 2]
