@@ -33,6 +33,7 @@ from ..choices import VELOCITY_CHOICES
 from ..errors import ModelError
 from ..meshing.polygonize import polygonize
 from ..scene.readers import check_json_values, expand_includes, parse_json, read_source, scene_from_dict
+from ..scene.schema import LoadLimits
 from .cache import (  # noqa: F401  (the cache's public names, re-exported)
     CACHE_FORMAT,
     CACHE_VERSION,
@@ -55,6 +56,11 @@ from .cache import (  # noqa: F401  (the cache's public names, re-exported)
 from .npz_frames import encode_frame, read_frame  # noqa: F401
 from .tracks import Animation, canonical_json, scene_at
 from .velocity import robust_velocity, surface_velocity
+
+#: The limits of building one frame of a prepared scene (:func:`prepare`): its tree was
+#: counted once against the load's node limit (``--max-nodes``), and tracks change values,
+#: never the tree, so a frame is not counted again (the memory budget still applies).
+FRAME_LIMITS = LoadLimits(max_nodes=2 ** 62)
 
 #: Velocity settings of a bake (the velocity modes, or "none").
 VELOCITY_MODES = VELOCITY_CHOICES.names()
@@ -161,7 +167,7 @@ def mesh_frame(scene, frame, settings=BakeSettings()):
     Adds ``vertex_attributes["velocity"]`` (units per second at the
     animation's fps) unless ``settings.velocity == "none"``.
     """
-    sc = scene_from_dict(scene, frame)
+    sc = scene_from_dict(scene, frame, limits=FRAME_LIMITS)
     mesh = polygonize(sc.model, budget_bytes=settings.budget_bytes, **_mesh_kwargs(sc, settings))
     if settings.velocity != "none" and len(mesh.vertices):
         fps = Animation.of_scene(scene).fps
@@ -182,7 +188,7 @@ def _frame_velocity(scene, frame, model, points, settings, fps):
 
     def at(f):
         try:
-            return scene_from_dict(scene, f).model
+            return scene_from_dict(scene, f, limits=FRAME_LIMITS).model
         except ModelError:
             return None
 
@@ -309,7 +315,7 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
     # interrupted bake (building a frame's model is cheap next to meshing it).
     if "animation" in scene:
         for f in frames:
-            scene_from_dict(scene, f)
+            scene_from_dict(scene, f, limits=FRAME_LIMITS)
     writer = CacheWriter(out, settings, anim.fps, source_hash=scene_hash(scene), overwrite=overwrite,
                          scene=scene, frame_format=frame_format)
     failed = True

@@ -94,7 +94,8 @@ def cmd_bake(args):
         cache = bake(args.scene, args.out, frames=args.frames, jobs=args.jobs, settings=settings,
                      overwrite=args.overwrite, progress=report, frame_format=args.format,
                      scheduler=args.scheduler, chunk_size=args.chunk_size,
-                     limits=LoadLimits(allow_include_outside=args.allow_include_outside))
+                     limits=LoadLimits(allow_include_outside=args.allow_include_outside,
+                                         max_nodes=args.max_nodes))
     except ModelError as e:
         where = getattr(e, "source", None) or (args.scene if e.path or "animation" in str(e) else None)
         if e.path in ("format", "scheduler", "chunk_size"):

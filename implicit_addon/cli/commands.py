@@ -172,8 +172,7 @@ def build_parser():
     k.add_argument("--scheduler", metavar="ADDRESS",
                    help="mesh the frames on a Dask cluster, e.g. tcp://HOST:8786 (needs dask[distributed])")
     k.add_argument("--chunk-size", type=whole_number, default=1, help="frames per Dask task (default 1)")
-    k.add_argument("--allow-include-outside", action="store_true",
-                   help="let include nodes name files outside the including file's folder")
+    loading(k)
     g = k.add_mutually_exclusive_group()
     g.add_argument("--voxel-size", type=float, help="voxel size (default: the scene's)")
     g.add_argument("--resolution", type=int, help="voxels along the longest side (default: the scene's)")

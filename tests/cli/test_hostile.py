@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 from test_cli import assert_one_line_error, run_cli, run_main
 
+from implicit_addon.scene.schema import MAX_NODES
+
 MiB = 1 << 20
 FIXTURES = Path(__file__).parents[1] / "fixtures" / "hostile"
 
@@ -197,3 +199,22 @@ def test_the_thousand_cauchy_segments_are_warned_up_front_and_stop_on_ctrl_c(tmp
     assert any("element evaluations projected" in s for s in seen), seen
     assert rest.strip().splitlines()[-1] == "error: interrupted; nothing written"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
+
+
+def test_bake_takes_the_node_limit_of_the_load_for_every_frame(tmp_path, capsys):
+    """``bake --max-nodes``: the tree is counted once, when the scene is read; the frames
+    (rebuilt in this process or in workers) are not held to the default limit again."""
+    kids = [{"type": "ball", "center": [(i % 100) * 0.2, (i // 100 % 100) * 0.2, (i // 10000) * 0.2],
+             "radius": 0.05} for i in range(MAX_NODES + 1)]
+    scene = write(tmp_path / "s.json", {"root": {"type": "sum", "children": kids}, "animation": {
+        "frame_start": 1, "frame_end": 2,
+        "tracks": [{"path": "root.children[0].radius", "keys": [[1, 0.05], [2, 0.08]]}]}})
+    out = tmp_path / "cache"
+    args = ("bake", scene, "--out", out, "--format", "npz", "--resolution", "8", "--velocity", "none",
+            "--quiet")
+    assert_one_line_error(run_main(capsys, *args), f"more than the limit of {MAX_NODES}", "--max-nodes")
+    assert not out.exists()
+    assert_one_line_error(run_main(capsys, *args, "--max-nodes", "10"), "more than the limit of 10")
+    r = run_main(capsys, *args, "--max-nodes", str(MAX_NODES + 2))  # the balls and their sum
+    assert r.returncode == 0, r.stderr
+    assert len(list(out.glob("frame_*.npz"))) == 2
