@@ -301,8 +301,9 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
     # were the same cells before, so every clean vertex they need is among
     # the vertices of its old faces: look it up there, by edge key.
     keep_f = ~dropped[old.face_block]
+    gone_f = np.flatnonzero(~keep_f)
     mark = np.zeros(len(old.mesh.vertices), dtype=bool)
-    mark[old.mesh.faces[np.flatnonzero(~keep_f)].ravel()] = True
+    mark[old.mesh.faces[gone_f].ravel()] = True
     used = np.flatnonzero(mark)
     used_keys = old.vertex_keys[used]
     keep_v = np.ones(len(old.mesh.vertices), dtype=bool)
@@ -344,7 +345,10 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
             extra = np.zeros((0,) + a.shape[1:], dtype=a.dtype)
         mesh.vertex_attributes[name] = sv.place(a, extra)
     mesh.element_names = list(fresh_mesh.element_names or om.element_names)
-    topology = _splice_edges(om, keep_f, sf, sv, new_faces, sv.size)
+    if ex.corner_edges is not None:  # the compiled extraction paired the new faces' sides already
+        topology = _splice_numbered_edges(om, gone_f, sf, sv, new_faces, r_to_new[ex.edges], ex.corner_edges)
+    else:
+        topology = _splice_edges(om, keep_f, sf, sv, new_faces, sv.size)
     if topology is not None:
         mesh.edges, mesh.corner_edges = topology
     vertex_keys = sv.place(old.vertex_keys, ekeys[is_new])
@@ -550,26 +554,41 @@ class _Dirty:
 
         A vertex on an edge no region meets keeps its position (both end
         samples are unchanged), its normal and its colors (the field along
-        the edge is unchanged).
+        the edge is unchanged). Column by column (a reduction over a short
+        axis of (V, 3) arrays costs NumPy several times more), and each
+        region looks only at the edges inside its box.
         """
         edges = np.asarray(edges, dtype=np.int64).reshape(-1, 4)
         hit = np.zeros(len(edges), dtype=bool)
-        p = edges[:, :3].astype(np.float64)
-        along = np.arange(3) == edges[:, 3:4]  # (V, 3): the edge's own axis
-        mid = p + 0.5 * along
+        if len(edges) == 0:
+            return hit
+        p = [edges[:, c].astype(np.float64) for c in range(3)]
+        axis = edges[:, 3]
         for a, b, r in zip(self.a, self.b, self.radii):
-            box = (p >= np.minimum(a, b) - r - 1.0) & (p <= np.maximum(a, b) + r)
-            near = np.flatnonzero(np.all(box, axis=1))
+            lo, hi = np.minimum(a, b) - r - 1.0, np.maximum(a, b) + r
+            box = (p[0] >= lo[0]) & (p[0] <= hi[0])
+            for c in (1, 2):
+                box &= (p[c] >= lo[c]) & (p[c] <= hi[c])
+            near = np.flatnonzero(box)
+            if len(near) == 0:
+                continue
+            ax = axis[near]
             if np.array_equal(a, b):
-                d = a - p[near]
-                # the nearest point of the edge p + t e_axis, t in [0, 1]
-                d -= along[near] * np.clip(d, 0.0, 1.0)
-                hit[near[np.einsum("ij,ij->i", d, d) <= r * r]] = True
+                d2 = np.zeros(len(near))
+                for c in range(3):
+                    d = a[c] - p[c][near]
+                    own = ax == c  # the nearest point of the edge p + t e_axis, t in [0, 1]
+                    d[own] -= np.clip(d[own], 0.0, 1.0)
+                    d2 += d * d
+                hit[near[d2 <= r * r]] = True
             else:  # the edge lies within half a unit of its midpoint
-                hit[near[_segment_distance2(mid[near], a, b) <= (r + 0.5) ** 2]] = True
-        top = p + along
+                mid = [p[c][near] + 0.5 * (ax == c) for c in range(3)]
+                hit[near[_segment_distance2(mid, a, b) <= (r + 0.5) ** 2]] = True
         for a, b in zip(self.box_lo, self.box_hi):
-            hit |= np.all((p <= b) & (top >= a), axis=1)
+            box = np.ones(len(edges), dtype=bool)
+            for c in range(3):
+                box &= (p[c] <= b[c]) & (p[c] + (axis == c) >= a[c])
+            hit |= box
         return hit
 
     def candidates(self, grid, shift):
@@ -590,9 +609,9 @@ class _Dirty:
 
 
 def _segment_distance2(p, a, b):
-    """Squared distances from points ``p`` (N, 3) to the segment ``[a, b]`` (column by column)."""
+    """Squared distances from points ``p`` (N, 3, or a list of its 3 columns) to the segment ``[a, b]``."""
     e = b - a
-    x = [p[:, c] - a[c] for c in range(3)]
+    x = [(p[c] if isinstance(p, list) else p[:, c]) - a[c] for c in range(3)]
     t = x[0] * e[0] + x[1] * e[1] + x[2] * e[2]
     t *= 1.0 / max(float(e @ e), 1e-300)
     np.clip(t, 0.0, 1.0, out=t)
@@ -614,6 +633,55 @@ def _freeze(mesh):
 def _copy_mesh(mesh):
     return Mesh(mesh.vertices, mesh.faces, mesh.normals, dict(mesh.vertex_attributes),
                 dict(mesh.face_attributes), list(mesh.element_names), mesh.edges, mesh.corner_edges)
+
+
+def _splice_numbered_edges(om, gone_f, sf, sv, new_faces, new_edges, new_corner):
+    """:func:`_splice_edges` for new faces whose sides come numbered (the compiled extraction).
+
+    ``new_edges`` (En, 2, new vertex numbering) and ``new_corner`` (Fn, 3)
+    number the new faces' sides: a side whose partner is a new face shares
+    its edge, a side along the border of the re-extracted blocks has an
+    edge of its own, which must be an old edge that lost one face. So only
+    those few are matched by vertex pair, not every side. None as there.
+    """
+    if om.edges is None or om.corner_edges is None or len(om.corner_edges) != len(om.faces):
+        return None
+    old_e, old_ce = np.asarray(om.edges), np.asarray(om.corner_edges)
+    ids = old_ce[gone_f].ravel()
+    if len(ids) and (ids.min() < 0 or ids.max() >= len(old_e)):
+        return None
+    seen = np.bincount(ids, minlength=len(old_e))[ids]
+    if len(seen) and seen.max() > 2:
+        return None
+    keep_e = np.ones(len(old_e), dtype=bool)
+    keep_e[ids[seen == 2]] = False
+    half = ids[seen == 1]  # once each: an edge seen once is listed once
+    sides = np.bincount(new_corner.ravel(), minlength=len(new_edges))
+    if len(sides) != len(new_edges) or (len(sides) and sides.max() > 2):
+        return None
+    single = np.flatnonzero(sides == 1)
+    if len(single) != len(half):
+        return None
+    half_v = sv.renumber(old_e[half].astype(np.int64), in_place=True)
+    if half_v is None:
+        return None
+    single_v = new_edges[single].astype(np.int64)
+    v = np.int64(sv.size)
+    hk = half_v.min(axis=1) * v + half_v.max(axis=1)
+    sk = single_v.min(axis=1) * v + single_v.max(axis=1)
+    ho, so = np.argsort(hk), np.argsort(sk)
+    if not np.array_equal(hk[ho], sk[so]) or (len(hk) > 1 and np.any(hk[ho][1:] == hk[ho][:-1])):
+        return None  # a border side without its old edge, or two on one vertex pair
+    fresh = np.flatnonzero(sides == 2)
+    se = _Slots(keep_e, len(fresh))
+    local = np.empty(len(new_edges), dtype=np.int64)
+    local[single[so]] = half[ho]
+    local[fresh] = se.new
+    corner = se.renumber(sf.place(old_ce, local[new_corner].astype(old_ce.dtype)), in_place=True)
+    edges = sv.renumber(se.place(old_e, new_edges[fresh].astype(old_e.dtype)), in_place=True)
+    if corner is None or edges is None:
+        return None
+    return edges, corner
 
 
 def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):

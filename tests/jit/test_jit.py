@@ -173,6 +173,25 @@ def test_remesher_full_path_carries_the_compiled_edges_and_edits_keep_them():
     sides_are_edges(edit)  # spliced from the compiled ones, no Blender read-back needed
 
 
+def test_edit_sequences_splice_the_numbered_edges_of_the_compiled_extraction(numpy_only):
+    # edit after edit, each splice starts from the edges the last one left: only the sides on the
+    # border of the re-extracted blocks are matched to old edges, the others come numbered
+    rng = np.random.default_rng(5)
+    pts = np.cumsum(rng.uniform(-0.5, 0.5, (16, 3)), axis=0)  # a random walk of 15 segments
+    fast, ref = Remesher(), Remesher()
+    paths = []
+    for step in range(10):
+        pts[(5 * step) % 16] += rng.normal(0, 0.04, 3)
+        model = Model(Sum([Segment(pts[k], pts[k + 1], radius=0.3) for k in range(15)]), 0.5)
+        a = fast.polygonize(model, voxel_size=0.03, attributes=False)
+        with numpy_only:
+            b = ref.polygonize(model, voxel_size=0.03, attributes=False)
+        same(a, b)
+        sides_are_edges(a)
+        paths.append(a.stats["remesh"])
+    assert paths[0] == "full" and paths[1:].count("incremental") >= 8, paths
+
+
 def run_fresh(code, mode):
     env = dict(os.environ, IMPLICIT_JIT=mode)
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
