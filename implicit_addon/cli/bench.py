@@ -273,7 +273,8 @@ class Blender:
 
     def write(self, mesh):
         edges = None if self.mesh_writer is None else self.mesh_writer.write_edges
-        write_blender_mesh(self.target, mesh, edges)
+        geometry = getattr(self.mesh_writer, "write_geometry", None)
+        write_blender_mesh(self.target, mesh, edges, geometry)
 
     def write_addon(self, mesh):
         if self.mesh_writer is None:
@@ -297,7 +298,7 @@ def _fan(loops, start, tot):
     return np.concatenate(out) if out else np.zeros((0, 3), np.int64)
 
 
-def write_blender_mesh(target, mesh, write_edges=None):
+def write_blender_mesh(target, mesh, write_edges=None, write_geometry=None):
     """The fast path: counts, then ``foreach_set`` of positions and corners.
 
     ``vertices.add`` / ``loops.add`` / ``polygons.add``, ``position`` and
@@ -309,20 +310,29 @@ def write_blender_mesh(target, mesh, write_edges=None):
     ``FLOAT_VECTOR`` ``custom_normal`` attribute on points: one
     ``foreach_set``, 0.3 ms per 100k vertices, exact; older Blenders derive
     their own smooth normals, as for their metaball mesh).
+
+    The add-on's ``write_geometry``, when given, does all of that but the
+    normals, and grows the mesh in place instead of clearing it when the
+    new one has more faces (no per-face ``loop_start`` for the old faces).
     """
     v = np.asarray(mesh.vertices, np.float32)
     f = np.asarray(mesh.faces, np.int32)
-    target.clear_geometry()
-    target.vertices.add(len(v))
-    target.loops.add(f.size)
-    target.polygons.add(len(f))
-    target.attributes["position"].data.foreach_set("vector", v.ravel())
-    target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
-    target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-    if write_edges is None:
-        target.update(calc_edges=True)
-    else:  # the add-on's: a remesher mesh's own edges after an edit, Blender's otherwise
-        write_edges(target, mesh, len(v))
+    if write_geometry is not None:  # the add-on's: also grows the last mesh in place when it can
+        if not write_geometry(target, mesh, v, f):
+            target.update()
+            return
+    else:
+        target.clear_geometry()
+        target.vertices.add(len(v))
+        target.loops.add(f.size)
+        target.polygons.add(len(f))
+        target.attributes["position"].data.foreach_set("vector", v.ravel())
+        target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
+        target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
+        if write_edges is None:
+            target.update(calc_edges=True)
+        else:  # the add-on's: a remesher mesh's own edges after an edit, Blender's otherwise
+            write_edges(target, mesh, len(v))
     if mesh.normals is not None and len(mesh.normals) == len(v):
         try:
             attr = target.attributes.new("custom_normal", "FLOAT_VECTOR", "POINT")

@@ -79,16 +79,9 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
         return mesh
     verts = np.asarray(engine_mesh.vertices, dtype=np.float32).reshape(-1, 3)
     faces = np.asarray(engine_mesh.faces, dtype=np.int32).reshape(-1, 3)
-    mesh.clear_geometry()
-    if len(verts) == 0 or len(faces) == 0:
+    if not write_geometry(mesh, engine_mesh, verts, faces, edges=False):
         mesh.update()
         return mesh
-    mesh.vertices.add(len(verts))
-    mesh.loops.add(faces.size)
-    mesh.polygons.add(len(faces))
-    mesh.attributes["position"].data.foreach_set("vector", verts.ravel())
-    mesh.attributes[".corner_vert"].data.foreach_set("value", faces.ravel())
-    mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
 
     mat = engine_mesh.face_attributes.get("material")
     if mat is not None and len(mat) == len(faces) and np.any(mat):
@@ -121,6 +114,85 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
     return mesh
 
 
+def write_geometry(mesh, engine_mesh, verts=None, faces=None, edges=True):
+    """Positions, triangles (and with ``edges`` the edges) of ``engine_mesh`` into ``mesh``.
+
+    A mesh of triangles only grows in place when the new one has more
+    faces and no fewer vertices and edges (:func:`_grow`); otherwise it is
+    cleared and filled. Either way no other attribute is left (as after
+    ``clear_geometry``), and the new geometry is written in full. Returns
+    ``"grown"``, ``"cleared"``, or ``""`` when the new mesh is empty (it is
+    cleared then, and nothing more is written).
+    """
+    if verts is None:
+        verts = np.asarray(engine_mesh.vertices, dtype=np.float32).reshape(-1, 3)
+    if faces is None:
+        faces = np.asarray(engine_mesh.faces, dtype=np.int32).reshape(-1, 3)
+    how = "grown" if _grow(mesh, engine_mesh, len(verts), len(faces)) else "cleared"
+    if how == "cleared":
+        mesh.clear_geometry()
+        if len(verts) == 0 or len(faces) == 0:
+            return ""
+        mesh.vertices.add(len(verts))
+        mesh.loops.add(faces.size)
+        mesh.polygons.add(len(faces))
+        mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
+    mesh.attributes["position"].data.foreach_set("vector", verts.ravel())
+    mesh.attributes[".corner_vert"].data.foreach_set("value", faces.ravel())
+    if edges:
+        write_edges(mesh, engine_mesh, len(verts))
+    return how
+
+
+#: What a mesh grown in place keeps, with its type (rewritten in full, or Blender's selection
+#: flags); every other attribute goes, as ``clear_geometry`` would remove it.
+KEPT = {"position": "FLOAT_VECTOR", ".corner_vert": "INT", ".corner_edge": "INT", ".edge_verts": "INT32_2D",
+        ".select_vert": "BOOLEAN", ".select_edge": "BOOLEAN", ".select_poly": "BOOLEAN"}
+#: Most new faces whose offsets are set one by one (about a microsecond each) when growing.
+MAX_GROWN_FACES = 2000
+
+
+def _grow(mesh, engine_mesh, n_verts, n_faces):
+    """Grow ``mesh`` in place to ``n_verts`` vertices and ``n_faces`` triangles; False when it cannot.
+
+    ``polygons.foreach_set("loop_start")`` is a per-face RNA setter (about
+    6 ms for 120 k faces), the largest part of writing an edit. A mesh of
+    triangles only (as many corners as 3 x faces: every face has at least
+    3, so each has exactly 3, starting at 3 i) keeps its face offsets when
+    faces are added (``polygons.add`` copies them), so only the new faces'
+    are set. Blender cannot remove elements, so fewer faces, vertices or
+    edges than the mesh has, or new faces without edges to hand over
+    (Blender's edge rebuild would keep the old edges), take the clearing
+    path. ``polygons.add`` of at least one face also drops the mesh's
+    cached data (bounds, triangulation, normals) — hence "more faces".
+    """
+    if mesh.is_editmode or mesh.shape_keys is not None:
+        return False
+    old_faces = len(mesh.polygons)
+    if old_faces == 0 or len(mesh.loops) != 3 * old_faces:
+        return False
+    if not old_faces < n_faces <= old_faces + MAX_GROWN_FACES:
+        return False
+    if n_verts < len(mesh.vertices) or engine_mesh.edges is None or len(engine_mesh.edges) < len(mesh.edges):
+        return False
+    if not edges_fit(engine_mesh.edges, engine_mesh.corner_edges, engine_mesh.faces, n_verts):
+        return False
+    names = [a.name for a in mesh.attributes]
+    if any(name in KEPT and mesh.attributes[name].data_type != KEPT[name] for name in names):
+        return False  # Blender 5.0's edge rebuild makes ".select_edge" INT32_2D: a fresh write has a BOOLEAN
+    for name in names:
+        attr = mesh.attributes.get(name) if name not in KEPT else None
+        if attr is not None:  # (a UV map's own flags went with it)
+            mesh.attributes.remove(attr)
+    mesh.vertices.add(n_verts - len(mesh.vertices))
+    polygons = mesh.polygons
+    polygons.add(n_faces - old_faces)  # before the corners: it copies the offsets, [old_faces] = 3 old_faces
+    mesh.loops.add(3 * (n_faces - old_faces))  # sets the last offset to the new corner count
+    for i in range(old_faces + 1, n_faces):
+        polygons[i].loop_start = 3 * i
+    return True
+
+
 def write_uv_map(mesh, corner_uv, name=UV_MAP):
     """``corner_uv`` (F, 3, 2) as the active (and render) UV map ``name``, in one raw copy.
 
@@ -150,7 +222,7 @@ def write_edges(mesh, engine_mesh, n_vertices):
     if edges is not None and corner is not None and edges_fit(edges, corner, engine_mesh.faces, n_vertices):
         e = np.asarray(edges, dtype=np.int32).reshape(-1, 2)
         ce = np.asarray(corner, dtype=np.int32).reshape(-1)
-        mesh.edges.add(len(e))
+        mesh.edges.add(len(e) - len(mesh.edges))  # a mesh grown in place has some already
         mesh.attributes[".edge_verts"].data.foreach_set("value", e.ravel())
         mesh.attributes[".corner_edge"].data.foreach_set("value", ce)
         mesh.update()
