@@ -9,7 +9,10 @@ alike, ``t = min(max(t', 0), 1)``, ``s^2 = |x|^2 - (|e|^2 s) t (2 t' - t)``
 (``R = ra + t dr`` for varying radii), the smallest ``s^2`` of each leaf's
 elements, then the leaves summed (or their maximum) in ascending order. So
 a block filled here and its neighbour filled in NumPy share bitwise equal
-face samples, and the re-mesher may meet both in one mesh.
+face samples, and the re-mesher may meet both in one mesh. The normals
+likewise: :func:`gradients` for leaves of one segment (bones, capsules),
+:func:`nearest_gradients` for leaves of several (curves: each leaf's nearest
+element, then its gradient), both for a sum.
 
 This module imports only NumPy and numba (:func:`implicit_addon.jit._load`).
 """
@@ -159,6 +162,93 @@ def gradients(points, point_block, start, elems, table):
             gx += coef * (x0 - slope * table[e, 3])
             gy += coef * (x1 - slope * table[e, 4])
             gz += coef * (x2 - slope * table[e, 5])
+        g[v, 0] = gx
+        g[v, 1] = gy
+        g[v, 2] = gz
+    return g
+
+
+@njit(cache=True, nogil=True)
+def nearest_gradients(q, p, point_block, start, elems, leaf, t32, t64, weight, reach):
+    """Float64 gradients of the sum of segment leaves of several elements each (Blender's kernel).
+
+    Per point, per leaf (a run of the block's elements ``elems[start[b]:start[b + 1]]``),
+    the element of smallest ``s = |d| / R`` in float32 (``q``, ``t32``; ties to the first),
+    then, where that ``s < reach``, its gradient in float64 (``p``, ``t64``) added in the
+    list's order: the operations of
+    :func:`implicit_addon.packed.segment_fast.nearest_in_blocks` and ``segment_fields``,
+    in their order. ``t32``/``t64``: the (E, 12) segment table; ``weight`` per leaf.
+    """
+    nv = q.shape[0]
+    g = np.zeros((nv, 3), dtype=np.float64)
+    zero = np.float32(0.0)
+    one = np.float32(1.0)
+    for v in range(nv):
+        b = point_block[v]
+        k = start[b]
+        stop = start[b + 1]
+        gx = 0.0
+        gy = 0.0
+        gz = 0.0
+        while k < stop:
+            lf = leaf[elems[k]]
+            best = np.float32(np.inf)
+            be = -1
+            while k < stop and leaf[elems[k]] == lf:
+                e = elems[k]
+                x0 = q[v, 0] - t32[e, 0]
+                x1 = q[v, 1] - t32[e, 1]
+                x2 = q[v, 2] - t32[e, 2]
+                tr = x0 * t32[e, 3]
+                tr += x1 * t32[e, 4]
+                tr += x2 * t32[e, 5]
+                t = tr if tr > zero else zero
+                if t > one:
+                    t = one
+                x0 -= t * t32[e, 6]
+                x1 -= t * t32[e, 7]
+                x2 -= t * t32[e, 8]
+                d2 = x0 * x0 + x1 * x1
+                d2 += x2 * x2
+                r = t * t32[e, 10]
+                r += t32[e, 9]
+                s = np.sqrt(d2) / r
+                if s < best:
+                    best = s
+                    be = e
+                k += 1
+            if be < 0 or not best < reach:
+                continue
+            e = be
+            x0 = p[v, 0] - t64[e, 0]
+            x1 = p[v, 1] - t64[e, 1]
+            x2 = p[v, 2] - t64[e, 2]
+            tr = x0 * t64[e, 3]
+            tr += x1 * t64[e, 4]
+            tr += x2 * t64[e, 5]
+            t = tr if tr > 0.0 else 0.0
+            if t > 1.0:
+                t = 1.0
+            inner = tr == t and tr > 0.0 and tr < 1.0
+            x0 -= t * t64[e, 6]
+            x1 -= t * t64[e, 7]
+            x2 -= t * t64[e, 8]
+            d2 = x0 * x0 + x1 * x1
+            d2 += x2 * x2
+            r = t * t64[e, 10]
+            r += t64[e, 9]
+            inv_r2 = 1.0 / (r * r)
+            s2 = d2 * inv_r2
+            w = weight[lf]
+            slope = t64[e, 10] * d2 / r if inner else 0.0
+            tk = 1.0 - s2
+            if tk < 0.0:
+                tk = 0.0
+            c = -3.0 * w * tk * tk
+            two = 2.0 * inv_r2
+            gx = gx + c * (two * (x0 - slope * t64[e, 3]))
+            gy = gy + c * (two * (x1 - slope * t64[e, 4]))
+            gz = gz + c * (two * (x2 - slope * t64[e, 5]))
         g[v, 0] = gx
         g[v, 1] = gy
         g[v, 2] = gz

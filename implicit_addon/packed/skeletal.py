@@ -209,6 +209,19 @@ class SkeletalElements(Elements):
                 pb = np.asarray(point_block, dtype=np.int64)
                 g = fast.segments.gradients(p.astype(np.float32), pb, start, pairs[1], table)
                 return None, g, np.full(len(p), -1, dtype=np.int64)
+        curves = segments and self.kernel.name == "blender" and not single
+        if curves and blend == "sum" and dtype == np.float32 and not values:
+            fast = jit.kernels()
+            pairs = cached_pairs(pack, origins, step, n) if fast is not None else None
+            if pairs is not None and hasattr(fast, "segments"):  # compiled: nearest_in_blocks' operations
+                start = np.searchsorted(pairs[0], np.arange(len(np.reshape(origins, (-1, 3))) + 1))
+                pb = np.asarray(point_block, dtype=np.int64)
+                p64 = np.ascontiguousarray(p, dtype=np.float64)
+                tables = [segment_fast.segment_table(self, t) for t in (np.float32, np.float64)]
+                g = fast.segments.nearest_gradients(
+                    p64.astype(np.float32), p64, pb, start, pairs[1], np.asarray(self.leaf, dtype=np.int64),
+                    *tables, np.asarray(self.weight, dtype=np.float64), np.float32(self.kernel.support))
+                return None, g, np.full(len(p), -1, dtype=np.int64)
         plan = block_plan(pack, point_block, origins, step, n)
         if plan is None:
             return None

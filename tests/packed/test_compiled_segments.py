@@ -79,3 +79,18 @@ def test_an_edit_after_the_kernels_switch_on_gives_the_full_mesh():
     va, vb = np.asarray(mesh.vertices), ref.vertices
     oa, ob = np.lexsort(va.T[::-1]), np.lexsort(vb.T[::-1])
     assert va.shape == vb.shape and np.abs(va[oa] - vb[ob]).max() < 1e-12
+
+
+def test_curve_normals_come_from_the_compiled_nearest_element_kernel(monkeypatch):
+    # leaves of several segments (curves) under a sum: the compiled kernel takes each leaf's
+    # nearest element in float32 and its gradient in float64, as nearest_in_blocks does
+    from implicit_addon.cli.bench import skeleton_scene
+
+    segments = jit.kernels().segments
+    calls = []
+    kernel = segments.nearest_gradients
+    monkeypatch.setattr(segments, "nearest_gradients", lambda *a: calls.append(len(a[0])) or kernel(*a))
+    model = skeleton_scene()[0]
+    a = polygonize(model, resolution=64)
+    assert calls and sum(calls) == len(a.vertices)
+    assert_bitwise(a, numpy_mesh(model, resolution=64))
