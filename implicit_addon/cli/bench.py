@@ -523,7 +523,7 @@ def run_case(case, res, reps, blender, mesher, out, seed=0, naive_max=256, vs_nu
     remesher = moves = None
     if case.edit is not None:
         start, moves = case.edit(h)
-        remesher = Remesher()
+        remesher = Remesher(reuse_arrays=True)  # as the viewport's (operators/runtime/update.py)
         remesher.polygonize(start, voxel_size=h, mesher=mesher, attributes=False)
     step = 0
     for rep in range(reps):

@@ -87,6 +87,7 @@ class _State:
     # everything each frame never needs it), from ``lattice_vertices``.
     lattice_vertices: np.ndarray = None  # (V, 3) the vertices in lattice units (anchor frame)
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
+    pool: object = None  # the arrays the splices write into (Remesher(reuse_arrays=True)), or None
 
     def index(self):
         if self.vertex_keys is None:
@@ -111,10 +112,16 @@ class Remesher:
     ``"full"``, ``"incremental"`` or ``"unchanged"``. The arrays of a
     returned mesh are shared with the next call's state and made read-only:
     copy them before changing them in place.
+
+    ``reuse_arrays=True`` (the viewport's, which writes each mesh into
+    Blender at once) splices the next edit into the same arrays, grown with
+    some slack, instead of copies: an edit then writes what it changed, not
+    the whole mesh. A returned mesh is then valid only until the next call.
     """
 
-    def __init__(self):
+    def __init__(self, reuse_arrays=False):
         self._state = None
+        self.reuse_arrays = bool(reuse_arrays)
 
     def reset(self):
         """Forget the previous run (the next call takes the full path)."""
@@ -150,7 +157,8 @@ class Remesher:
                                 units)
             mesh.stats.update(remesh="full", remesh_reason=reason)
         else:
-            mesh, state, reason = _incremental(old, model, grid, bounds, units, attributes, curvature)
+            pool = (old.pool if old.pool is not None else _Pool()) if self.reuse_arrays else None
+            mesh, state, reason = _incremental(old, model, grid, bounds, units, attributes, curvature, pool)
             if state is None:
                 mesh, state = _full(model, grid, bounds, attributes, curvature, budget, settings, signature,
                                     units)
@@ -222,7 +230,7 @@ def _full(model, grid, bounds, attributes, curvature, budget, settings, signatur
     return mesh, state
 
 
-def _incremental(old, model, grid, bounds, units, attributes, curvature):
+def _incremental(old, model, grid, bounds, units, attributes, curvature, pool=None):
     """``(mesh, state, "")``, or ``(None, None, reason)`` for the full path."""
     stats = {}
     regions = changed_regions(old.units, units)
@@ -261,7 +269,7 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
     dropped = np.zeros(len(old.alive), dtype=bool)
     dropped[dirty_rows] = True
     state = _State(old.settings, old.signature, units, frame, old.blocks, old.values, old.alive, None, None,
-                   None, None)
+                   None, None, pool=pool)
     state.alive[dirty_rows] = False
     free = np.flatnonzero(~state.alive)
     if len(found) > len(free):  # grow by a quarter at least, so growing stays rare
@@ -318,11 +326,11 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
             return None, None, "a clean vertex is not in the last mesh (internal check)"
         reuse[clean] = used[order[at]]
     is_new = reuse < 0
-    sv = _Slots(keep_v, int(is_new.sum()))
+    sv = _Slots(keep_v, int(is_new.sum()), pool)
     r_to_new = np.empty(len(ex.vertices), dtype=np.int64)
     r_to_new[is_new] = sv.new
     reused = sv.renumber(reuse[~is_new])
-    sf = _Slots(keep_f, len(ex.faces))
+    sf = _Slots(keep_f, len(ex.faces), pool)
     faces = None
     if reused is not None:
         r_to_new[~is_new] = reused
@@ -390,6 +398,36 @@ def _refresh_rest(model, mesh, region, vertex_keys, sv):
     return len(rows)
 
 
+class _Pool:
+    """Arrays a :class:`Remesher` owns and splices in place (``reuse_arrays``).
+
+    Each is a view of a buffer with room to grow; a splice writes the new
+    rows into the buffer of the array it replaces when that buffer is one
+    of these and is large enough, else it takes a new buffer a quarter
+    larger than needed (and drops the old one).
+    """
+
+    def __init__(self):
+        self._buffers = {}
+
+    def buffer_of(self, a, size, dtype):
+        base = a.base if isinstance(a, np.ndarray) else None
+        if base is None or id(base) not in self._buffers or self._buffers[id(base)] is not base:
+            return None
+        if base.dtype != dtype or len(base) < size or base.shape[1:] != a.shape[1:] or \
+                a.__array_interface__["data"][0] != base.__array_interface__["data"][0]:
+            return None
+        return base
+
+    def new(self, old, size, dtype):
+        base = old.base if isinstance(old, np.ndarray) else None
+        if base is not None and self._buffers.get(id(base)) is base:
+            del self._buffers[id(base)]
+        buf = np.empty((size + size // 4 + 64,) + old.shape[1:], dtype=dtype)
+        self._buffers[id(buf)] = buf
+        return buf[:size]
+
+
 class _Slots:
     """Where rows go when the ``keep`` rows of an array stay and ``n_new`` rows come.
 
@@ -400,7 +438,8 @@ class _Slots:
     and the few moved indices are renumbered with :meth:`renumber`.
     """
 
-    def __init__(self, keep, n_new):
+    def __init__(self, keep, n_new, pool=None):
+        self.pool = pool
         n_old = len(keep)
         self.n_old = n_old
         holes = np.flatnonzero(~keep)
@@ -416,7 +455,19 @@ class _Slots:
         self.copy = min(n_old, self.size)
 
     def place(self, old, new):
-        out = np.empty((self.size,) + old.shape[1:], dtype=np.result_type(old, new))
+        """``old``'s kept rows and ``new`` in one array; written into ``old``'s own buffer when
+        the pool owns it (then ``old`` is spliced, not copied)."""
+        dtype = np.result_type(old, new)
+        buf = None if self.pool is None else self.pool.buffer_of(old, self.size, dtype)
+        if buf is not None:
+            out = buf[:self.size]
+            out[self.new] = new
+            out[self.dst] = buf[self.src]
+            return out
+        if self.pool is None:
+            out = np.empty((self.size,) + old.shape[1:], dtype=dtype)
+        else:
+            out = self.pool.new(old, self.size, dtype)
         out[:self.copy] = old[:self.copy]
         out[self.new] = new
         out[self.dst] = old[self.src]
@@ -673,7 +724,7 @@ def _splice_numbered_edges(om, gone_f, sf, sv, new_faces, new_edges, new_corner)
     if not np.array_equal(hk[ho], sk[so]) or (len(hk) > 1 and np.any(hk[ho][1:] == hk[ho][:-1])):
         return None  # a border side without its old edge, or two on one vertex pair
     fresh = np.flatnonzero(sides == 2)
-    se = _Slots(keep_e, len(fresh))
+    se = _Slots(keep_e, len(fresh), sf.pool)
     local = np.empty(len(new_edges), dtype=np.int64)
     local[single[so]] = half[ho]
     local[fresh] = se.new
@@ -725,7 +776,7 @@ def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):
     keep_e = np.ones(len(old_e), dtype=bool)
     keep_e[gone] = False
     fresh_pairs = ~joins
-    se = _Slots(keep_e, int(fresh_pairs.sum()))
+    se = _Slots(keep_e, int(fresh_pairs.sum()), sf.pool)
     side_edge = np.empty(len(a), dtype=np.int64)
     side_edge[second[joins] - n_half] = half[first[joins]]
     side_edge[first[fresh_pairs] - n_half] = se.new

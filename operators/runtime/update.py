@@ -42,7 +42,7 @@ def _polygonize():
 def _new_remesher():
     from ...implicit_addon.meshing.remesh import Remesher
 
-    return Remesher()
+    return Remesher(reuse_arrays=True)  # each mesh is written into Blender before the next edit
 
 
 def _canonical(v):

@@ -178,8 +178,9 @@ def test_edit_sequences_splice_the_numbered_edges_of_the_compiled_extraction(num
     # border of the re-extracted blocks are matched to old edges, the others come numbered
     rng = np.random.default_rng(5)
     pts = np.cumsum(rng.uniform(-0.5, 0.5, (16, 3)), axis=0)  # a random walk of 15 segments
-    fast, ref = Remesher(), Remesher()
-    paths = []
+    fast, ref = Remesher(reuse_arrays=True), Remesher()
+    paths, shared = [], []
+    last = None
     for step in range(10):
         pts[(5 * step) % 16] += rng.normal(0, 0.04, 3)
         model = Model(Sum([Segment(pts[k], pts[k + 1], radius=0.3) for k in range(15)]), 0.5)
@@ -189,7 +190,11 @@ def test_edit_sequences_splice_the_numbered_edges_of_the_compiled_extraction(num
         same(a, b)
         sides_are_edges(a)
         paths.append(a.stats["remesh"])
+        if last is not None:  # spliced into the last edit's arrays (reuse_arrays), not copied
+            shared.append(all(np.shares_memory(getattr(a, k), x) for k, x in last.items()))
+        last = {k: getattr(a, k) for k in ("vertices", "normals", "faces", "edges", "corner_edges")}
     assert paths[0] == "full" and paths[1:].count("incremental") >= 8, paths
+    assert shared.count(True) >= 7, shared
 
 
 def run_fresh(code, mode):

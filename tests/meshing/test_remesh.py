@@ -68,16 +68,16 @@ def random_balls(rng, n=40, ellipsoids=False):
     return c, r, w, col, mat, mats
 
 
-@pytest.mark.parametrize("ellipsoids, bounds, wrap", [
-    (False, None, False),
-    (True, None, True),
+@pytest.mark.parametrize("ellipsoids, bounds, wrap, reuse", [
+    (False, None, False, False),
+    (True, None, True, True),  # each edit spliced into the last one's arrays
     # a box cutting the blobs: capped walls and vertices on edges of inactive blocks
-    (False, ([-2.5, -2.0, -3.5], [2.2, 3.1, 1.7]), True),
+    (False, ([-2.5, -2.0, -3.5], [2.2, 3.1, 1.7]), True, True),
 ])
-def test_edits_give_the_full_polygonize(ellipsoids, bounds, wrap):
+def test_edits_give_the_full_polygonize(ellipsoids, bounds, wrap, reuse):
     rng = np.random.default_rng(5)
     c, r, w, col, mat, mats = random_balls(rng, ellipsoids=ellipsoids)
-    rm = Remesher()
+    rm = Remesher(reuse_arrays=reuse)
     paths = []
     for step in range(12):
         k = rng.integers(len(c), size=1 + step % 2)
