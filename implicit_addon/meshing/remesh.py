@@ -585,8 +585,14 @@ class _Dirty:
         lo = blocks * BLOCK
         nc = len(self.a)
         half = 0.5 * BLOCK * np.sqrt(3.0)
+        cols = [blocks[:, c] for c in range(3)]
         for k, (blo, bhi) in enumerate(zip(self.lo, self.hi)):
-            near = np.flatnonzero(np.all((blocks >= blo) & (blocks <= bhi), axis=1))
+            box = (cols[0] >= blo[0]) & (cols[0] <= bhi[0])  # column by column: see meets_edges
+            for c in (1, 2):
+                box &= (cols[c] >= blo[c]) & (cols[c] <= bhi[c])
+            near = np.flatnonzero(box)
+            if len(near) == 0:
+                continue
             if k >= nc:
                 a, b = self.box_lo[k - nc], self.box_hi[k - nc]
                 hit[near[np.all((lo[near] <= b) & (lo[near] + BLOCK >= a), axis=1)]] = True
