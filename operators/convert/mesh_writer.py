@@ -79,7 +79,8 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
         return mesh
     verts = np.asarray(engine_mesh.vertices, dtype=np.float32).reshape(-1, 3)
     faces = np.asarray(engine_mesh.faces, dtype=np.int32).reshape(-1, 3)
-    if not write_geometry(mesh, engine_mesh, verts, faces, edges=False):
+    how = write_geometry(mesh, engine_mesh, verts, faces, edges=False)
+    if not how:
         mesh.update()
         return mesh
 
@@ -103,7 +104,7 @@ def write_mesh(mesh, engine_mesh, smooth=True, extra_attributes=None):
     if corner_uv is not None:
         write_uv_map(mesh, corner_uv)
 
-    write_edges(mesh, engine_mesh, len(verts))
+    write_edges(mesh, engine_mesh, len(verts), checked=how == "grown")
     normals = engine_mesh.normals
     if smooth:
         # faces are smooth unless "sharp_face" says otherwise (clear_geometry removed it)
@@ -140,7 +141,7 @@ def write_geometry(mesh, engine_mesh, verts=None, faces=None, edges=True):
     mesh.attributes["position"].data.foreach_set("vector", verts.ravel())
     mesh.attributes[".corner_vert"].data.foreach_set("value", faces.ravel())
     if edges:
-        write_edges(mesh, engine_mesh, len(verts))
+        write_edges(mesh, engine_mesh, len(verts), checked=how == "grown")
     return how
 
 
@@ -206,7 +207,7 @@ def write_uv_map(mesh, corner_uv, name=UV_MAP):
     return attr
 
 
-def write_edges(mesh, engine_mesh, n_vertices):
+def write_edges(mesh, engine_mesh, n_vertices, checked=False):
     """Edges and ``.corner_edge`` from the engine mesh when it has them, else Blender's.
 
     ``update(calc_edges=True)`` rebuilds every edge from the corners (about
@@ -214,12 +215,14 @@ def write_edges(mesh, engine_mesh, n_vertices):
     edit carries its edges, kept up to date from the last mesh, and is
     written with two raw copies. After Blender builds them, they are read
     back into a remesher mesh (two raw copies) for the next edit to update.
+    ``checked``: the edges were found to fit the faces already (:func:`_grow`).
     """
     edges, corner = engine_mesh.edges, engine_mesh.corner_edges
     n_faces = len(engine_mesh.faces)
     # indices out of range would crash Blender: edges_fit checks them, and
     # spot-checks 4096 corners that their edge joins them to the next corner
-    if edges is not None and corner is not None and edges_fit(edges, corner, engine_mesh.faces, n_vertices):
+    if edges is not None and corner is not None and (
+            checked or edges_fit(edges, corner, engine_mesh.faces, n_vertices)):
         e = np.asarray(edges, dtype=np.int32).reshape(-1, 2)
         ce = np.asarray(corner, dtype=np.int32).reshape(-1)
         mesh.edges.add(len(e) - len(mesh.edges))  # a mesh grown in place has some already
