@@ -33,8 +33,11 @@ edit, edit e2e
     capsule 0 by half a voxel along x, pose one bone, move one polyline
     point; re-meshed with a :class:`~implicit_addon.meshing.remesh.Remesher`,
     which redoes only the blocks the change reaches; "edit e2e" adds the
-    Blender write. Native re-tessellates the whole metaball on any nudge,
-    so its column is the time of the same edit in Blender.
+    Blender write, edit after edit into a mesh of their own (as the
+    viewport writes a drag: one way the mesh gains faces and grows in
+    place, the other way it loses some and is rewritten). Native
+    re-tessellates the whole metaball on any nudge, so its column is the
+    time of the same edit in Blender.
 
 Each row prints median and min seconds, the ratios e2e/native and
 ours/naive, and two correctness gates: symmetric mean distance between our
@@ -215,6 +218,9 @@ class Blender:
         self.target = bpy.data.meshes.new("bench_ours")
         obj = bpy.data.objects.new("bench_ours", self.target)
         self.scene.collection.objects.link(obj)
+        # the edits' own mesh: edit after edit into one mesh, as the viewport writes a drag
+        self.edit_target = bpy.data.meshes.new("bench_edit")
+        self.scene.collection.objects.link(bpy.data.objects.new("bench_edit", self.edit_target))
         self.mesh_writer = mesh_writer
         self.version = bpy.app.version_string
         self.mball = None
@@ -271,17 +277,17 @@ class Blender:
         ob.to_mesh_clear()
         return nv, verts, faces
 
-    def write(self, mesh):
+    def write(self, mesh, target=None):
         edges = None if self.mesh_writer is None else self.mesh_writer.write_edges
         geometry = getattr(self.mesh_writer, "write_geometry", None)
-        write_blender_mesh(self.target, mesh, edges, geometry)
+        write_blender_mesh(self.target if target is None else target, mesh, edges, geometry)
 
     def write_addon(self, mesh):
         if self.mesh_writer is None:
             return None
-        t = time.perf_counter()
+        t = _now()
         self.mesh_writer.write_mesh(self.target, mesh, smooth=True)
-        return time.perf_counter() - t
+        return _now() - t
 
 
 def _fan(loops, start, tot):
@@ -339,6 +345,17 @@ def write_blender_mesh(target, mesh, write_edges=None, write_geometry=None):
         except (RuntimeError, TypeError):
             return  # no free custom normals in this Blender
         attr.data.foreach_set("vector", np.asarray(mesh.normals, np.float32).ravel())
+
+
+#: The clock of the timings: ``time.perf_counter`` (wall, ``--clock wall``) or
+#: ``time.process_time`` (``--clock cpu``: this process's CPU time, all its threads, Blender's
+#: included; a loaded machine's waits left out).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+_CLOCK = [time.perf_counter]
+
+
+def _now():
+    return _CLOCK[0]()
 
 
 def _numba_version():
@@ -527,50 +544,50 @@ def run_case(case, res, reps, blender, mesher, out, seed=0, naive_max=256, vs_nu
         remesher.polygonize(start, voxel_size=h, mesher=mesher, attributes=False)
     step = 0
     for rep in range(reps):
-        t = time.perf_counter()
+        t = _now()
         mesh = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
-        timers["ours"].append(time.perf_counter() - t)
+        timers["ours"].append(_now() - t)
         for k in STAGES[:4]:
             stages[k].append(mesh.stats.get(f"seconds_{k}", 0.0))
         if remesher is not None:
-            t = time.perf_counter()
+            t = _now()
             edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
-            timers["edit"].append(time.perf_counter() - t)
+            timers["edit"].append(_now() - t)
             last, step = moves[step % 2], step + 1
         if blender is not None:
-            t = time.perf_counter()
+            t = _now()
             m2 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
-            t_write = time.perf_counter()
+            t_write = _now()
             blender.write(m2)
-            timers["e2e"].append(time.perf_counter() - t)
-            stages["write"].append(time.perf_counter() - t_write)
+            timers["e2e"].append(_now() - t)
+            stages["write"].append(_now() - t_write)
             if remesher is not None:
-                t = time.perf_counter()
+                t = _now()
                 edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
-                blender.write(edit)
-                timers["edit_e2e"].append(time.perf_counter() - t)
+                blender.write(edit, blender.edit_target)
+                timers["edit_e2e"].append(_now() - t)
                 last, step = moves[step % 2], step + 1
             if native:
-                t = time.perf_counter()
+                t = _now()
                 nv, nverts, nfaces = blender.native(keep=rep == 0)
-                timers["native"].append(time.perf_counter() - t)
+                timers["native"].append(_now() - t)
                 if rep == 0:
                     row["native_vertices"] = nv
                     native_mesh = (nverts, nfaces)
         if vs_numpy:  # the same from-scratch run without the compiled kernels (the same mesh)
             was = jit.set_enabled(False)
             try:
-                t = time.perf_counter()
+                t = _now()
                 m3 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
                 if blender is not None:
                     blender.write(m3)
-                stages["numpy"].append(time.perf_counter() - t)
+                stages["numpy"].append(_now() - t)
             finally:
                 jit.set_enabled(was)
         if res <= naive_max and case.naive is not None:
-            t = time.perf_counter()
+            t = _now()
             case.naive(h, box)
-            timers["naive"].append(time.perf_counter() - t)
+            timers["naive"].append(_now() - t)
     for k, ts in timers.items():
         row[k] = _stats(ts)
     row["stages"] = {k: _stats(ts) for k, ts in stages.items()}
@@ -673,7 +690,8 @@ def cmd_bench(args, mesh_writer=None):
     cases = [c for c in args.cases if not (args.no_skeleton and c == "skeleton")]
     return run_bench(args.balls, args.res, args.reps, blender=not args.no_blender, mesher=args.mesher,
                      naive_max=args.naive_max, seed=args.seed, mesh_writer=mesh_writer,
-                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases)
+                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases,
+                     clock=getattr(args, "clock", "wall"))
 
 
 #: The scenes, in the order they run (``--cases``).
@@ -682,7 +700,7 @@ CASES = ("balls", "capsules", "armature", "skeleton")
 
 def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skeleton=True, blender=True,
               mesher="auto", naive_max=256, seed=0, mesh_writer=None, out=None, compiled=True,
-              vs_numpy=False, cases=CASES):
+              vs_numpy=False, cases=CASES, clock="wall"):
     """Run every case and print the table (to ``out``, default stdout); returns 0.
 
     ``blender``: measure Blender too when ``bpy`` is importable;
@@ -691,13 +709,16 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     ``compiled``: use the compiled kernels (:mod:`..jit`; waits for them
     before timing); ``vs_numpy``: also time every from-scratch run
     without them, interleaved; ``cases``: which of :data:`CASES` to run
-    (``skeleton=False`` drops the skeleton scene).
+    (``skeleton=False`` drops the skeleton scene); ``clock``: of :data:`CLOCKS`.
     """
     unknown = sorted(set(cases) - set(CASES))
     if unknown:
         raise ValueError(f"unknown case {unknown[0]!r} (cases: {', '.join(CASES)})")
     if mesher not in MESHERS:
         raise ValueError(f"mesher must be one of {', '.join(MESHERS)}, got {mesher!r}")
+    if clock not in CLOCKS:
+        raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    _CLOCK[0] = CLOCKS[clock]
     if not compiled:
         jit.set_enabled(False)
     t = time.perf_counter()
@@ -716,7 +737,7 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     print(f"# implicit_addon bench: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"Python {platform.python_version()}, NumPy {np.__version__}, {where}", file=out)
     print(f"# {jit_line}", file=out)
-    print(f"# reps={reps} (interleaved), times in ms as median / min; "
+    print(f"# reps={reps} (interleaved), times in ms ({clock} clock) as median / min; "
           f"threshold {THRESHOLD}, stiffness {STIFFNESS}, kernel blender", file=out)
     print(HEADER, file=out)
     print("|" + "---|" * (HEADER.count("|") - 1), file=out)

@@ -129,6 +129,9 @@ def build_parser():
     b.add_argument("--vs-numpy", action="store_true",
                    help="also time each from-scratch run without the compiled kernels, interleaved")
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--clock", choices=sorted(bench.CLOCKS), default="wall",
+                   help="time with the wall clock (default) or this process's CPU time (cpu: steadier "
+                        "on a loaded machine; Blender's threads count too)")
     b.add_argument("--attributes", action="store_true",
                    help="measure instead what the attribute groups (colors, rest coordinates) and the "
                         "export marker (a pass-through modifier) cost")

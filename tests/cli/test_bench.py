@@ -67,10 +67,11 @@ def test_the_mesh_writer_is_found_only_in_the_extension_package(monkeypatch):
 
 def test_bench_skeletal_cases_have_edit_columns_whose_gates_pass():
     cmd = [sys.executable, "-m", "implicit_addon", "bench", "--cases", "capsules,armature,skeleton",
-           "--res", "24", "--reps", "1", "--no-blender", "--naive-max", "0"]
+           "--res", "24", "--reps", "1", "--no-blender", "--naive-max", "0", "--clock", "cpu"]
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = out.stdout.splitlines()
+    assert any("times in ms (cpu clock)" in ln for ln in lines), out.stdout  # --clock cpu: process time
     header = [c.strip() for c in next(ln for ln in lines if ln.startswith("| scene")).strip("|").split("|")]
     rows = {}
     for line in out.stdout.splitlines():
