@@ -32,10 +32,11 @@ edit, edit e2e
     The edit an artist makes, alternately one way and back: move ball 0 or
     capsule 0 by half a voxel along x, pose one bone, move one polyline
     point; re-meshed with a :class:`~implicit_addon.meshing.remesh.Remesher`,
-    which redoes only the blocks the change reaches; "edit e2e" adds the
-    Blender write, edit after edit into a mesh of their own (as the
-    viewport writes a drag: one way the mesh gains faces and grows in
-    place, the other way it loses some and is rewritten). Native
+    which redoes only the blocks the change reaches. Each repetition times
+    one edit each way (a drag back and forth) and gives their mean; "edit
+    e2e" adds the Blender write, edit after edit into a mesh of their own
+    (as the viewport writes a drag: one way the mesh gains faces and grows
+    in place, the other way it loses some and is rewritten). Native
     re-tessellates the whole metaball on any nudge, so its column is the
     time of the same edit in Blender.
 
@@ -549,11 +550,12 @@ def run_case(case, res, reps, blender, mesher, out, seed=0, naive_max=256, vs_nu
         timers["ours"].append(_now() - t)
         for k in STAGES[:4]:
             stages[k].append(mesh.stats.get(f"seconds_{k}", 0.0))
-        if remesher is not None:
+        if remesher is not None:  # a drag back and forth: one edit each way, their mean
             t = _now()
-            edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
-            timers["edit"].append(_now() - t)
-            last, step = moves[step % 2], step + 1
+            for _ in range(2):
+                edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
+                last, step = moves[step % 2], step + 1
+            timers["edit"].append((_now() - t) / 2)
         if blender is not None:
             t = _now()
             m2 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
@@ -563,10 +565,11 @@ def run_case(case, res, reps, blender, mesher, out, seed=0, naive_max=256, vs_nu
             stages["write"].append(_now() - t_write)
             if remesher is not None:
                 t = _now()
-                edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
-                blender.write(edit, blender.edit_target)
-                timers["edit_e2e"].append(_now() - t)
-                last, step = moves[step % 2], step + 1
+                for _ in range(2):
+                    edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
+                    blender.write(edit, blender.edit_target)
+                    last, step = moves[step % 2], step + 1
+                timers["edit_e2e"].append((_now() - t) / 2)
             if native:
                 t = _now()
                 nv, nverts, nfaces = blender.native(keep=rep == 0)
