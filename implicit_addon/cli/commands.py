@@ -19,13 +19,18 @@ engine prints one line too (``--debug`` or ``IMPLICIT_DEBUG=1`` show its
 traceback) and exits with status 1.
 """
 
+import contextlib
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from ..animation.bake import DEFAULT_FORMAT, ENGINE_FORMATS, VELOCITY_MODES
 from ..errors import ModelError
 from ..meshing.backends import MESHERS
+from ..printable import one_line
+from ..scene.schema import MAX_NODES
 from . import bake, bench, bench_attributes, host, scenes
 from .options import (
     EXIT_BAD_INPUT,
@@ -42,6 +47,9 @@ from .options import (
     unit_float,
     whole_number,
 )
+
+#: Default of ``mesh --max-work``: about an hour of the slowest kernels.
+MAX_WORK = 1e11
 
 
 class _CommandParser(Parser):
@@ -77,6 +85,13 @@ def build_parser():
         c.set_defaults(run=run)
         return c
 
+    def loading(c):
+        """The options of reading a scene: include confinement, node limit."""
+        c.add_argument("--allow-include-outside", action="store_true",
+                       help="let include nodes name files outside the including file's folder")
+        c.add_argument("--max-nodes", type=whole_number, default=MAX_NODES, metavar="N",
+                       help=f"most nodes of the tree with its includes expanded (default {MAX_NODES})")
+
     m = command("mesh", scenes.cmd_mesh, help="polygonize a scene into a PLY or OBJ mesh")
     m.add_argument("scene", help="scene file (.json), or - for standard input")
     m.add_argument("-o", "--output", required=True, help="output mesh: .ply or .obj")
@@ -95,21 +110,32 @@ def build_parser():
     m.add_argument("--allow-empty", action="store_true", help="write an empty mesh instead of failing")
     m.add_argument("--frame", type=finite_float, help="apply the scene's animation at this frame")
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    m.add_argument("--progress", action="store_true",
+                   help="report progress on stderr (always on a terminal)")
+    m.add_argument("--max-work", type=positive_float, default=MAX_WORK, metavar="N",
+                   help=f"refuse a run projected to take more element evaluations (default {MAX_WORK:.0e})")
+    loading(m)
 
     i = command("info", scenes.cmd_info, help="print a scene's tree, bounds and element counts")
     i.add_argument("scene", help="scene file (.json), or - for standard input")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     i.add_argument("-v", "--verbose", action="store_true", help="element count and bounds of every node")
     i.add_argument("--frame", type=finite_float, help="apply the scene's animation at this frame")
+    i.add_argument("--budget", type=parse_bytes, metavar="SIZE", help="memory budget, e.g. 2GiB")
+    loading(i)
 
     c = command("check", scenes.cmd_check, help="validate scene files (one line each)")
     c.add_argument("scenes", nargs="+")
+    c.add_argument("--budget", type=parse_bytes, metavar="SIZE", help="memory budget, e.g. 2GiB")
+    loading(c)
 
     f = command("flatten", scenes.cmd_flatten, help="write a scene as one self-contained, normalized file")
     f.add_argument("scene", help="scene file (.json), or - for standard input")
     f.add_argument("-o", "--output", required=True, help="output scene (.json)")
     f.add_argument("--frame", type=finite_float,
                    help="bake the animation at this frame into a static scene (the tracks are dropped)")
+    f.add_argument("--budget", type=parse_bytes, metavar="SIZE", help="memory budget, e.g. 2GiB")
+    loading(f)
 
     b = command("bench", _bench, help="speed and agreement with Blender's metaballs",
                 description=bench.DESCRIPTION)
@@ -149,6 +175,8 @@ def build_parser():
     k.add_argument("--scheduler", metavar="ADDRESS",
                    help="mesh the frames on a Dask cluster, e.g. tcp://HOST:8786 (needs dask[distributed])")
     k.add_argument("--chunk-size", type=whole_number, default=1, help="frames per Dask task (default 1)")
+    k.add_argument("--allow-include-outside", action="store_true",
+                   help="let include nodes name files outside the including file's folder")
     g = k.add_mutually_exclusive_group()
     g.add_argument("--voxel-size", type=float, help="voxel size (default: the scene's)")
     g.add_argument("--resolution", type=int, help="voxels along the longest side (default: the scene's)")
@@ -175,6 +203,32 @@ def main(argv=None):
         if hasattr(stream, "reconfigure"):
             stream.reconfigure(errors="backslashreplace")
     debug = "--debug" in argv[:1]
+    with _terminate_as_interrupt():
+        return _main(argv, debug)
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt():
+    """SIGTERM (``kill``, a job scheduler) stops a run like Ctrl-C: temporary files are removed.
+
+    Only where signals can be handled (the main thread); the previous
+    handler is restored after the run.
+    """
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "SIGTERM"):
+        yield
+        return
+
+    def stop(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv, debug):
     try:
         parser = build_parser()
         try:
@@ -195,6 +249,8 @@ def main(argv=None):
         return 0
     except ModelError as e:  # raised outside the usual places: still bad input
         return fail("", e)
+    except MemoryError:
+        return fail("", "out of memory: lower the resolution or --budget, or simplify the scene")
     except Exception as e:
         if debug or os.environ.get("IMPLICIT_DEBUG"):
             raise
@@ -208,8 +264,8 @@ def _internal(e):
         where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}"
         tb = tb.tb_next
     print(
-        f"error: internal error{where}: {type(e).__name__}: {e} "
-        "(please report it; rerun with --debug for a traceback)",
+        one_line(f"error: internal error{where}: {type(e).__name__}: {e} "
+                 "(please report it; rerun with --debug for a traceback)"),
         file=sys.stderr,
     )
     return EXIT_INTERNAL

@@ -29,20 +29,36 @@ from ..atomic import atomic_write
 from ..errors import BudgetError, ModelError
 from ..field.bounds import Box
 from ..meshing import meshio
+from ..meshing.budget import format_bytes
+from ..meshing.lattice import DEFAULT_BUDGET
 from ..meshing.polygonize import polygonize
+from ..printable import printable
+from ..scene.files import too_large
 from ..scene.readers import read_scene
+from ..scene.schema import MAX_NODES, LoadLimits
 from ..scene.writers import dump_scene
 from .options import fail
 
 
-def load(path, frame=None):
+def limits_of(args):
+    """The :class:`~implicit_addon.scene.schema.LoadLimits` of a command's options."""
+    return LoadLimits(allow_include_outside=getattr(args, "allow_include_outside", False),
+                      max_nodes=getattr(args, "max_nodes", MAX_NODES),
+                      budget_bytes=getattr(args, "budget", None))
+
+
+def load(path, frame=None, limits=None):
     """``(scene, None)`` or ``(None, exit status)``; ``"-"`` reads the scene from stdin."""
     try:
         if path == "-":
-            scene = read_scene(sys.stdin.buffer.read(), frame)
+            limit = (limits or LoadLimits()).max_file_bytes
+            text = sys.stdin.buffer.read(limit + 1)
+            if len(text) > limit:
+                raise ModelError("", too_large("<stdin>", len(text), limit))
+            scene = read_scene(text, frame, limits)
             scene.source = "<stdin>"
             return scene, None
-        return read_scene(Path(path), frame), None
+        return read_scene(Path(path), frame, limits), None
     except ModelError as e:
         # Errors reading the file already name it; errors inside it carry .source.
         where = "<stdin>" if path == "-" else path
@@ -67,7 +83,7 @@ def cmd_mesh(args):
     if not os.access(parent, os.W_OK):
         return fail(args.output, f"directory {str(parent)!r} is not writable")
 
-    scene, rc = load(args.scene, args.frame)
+    scene, rc = load(args.scene, args.frame, limits_of(args))
     if scene is None:
         return rc
     settings = scene.mesh_settings()
@@ -83,14 +99,23 @@ def cmd_mesh(args):
     if args.adaptivity is not None:
         settings["adaptivity"] = args.adaptivity
 
+    # The budget covers the whole run: what the tree took is not the meshing's to spend.
+    budget = (DEFAULT_BUDGET if args.budget is None else args.budget) - scene.tree_bytes
+    if budget <= 0:
+        return fail(args.scene, BudgetError("budget_bytes", f"the tree alone takes about "
+                                            f"{format_bytes(scene.tree_bytes)}, the whole memory budget; "
+                                            "raise it with --budget"))
     start = time.perf_counter()
+    line = ProgressLine(sys.stderr) if args.progress or sys.stderr.isatty() else None
     try:
         if args.no_attributes:
             settings["attributes"] = False
         mesh = polygonize(
             scene.model,
             curvature=args.curvature,
-            budget_bytes=args.budget,
+            budget_bytes=budget,
+            progress=line,
+            max_work=args.max_work,
             **settings,
         )
     except BudgetError as e:
@@ -99,6 +124,9 @@ def cmd_mesh(args):
         return fail(args.scene, e)
     except MemoryError:
         return fail(args.scene, "out of memory: use a coarser --voxel-size or --resolution")
+    finally:
+        if line is not None:
+            line.finish()
     seconds = time.perf_counter() - start
     if mesh.face_count == 0 and not args.allow_empty:
         return fail(
@@ -122,6 +150,50 @@ def cmd_mesh(args):
             f"mesher {mesher}, {seconds:.2f} s"
         )
     return 0
+
+
+class ProgressLine:
+    """The ``mesh`` command's progress on stderr: one line rewritten in place on a terminal,
+    a line per tenth of the run otherwise (``--progress`` into a file or pipe)."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.shown = -1
+        self.width = 0
+
+    def __call__(self, fraction, stage):
+        if self.tty:
+            self._write(f"\rmeshing: {stage:<10s} {fraction:4.0%} (Ctrl+C stops)")
+        elif int(fraction * 10) > self.shown:
+            self.shown = int(fraction * 10)
+            self.stream.write(f"progress: {stage} {fraction:.0%}\n")
+            self.stream.flush()
+        return False
+
+    def projected(self, work):
+        """The engine's up-front projection: warn when it is large."""
+        if work > WARN_WORK:
+            self.finish()
+            self.stream.write(f"warning: about {work:.3g} element evaluations projected; this may take a "
+                              "while (Ctrl+C stops it; --max-work refuses such runs)\n")
+            self.stream.flush()
+
+    def _write(self, text):
+        self.stream.write(text + " " * max(0, self.width - len(text)))
+        self.width = len(text)
+        self.stream.flush()
+
+    def finish(self):
+        """End the line on a terminal (the next line starts clean)."""
+        if self.tty and self.width:
+            self.stream.write("\r" + " " * self.width + "\r")
+            self.stream.flush()
+            self.width = 0
+
+
+#: Up-front projected work (element evaluations) from which ``mesh`` warns.
+WARN_WORK = 1e8
 
 
 def tree_lines(node, prefix="", last=True, top=True, verbose=False):
@@ -186,7 +258,7 @@ def _fmt_vec(v):
 
 
 def cmd_info(args):
-    scene, rc = load(args.scene, args.frame)
+    scene, rc = load(args.scene, args.frame, limits_of(args))
     if scene is None:
         return rc
     s = scene_summary(scene)
@@ -195,10 +267,10 @@ def cmd_info(args):
         print(json.dumps(s, indent=2))
         return 0
     print(f"scene:      {scene.source}")
-    print(f"name:       {s['name']}")
+    print(f"name:       {printable(s['name'])}")
     print(f"threshold:  {s['threshold']:g}")
     if s["materials"]:
-        print("materials:  " + ", ".join(f"{i}={m}" for i, m in enumerate(s["materials"])))
+        print("materials:  " + ", ".join(f"{i}={printable(m)}" for i, m in enumerate(s["materials"])))
     print("tree:")
     for line in tree_lines(scene.model.root, verbose=args.verbose):
         print("  " + line)
@@ -228,7 +300,7 @@ def cmd_info(args):
 def cmd_check(args):
     worst = 0
     for path in args.scenes:
-        scene, rc = load(path)
+        scene, rc = load(path, limits=limits_of(args))
         if scene is None:
             worst = rc
             continue
@@ -244,7 +316,7 @@ def cmd_flatten(args):
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         return fail(args.output, f"directory {str(parent)!r} does not exist")
-    scene, rc = load(args.scene, args.frame)
+    scene, rc = load(args.scene, args.frame, limits_of(args))
     if scene is None:
         return rc
     if args.frame is not None:
