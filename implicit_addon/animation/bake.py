@@ -33,6 +33,7 @@ from ..choices import VELOCITY_CHOICES
 from ..errors import ModelError
 from ..meshing.polygonize import polygonize
 from ..scene.readers import check_json_values, expand_includes, parse_json, read_source, scene_from_dict
+from ..scene.schema import LoadLimits
 from .cache import (  # noqa: F401  (the cache's public names, re-exported)
     CACHE_FORMAT,
     CACHE_VERSION,
@@ -55,6 +56,11 @@ from .cache import (  # noqa: F401  (the cache's public names, re-exported)
 from .npz_frames import encode_frame, read_frame  # noqa: F401
 from .tracks import Animation, canonical_json, scene_at
 from .velocity import robust_velocity, surface_velocity
+
+#: The limits of building one frame of a prepared scene (:func:`prepare`): its tree was
+#: counted once against the load's node limit (``--max-nodes``), and tracks change values,
+#: never the tree, so a frame is not counted again (the memory budget still applies).
+FRAME_LIMITS = LoadLimits(max_nodes=2 ** 62)
 
 #: Velocity settings of a bake (the velocity modes, or "none").
 VELOCITY_MODES = VELOCITY_CHOICES.names()
@@ -161,7 +167,7 @@ def mesh_frame(scene, frame, settings=BakeSettings()):
     Adds ``vertex_attributes["velocity"]`` (units per second at the
     animation's fps) unless ``settings.velocity == "none"``.
     """
-    sc = scene_from_dict(scene, frame)
+    sc = scene_from_dict(scene, frame, limits=FRAME_LIMITS)
     mesh = polygonize(sc.model, budget_bytes=settings.budget_bytes, **_mesh_kwargs(sc, settings))
     if settings.velocity != "none" and len(mesh.vertices):
         fps = Animation.of_scene(scene).fps
@@ -182,7 +188,7 @@ def _frame_velocity(scene, frame, model, points, settings, fps):
 
     def at(f):
         try:
-            return scene_from_dict(scene, f).model
+            return scene_from_dict(scene, f, limits=FRAME_LIMITS).model
         except ModelError:
             return None
 
@@ -231,11 +237,15 @@ def _worker(args):
         return ("error", e.path, e.message)
 
 
-def prepare(scene):
-    """A scene dict (or file) ready to bake: parsed, includes expanded, validated."""
+def prepare(scene, limits=None):
+    """A scene dict (or file) ready to bake: parsed, includes expanded, validated.
+
+    ``limits``: the :class:`~implicit_addon.scene.schema.LoadLimits` of the
+    load (includes outside the scene's folder, the node limit, the file size).
+    """
     base_dir = None
     if not isinstance(scene, dict):
-        text, name = read_source(scene)
+        text, name = read_source(scene, limits)
         scene = parse_json(text)
         if name != "<string>":
             base_dir = Path(name).resolve().parent
@@ -243,13 +253,13 @@ def prepare(scene):
     # Include nodes name files relative to the scene file: expand them here, so
     # workers (and the frame hashes) see one self-contained tree whatever the
     # current directory.
-    scene = expand_includes(scene, base_dir)
-    scene_from_dict(scene)  # validates the scene and its animation before anything is written
+    scene = expand_includes(scene, base_dir, limits)
+    scene_from_dict(scene, limits=limits)  # validates the scene and its animation before anything is written
     return scene
 
 
 def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=False, progress=None,
-         frame_format=DEFAULT_FORMAT, scheduler=None, chunk_size=1, before_frame=None):
+         frame_format=DEFAULT_FORMAT, scheduler=None, chunk_size=1, before_frame=None, limits=None):
     """Bake frames of an animated scene into a cache folder.
 
     Parameters
@@ -279,12 +289,14 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
     before_frame : callable, optional
         Called on the Dask worker with each frame number before it is meshed
         (instrumentation; tests kill a worker from it).
+    limits : LoadLimits, optional
+        What reading the scene file may do (:func:`prepare`).
 
     Returns
     -------
     Cache
     """
-    scene = prepare(scene)
+    scene = prepare(scene, limits)
     anim = Animation.of_scene(scene)
     frames = anim.frames if frames is None else parse_frames(frames)
     if not frames:
@@ -303,7 +315,7 @@ def bake(scene, out, frames=None, jobs=1, settings=BakeSettings(), overwrite=Fal
     # interrupted bake (building a frame's model is cheap next to meshing it).
     if "animation" in scene:
         for f in frames:
-            scene_from_dict(scene, f)
+            scene_from_dict(scene, f, limits=FRAME_LIMITS)
     writer = CacheWriter(out, settings, anim.fps, source_hash=scene_hash(scene), overwrite=overwrite,
                          scene=scene, frame_format=frame_format)
     failed = True

@@ -32,9 +32,13 @@ edit, edit e2e
     The edit an artist makes, alternately one way and back: move ball 0 or
     capsule 0 by half a voxel along x, pose one bone, move one polyline
     point; re-meshed with a :class:`~implicit_addon.meshing.remesh.Remesher`,
-    which redoes only the blocks the change reaches; "edit e2e" adds the
-    Blender write. Native re-tessellates the whole metaball on any nudge,
-    so its column is the time of the same edit in Blender.
+    which redoes only the blocks the change reaches. Each repetition times
+    one edit each way (a drag back and forth) and gives their mean; "edit
+    e2e" adds the Blender write, edit after edit into a mesh of their own
+    (as the viewport writes a drag: one way the mesh gains faces and grows
+    in place, the other way it loses some and is rewritten). Native
+    re-tessellates the whole metaball on any nudge, so its column is the
+    time of the same edit in Blender.
 
 Each row prints median and min seconds, the ratios e2e/native and
 ours/naive, and two correctness gates: symmetric mean distance between our
@@ -215,6 +219,9 @@ class Blender:
         self.target = bpy.data.meshes.new("bench_ours")
         obj = bpy.data.objects.new("bench_ours", self.target)
         self.scene.collection.objects.link(obj)
+        # the edits' own mesh: edit after edit into one mesh, as the viewport writes a drag
+        self.edit_target = bpy.data.meshes.new("bench_edit")
+        self.scene.collection.objects.link(bpy.data.objects.new("bench_edit", self.edit_target))
         self.mesh_writer = mesh_writer
         self.version = bpy.app.version_string
         self.mball = None
@@ -271,16 +278,17 @@ class Blender:
         ob.to_mesh_clear()
         return nv, verts, faces
 
-    def write(self, mesh):
+    def write(self, mesh, target=None):
         edges = None if self.mesh_writer is None else self.mesh_writer.write_edges
-        write_blender_mesh(self.target, mesh, edges)
+        geometry = getattr(self.mesh_writer, "write_geometry", None)
+        write_blender_mesh(self.target if target is None else target, mesh, edges, geometry)
 
     def write_addon(self, mesh):
         if self.mesh_writer is None:
             return None
-        t = time.perf_counter()
+        t = _now()
         self.mesh_writer.write_mesh(self.target, mesh, smooth=True)
-        return time.perf_counter() - t
+        return _now() - t
 
 
 def _fan(loops, start, tot):
@@ -297,7 +305,7 @@ def _fan(loops, start, tot):
     return np.concatenate(out) if out else np.zeros((0, 3), np.int64)
 
 
-def write_blender_mesh(target, mesh, write_edges=None):
+def write_blender_mesh(target, mesh, write_edges=None, write_geometry=None):
     """The fast path: counts, then ``foreach_set`` of positions and corners.
 
     ``vertices.add`` / ``loops.add`` / ``polygons.add``, ``position`` and
@@ -309,26 +317,46 @@ def write_blender_mesh(target, mesh, write_edges=None):
     ``FLOAT_VECTOR`` ``custom_normal`` attribute on points: one
     ``foreach_set``, 0.3 ms per 100k vertices, exact; older Blenders derive
     their own smooth normals, as for their metaball mesh).
+
+    The add-on's ``write_geometry``, when given, does all of that but the
+    normals, and grows the mesh in place instead of clearing it when the
+    new one has more faces (no per-face ``loop_start`` for the old faces).
     """
     v = np.asarray(mesh.vertices, np.float32)
     f = np.asarray(mesh.faces, np.int32)
-    target.clear_geometry()
-    target.vertices.add(len(v))
-    target.loops.add(f.size)
-    target.polygons.add(len(f))
-    target.attributes["position"].data.foreach_set("vector", v.ravel())
-    target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
-    target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-    if write_edges is None:
-        target.update(calc_edges=True)
-    else:  # the add-on's: a remesher mesh's own edges after an edit, Blender's otherwise
-        write_edges(target, mesh, len(v))
+    if write_geometry is not None:  # the add-on's: also grows the last mesh in place when it can
+        if not write_geometry(target, mesh, v, f):
+            target.update()
+            return
+    else:
+        target.clear_geometry()
+        target.vertices.add(len(v))
+        target.loops.add(f.size)
+        target.polygons.add(len(f))
+        target.attributes["position"].data.foreach_set("vector", v.ravel())
+        target.attributes[".corner_vert"].data.foreach_set("value", f.ravel())
+        target.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
+        if write_edges is None:
+            target.update(calc_edges=True)
+        else:  # the add-on's: a remesher mesh's own edges after an edit, Blender's otherwise
+            write_edges(target, mesh, len(v))
     if mesh.normals is not None and len(mesh.normals) == len(v):
         try:
             attr = target.attributes.new("custom_normal", "FLOAT_VECTOR", "POINT")
         except (RuntimeError, TypeError):
             return  # no free custom normals in this Blender
         attr.data.foreach_set("vector", np.asarray(mesh.normals, np.float32).ravel())
+
+
+#: The clock of the timings: ``time.perf_counter`` (wall, ``--clock wall``) or
+#: ``time.process_time`` (``--clock cpu``: this process's CPU time, all its threads, Blender's
+#: included; a loaded machine's waits left out).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+_CLOCK = [time.perf_counter]
+
+
+def _now():
+    return _CLOCK[0]()
 
 
 def _numba_version():
@@ -513,54 +541,56 @@ def run_case(case, res, reps, blender, mesher, out, seed=0, naive_max=256, vs_nu
     remesher = moves = None
     if case.edit is not None:
         start, moves = case.edit(h)
-        remesher = Remesher()
+        remesher = Remesher(reuse_arrays=True)  # as the viewport's (operators/runtime/update.py)
         remesher.polygonize(start, voxel_size=h, mesher=mesher, attributes=False)
     step = 0
     for rep in range(reps):
-        t = time.perf_counter()
+        t = _now()
         mesh = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
-        timers["ours"].append(time.perf_counter() - t)
+        timers["ours"].append(_now() - t)
         for k in STAGES[:4]:
             stages[k].append(mesh.stats.get(f"seconds_{k}", 0.0))
-        if remesher is not None:
-            t = time.perf_counter()
-            edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
-            timers["edit"].append(time.perf_counter() - t)
-            last, step = moves[step % 2], step + 1
-        if blender is not None:
-            t = time.perf_counter()
-            m2 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
-            t_write = time.perf_counter()
-            blender.write(m2)
-            timers["e2e"].append(time.perf_counter() - t)
-            stages["write"].append(time.perf_counter() - t_write)
-            if remesher is not None:
-                t = time.perf_counter()
+        if remesher is not None:  # a drag back and forth: one edit each way, their mean
+            t = _now()
+            for _ in range(2):
                 edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
-                blender.write(edit)
-                timers["edit_e2e"].append(time.perf_counter() - t)
                 last, step = moves[step % 2], step + 1
+            timers["edit"].append((_now() - t) / 2)
+        if blender is not None:
+            t = _now()
+            m2 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
+            t_write = _now()
+            blender.write(m2)
+            timers["e2e"].append(_now() - t)
+            stages["write"].append(_now() - t_write)
+            if remesher is not None:
+                t = _now()
+                for _ in range(2):
+                    edit = remesher.polygonize(moves[step % 2], voxel_size=h, mesher=mesher, attributes=False)
+                    blender.write(edit, blender.edit_target)
+                    last, step = moves[step % 2], step + 1
+                timers["edit_e2e"].append((_now() - t) / 2)
             if native:
-                t = time.perf_counter()
+                t = _now()
                 nv, nverts, nfaces = blender.native(keep=rep == 0)
-                timers["native"].append(time.perf_counter() - t)
+                timers["native"].append(_now() - t)
                 if rep == 0:
                     row["native_vertices"] = nv
                     native_mesh = (nverts, nfaces)
         if vs_numpy:  # the same from-scratch run without the compiled kernels (the same mesh)
             was = jit.set_enabled(False)
             try:
-                t = time.perf_counter()
+                t = _now()
                 m3 = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
                 if blender is not None:
                     blender.write(m3)
-                stages["numpy"].append(time.perf_counter() - t)
+                stages["numpy"].append(_now() - t)
             finally:
                 jit.set_enabled(was)
         if res <= naive_max and case.naive is not None:
-            t = time.perf_counter()
+            t = _now()
             case.naive(h, box)
-            timers["naive"].append(time.perf_counter() - t)
+            timers["naive"].append(_now() - t)
     for k, ts in timers.items():
         row[k] = median_min(ts)
     row["stages"] = {k: median_min(ts) for k, ts in stages.items()}
@@ -666,7 +696,8 @@ def cmd_bench(args, mesh_writer=None, more_cases=None):
     cases = [c for c in args.cases if not (args.no_skeleton and c == "skeleton")]
     return run_bench(args.balls, args.res, args.reps, blender=not args.no_blender, mesher=args.mesher,
                      naive_max=args.naive_max, seed=args.seed, mesh_writer=mesh_writer,
-                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases, more_cases=more_cases)
+                     compiled=not args.no_jit, vs_numpy=args.vs_numpy, cases=cases,
+                     clock=getattr(args, "clock", "wall"), more_cases=more_cases)
 
 
 #: The scenes, in the order they run (``--cases``).
@@ -677,7 +708,7 @@ DEFAULT_CASES = CASES[:4]
 
 def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skeleton=True, blender=True,
               mesher="auto", naive_max=256, seed=0, mesh_writer=None, out=None, compiled=True,
-              vs_numpy=False, cases=DEFAULT_CASES, more_cases=None):
+              vs_numpy=False, cases=DEFAULT_CASES, clock="wall", more_cases=None):
     """Run every case and print the table (to ``out``, default stdout); returns 0.
 
     ``blender``: measure Blender too when ``bpy`` is importable;
@@ -686,17 +717,21 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     ``compiled``: use the compiled kernels (:mod:`..jit`; waits for them
     before timing); ``vs_numpy``: also time every from-scratch run
     without them, interleaved; ``cases``: which of :data:`CASES` to run
-    (``skeleton=False`` drops the skeleton scene); ``more_cases``: what
-    runs the ``particles`` case after the others, in the same run and on
-    the same Blender (``more_cases(reps=, blender=, mesher=, seed=, out=)``
-    returning its rows: :func:`.bench_particles.run_particles`, which the
-    ``bench`` command hands over; this module does not import it).
+    (``skeleton=False`` drops the skeleton scene); ``clock``: of :data:`CLOCKS`;
+    ``more_cases``: what runs the ``particles`` case after the others, in
+    the same run and on the same Blender (``more_cases(reps=, blender=,
+    mesher=, seed=, out=)`` returning its rows:
+    :func:`.bench_particles.run_particles`, which the ``bench`` command
+    hands over; this module does not import it).
     """
     unknown = sorted(set(cases) - set(CASES))
     if unknown:
         raise ValueError(f"unknown case {unknown[0]!r} (cases: {', '.join(CASES)})")
     if mesher not in MESHERS:
         raise ValueError(f"mesher must be one of {', '.join(MESHERS)}, got {mesher!r}")
+    if clock not in CLOCKS:
+        raise ValueError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    _CLOCK[0] = CLOCKS[clock]
     if not compiled:
         jit.set_enabled(False)
     t = time.perf_counter()
@@ -715,7 +750,7 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     print(f"# implicit_addon bench: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"Python {platform.python_version()}, NumPy {np.__version__}, {where}", file=out)
     print(f"# {jit_line}", file=out)
-    print(f"# reps={reps} (interleaved), times in ms as median / min; "
+    print(f"# reps={reps} (interleaved), times in ms ({clock} clock) as median / min; "
           f"threshold {THRESHOLD}, stiffness {STIFFNESS}, kernel blender", file=out)
     rows, todo = [], []
     for name in cases:

@@ -68,6 +68,11 @@ COUNTS = (10_000, 100_000, 1_000_000)
 RESOLUTIONS = (128, 256)
 #: Largest distance (voxels) of a vertex of ours from the brute-force crossing.
 GATE_VOXELS = 0.05
+#: The memory budget of every run here (``budget_bytes``): the memory plan's per-element
+#: constants (:mod:`..meshing.budget`, issue 12) were measured before the point path's bulk
+#: binning and refuse 10^5-10^6 blobs under the default 2 GiB although they peak far lower
+#: (the peak column measures it); twice the issue's 4 GiB target until the two are reconciled.
+BUDGET = 8 * 2**30
 
 
 def particle_slab(n, seed=0):
@@ -166,7 +171,7 @@ def peak_child(n, res, seed):
     before = _rss_mib()
     centers, radii = particle_slab(n, seed)
     model = slab_model(centers, radii)
-    polygonize(model, voxel_size=SLAB[0] / res, attributes=False)
+    polygonize(model, voxel_size=SLAB[0] / res, attributes=False, budget_bytes=BUDGET)
     print(json.dumps({"before": before, "peak": _rss_mib()}))
 
 
@@ -248,15 +253,21 @@ def run_case(n, res, reps, blender, mesher, out, seed=0, memory=True):
     gn = GeometryNodesChain(blender, centers, radii, h) if blender is not None else None
     timers = {k: [] for k in ("ours", "e2e", "gn", "edit_e2e", "inner_e2e")}
     inner = int(np.argmin(np.linalg.norm(centers, axis=1)))
-    remeshers = {}
+    remeshers, targets = {}, {}
     for key in ("edit_e2e", "inner_e2e"):
-        remeshers[key] = Remesher()
-        remeshers[key].polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
+        remeshers[key] = Remesher(reuse_arrays=True)  # as the viewport's (operators/runtime/update.py)
+        first = remeshers[key].polygonize(model, voxel_size=h, mesher=mesher, attributes=False,
+                                          budget_bytes=BUDGET)
+        if blender is not None:  # each edit stream writes into a mesh of its own, as a drag does
+            data = blender.bpy.data
+            targets[key] = data.objects.new(f"bench_{key}", data.meshes.new(f"bench_{key}"))
+            blender.scene.collection.objects.link(targets[key])
+            blender.write(first, targets[key].data)
     row = {"n": n, "res": res, "voxel": h}
     mesh, last = None, {}
     for rep in range(reps):
         t = time.perf_counter()
-        mesh = polygonize(model, voxel_size=h, mesher=mesher, attributes=False)
+        mesh = polygonize(model, voxel_size=h, mesher=mesher, attributes=False, budget_bytes=BUDGET)
         timers["ours"].append(time.perf_counter() - t)
         if blender is not None:
             blender.write(mesh)
@@ -269,13 +280,17 @@ def run_case(n, res, reps, blender, mesher, out, seed=0, memory=True):
             moved[which, 0] += 0.5 * h * (1 if rep % 2 == 0 else -1)
             t = time.perf_counter()
             edit = remeshers[key].polygonize(slab_model(moved, radii), voxel_size=h, mesher=mesher,
-                                             attributes=False)
+                                             attributes=False, budget_bytes=BUDGET)
             if blender is not None:
-                blender.write(edit)
+                blender.write(edit, targets[key].data)
             timers[key].append(time.perf_counter() - t)
             last[key] = (edit, moved)
     if gn is not None:
         gn.remove()
+    for obj in targets.values():
+        me = obj.data
+        blender.bpy.data.objects.remove(obj)
+        blender.bpy.data.meshes.remove(me)
     for k, ts in timers.items():
         row[k] = median_min(ts)
     row["vertices"] = len(mesh.vertices)
@@ -283,7 +298,8 @@ def run_case(n, res, reps, blender, mesher, out, seed=0, memory=True):
     row["edit_blocks"] = (edit.stats.get("remeshed_blocks"), edit.stats.get("active_blocks"))
     row["kept"] = {k: e.stats.get("bounds_kept") for k, (e, _) in last.items()}
     row["edit_gate"] = all(same_mesh(e, polygonize(slab_model(m, radii), voxel_size=h, mesher=mesher,
-                                                   attributes=False)) for e, m in last.values())
+                                                   attributes=False, budget_bytes=BUDGET))
+                           for e, m in last.values())
     grid, g0 = dense_reference(centers, radii, h)
     row["ref_vertices"], row["distance"] = gate(mesh, grid, g0, h)
     del grid

@@ -16,6 +16,8 @@ import numpy as np
 
 from ..errors import BudgetError, ModelError
 from ..field.bounds import Box
+from .budget import MemoryPlan
+from .progress import WORK_PER_CHUNK, per_point
 
 #: Cells per block side (blocks are sampled on ``(BLOCK + 1)^3`` points).
 BLOCK = 8
@@ -27,6 +29,11 @@ BYTES_PER_SAMPLE = 48
 MAX_SIDE = 1 << 20
 #: Default resolution when neither ``voxel_size`` nor ``resolution`` is given.
 DEFAULT_RESOLUTION = 64
+#: Largest lattice index (exactly representable as a float64, far inside int64).
+MAX_INDEX = 2.0**52
+#: The block fast path (per-block fills) evaluates this many times faster than the point path,
+#: so its progress chunks are this many times larger.
+FAST_PATH_CHUNKS = 8
 
 
 def domain(model, bounds):
@@ -74,13 +81,44 @@ def voxel_size_for(box, voxel_size=None, resolution=None):
     return side / int(res)
 
 
+def check_indices(box, h):
+    """Refuse a voxel size whose lattice indices would not fit the integer lattice (before any cast).
+
+    Indices are ``coordinate / h``: a tiny ``h`` (``1e-20``) or coordinates
+    far from the origin overflow int64 (and lose exactness well before);
+    the lattice's side alone must also stay within :data:`MAX_SIDE`.
+    """
+    with np.errstate(all="ignore"):
+        lo = np.floor(box.lo / h - 0.5)
+        hi = np.ceil(box.hi / h - 0.5)
+    reach = float(max(np.abs(box.lo).max(), np.abs(box.hi).max()))
+    finite = np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))
+    if not finite or max(np.abs(lo).max(), np.abs(hi).max()) > MAX_INDEX:
+        raise BudgetError("voxel_size", f"voxel size {h:.4g} is too small for a model reaching {reach:.4g} "
+                          "from the origin (lattice indices beyond 2^52); use a larger voxel_size")
+    side = hi - lo
+    if np.any(side > MAX_SIDE):
+        shape = "x".join(f"{s:.4g}" for s in side)
+        raise BudgetError("voxel_size", f"a lattice of {shape} voxels (voxel size {h:.4g}) is too large "
+                          f"(at most {MAX_SIDE} per side); use a larger voxel_size (lower resolution)")
+
+
 class Lattice:
-    """The sampling lattice ``h * (g + 1/2)`` over a domain, cut into blocks."""
+    """The sampling lattice ``h * (g + 1/2)`` over a domain, cut into blocks.
+
+    ``plan`` is the :class:`~.budget.MemoryPlan` of the last :meth:`cull`
+    (its :meth:`sample` is checked against it too).
+    """
+
+    block_size = BLOCK
+    sample_bytes = BYTES_PER_SAMPLE
+    plan = None
 
     def __init__(self, box, h):
         self.h = float(h)
         self.clip = box
         pad = box.grown(self.h)
+        check_indices(pad, self.h)
         self.g0 = np.floor(pad.lo / self.h - 0.5).astype(np.int64)
         # Blocks sit on one world-anchored grid (lattice index multiple of
         # BLOCK), whatever the bounds: after an edit that moves the bounds
@@ -124,19 +162,27 @@ class Lattice:
             "use a larger voxel_size (lower resolution) or raise budget_bytes",
         )
 
-    def cull(self, model, budget):
+    def cull(self, model, budget, progress=None):
         """Blocks (8-cell, block units) that may straddle ``T``; plus wholly-inside boxes.
 
+        ``budget`` (bytes, or a :class:`~.budget.MemoryPlan`) is checked
+        before every level from the tree's elements (:mod:`.budget`);
+        ``progress`` (a :class:`~.progress.Progress`) is told after each.
         Returns ``(active (B, 3) int64, inside list of (lo_g, hi_g) lattice ranges)``.
         """
-        level = self.levels()
+        plan = budget.attach(self) if isinstance(budget, MemoryPlan) else MemoryPlan(model, self, budget)
+        self.plan, budget = plan, plan.budget
+        level = top = self.levels()
         per = np.ceil(self.nblocks / 2**level).astype(np.int64)
         coords = np.stack(np.meshgrid(*[np.arange(n) for n in per], indexing="ij"), -1).reshape(-1, 3)
         inside = []
         sample_bytes = (BLOCK + 1) ** 3 * BYTES_PER_SAMPLE
         while True:
             size = BLOCK * 2**level
+            plan.check_level(len(coords), size, np.ceil(self.nblocks / 2**level))
             keep, full = self.classify(model, coords, size)
+            if progress is not None:
+                progress("cull", top - level + 1, top + 1, force=True)
             if full.any():
                 inside.append((coords[full] * size, coords[full] * size + size))
             coords = coords[keep]
@@ -179,8 +225,18 @@ class Lattice:
         keep = meets & (keep | (full & ~within))
         return keep, full & within
 
-    def sample(self, model, blocks, clamp=True, frame=None):
-        """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points."""
+    def sample(self, model, blocks, clamp=True, frame=None, progress=None):
+        """``F - T`` (float32) on each block's ``(BLOCK+1)^3`` lattice points.
+
+        Checked first against the memory plan of the last :meth:`cull`, if any.
+        With ``progress`` (a :class:`~.progress.Progress`) point evaluation
+        goes in chunks of about :data:`~.progress.WORK_PER_CHUNK` element
+        evaluations, reported (and stoppable) between them; the block fast
+        path in chunks :data:`FAST_PATH_CHUNKS` times larger (one call when
+        they would be one).
+        """
+        if self.plan is not None:
+            self.plan.check_samples(len(blocks))
         n = BLOCK + 1
         root, T = model.root, model.threshold
         g0 = self.g0 if frame is None else frame
@@ -188,16 +244,34 @@ class Lattice:
         if fast is not None:
             # Lattice coordinates are formed from integers the same way in
             # every block, so shared face samples are bitwise identical.
-            vals = fast(self.block_lo(blocks, frame=g0), self.h, n)
+            lo = self.block_lo(blocks, frame=g0)
+            chunk = len(blocks)
+            if progress and self.plan is not None:  # whole blocks per chunk: the same samples
+                per_block = max(n**3 * per_point(self.plan), 1.0)
+                chunk = max(1, int(FAST_PATH_CHUNKS * WORK_PER_CHUNK // per_block))
+            if chunk >= len(blocks):
+                vals = fast(lo, self.h, n)
+                if progress:
+                    progress("sample", len(blocks), len(blocks))
+            else:
+                # (the leaves then keep the last chunk's pairs only: the normals query theirs)
+                vals = np.empty((len(blocks), n, n, n), dtype=np.float32)
+                for s in range(0, len(blocks), chunk):
+                    vals[s:s + chunk] = fast(lo[s:s + chunk], self.h, n)
+                    progress("sample", s + chunk, len(blocks))
         else:
             vals = np.empty((len(blocks), n, n, n), dtype=np.float32)
             ramp = np.arange(n)
             local = np.stack(np.meshgrid(ramp, ramp, ramp, indexing="ij"), -1).reshape(-1, 3)
             chunk = max(1, 200_000 // n**3)
+            if progress and self.plan is not None:
+                chunk = min(chunk, max(1, int(WORK_PER_CHUNK // max(n**3 * per_point(self.plan), 1.0))))
             for s in range(0, len(blocks), chunk):
                 g = (blocks[s:s + chunk, None, :] * BLOCK + local[None]).reshape(-1, 3)
                 pts = (g + g0 + 0.5) * self.h
                 vals[s:s + chunk] = root.values(pts).reshape(-1, n, n, n)
+                if progress:
+                    progress("sample", s + chunk, len(blocks))
         vals -= np.float32(T)
         if clamp:
             self._clamp_outside(vals, blocks, g0)

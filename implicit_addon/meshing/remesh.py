@@ -48,7 +48,7 @@ from .edits import changed_regions, describe, first_difference, rest_regions
 from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, domain, voxel_size_for
 from .marching import extract_blocks, lattice_edges
 from .mesh import Mesh
-from .polygonize import check_point_budget, finish, mesh_blocks, polygonize
+from .polygonize import finish, mesh_blocks, polygonize
 from .vertex_data import attribute_set, vertex_data
 
 #: Lattice coordinates relative to the first run's frame are keyed within +-OFFSET.
@@ -88,6 +88,7 @@ class _State:
     lattice_vertices: np.ndarray = None  # (V, 3) the vertices in lattice units (anchor frame)
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
     box: object = None  # the model's bounds this run meshed (None: a meshing box was given)
+    pool: object = None  # the arrays the splices write into (Remesher(reuse_arrays=True)), or None
 
     def index(self):
         if self.vertex_keys is None:
@@ -112,10 +113,16 @@ class Remesher:
     ``"full"``, ``"incremental"`` or ``"unchanged"``. The arrays of a
     returned mesh are shared with the next call's state and made read-only:
     copy them before changing them in place.
+
+    ``reuse_arrays=True`` (the viewport's, which writes each mesh into
+    Blender at once) splices the next edit into the same arrays, grown with
+    some slack, instead of copies: an edit then writes what it changed, not
+    the whole mesh. A returned mesh is then valid only until the next call.
     """
 
-    def __init__(self):
+    def __init__(self, reuse_arrays=False):
         self._state = None
+        self.reuse_arrays = bool(reuse_arrays)
 
     def reset(self):
         """Forget the previous run (the next call takes the full path)."""
@@ -154,7 +161,8 @@ class Remesher:
                                 units)
             mesh.stats.update(remesh="full", remesh_reason=reason)
         else:
-            mesh, state, reason = _incremental(old, model, grid, bounds, units, attributes, curvature)
+            pool = (old.pool if old.pool is not None else _Pool()) if self.reuse_arrays else None
+            mesh, state, reason = _incremental(old, model, grid, bounds, units, attributes, curvature, pool)
             if state is None:
                 mesh, state = _full(model, grid, bounds, attributes, curvature, budget, settings, signature,
                                     units)
@@ -246,11 +254,9 @@ def _mismatch(old, settings, signature, grid):
 
 def _full(model, grid, bounds, attributes, curvature, budget, settings, signature, units):
     stats = {}
-    check_point_budget(model, grid.h, budget)
     t0 = time.perf_counter()
     blocks, _ = grid.cull(model, budget)
     stats.update(active_blocks=len(blocks), seconds_cull=time.perf_counter() - t0)
-    check_point_budget(model, grid.h, budget, len(blocks))
     t0 = time.perf_counter()
     values = grid.sample(model, blocks, clamp=bounds is not None)
     stats["seconds_sample"] = time.perf_counter() - t0
@@ -270,7 +276,7 @@ def _full(model, grid, bounds, attributes, curvature, budget, settings, signatur
     return mesh, state
 
 
-def _incremental(old, model, grid, bounds, units, attributes, curvature):
+def _incremental(old, model, grid, bounds, units, attributes, curvature, pool=None):
     """``(mesh, state, "")``, or ``(None, None, reason)`` for the full path."""
     stats = {}
     regions = changed_regions(old.units, units)
@@ -309,7 +315,7 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
     dropped = np.zeros(len(old.alive), dtype=bool)
     dropped[dirty_rows] = True
     state = _State(old.settings, old.signature, units, frame, old.blocks, old.values, old.alive, None, None,
-                   None, None)
+                   None, None, pool=pool)
     state.alive[dirty_rows] = False
     free = np.flatnonzero(~state.alive)
     if len(found) > len(free):  # grow by a quarter at least, so growing stays rare
@@ -349,8 +355,9 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
     # were the same cells before, so every clean vertex they need is among
     # the vertices of its old faces: look it up there, by edge key.
     keep_f = ~dropped[old.face_block]
+    gone_f = np.flatnonzero(~keep_f)
     mark = np.zeros(len(old.mesh.vertices), dtype=bool)
-    mark[old.mesh.faces[np.flatnonzero(~keep_f)].ravel()] = True
+    mark[old.mesh.faces[gone_f].ravel()] = True
     used = np.flatnonzero(mark)
     used_keys = old.vertex_keys[used]
     keep_v = np.ones(len(old.mesh.vertices), dtype=bool)
@@ -365,11 +372,11 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
             return None, None, "a clean vertex is not in the last mesh (internal check)"
         reuse[clean] = used[order[at]]
     is_new = reuse < 0
-    sv = _Slots(keep_v, int(is_new.sum()))
+    sv = _Slots(keep_v, int(is_new.sum()), pool)
     r_to_new = np.empty(len(ex.vertices), dtype=np.int64)
     r_to_new[is_new] = sv.new
     reused = sv.renumber(reuse[~is_new])
-    sf = _Slots(keep_f, len(ex.faces))
+    sf = _Slots(keep_f, len(ex.faces), pool)
     faces = None
     if reused is not None:
         r_to_new[~is_new] = reused
@@ -392,7 +399,10 @@ def _incremental(old, model, grid, bounds, units, attributes, curvature):
             extra = np.zeros((0,) + a.shape[1:], dtype=a.dtype)
         mesh.vertex_attributes[name] = sv.place(a, extra)
     mesh.element_names = list(fresh_mesh.element_names or om.element_names)
-    topology = _splice_edges(om, keep_f, sf, sv, new_faces, sv.size)
+    if ex.corner_edges is not None:  # the compiled extraction paired the new faces' sides already
+        topology = _splice_numbered_edges(om, gone_f, sf, sv, new_faces, r_to_new[ex.edges], ex.corner_edges)
+    else:
+        topology = _splice_edges(om, keep_f, sf, sv, new_faces, sv.size)
     if topology is not None:
         mesh.edges, mesh.corner_edges = topology
     vertex_keys = sv.place(old.vertex_keys, ekeys[is_new])
@@ -434,6 +444,36 @@ def _refresh_rest(model, mesh, region, vertex_keys, sv):
     return len(rows)
 
 
+class _Pool:
+    """Arrays a :class:`Remesher` owns and splices in place (``reuse_arrays``).
+
+    Each is a view of a buffer with room to grow; a splice writes the new
+    rows into the buffer of the array it replaces when that buffer is one
+    of these and is large enough, else it takes a new buffer a quarter
+    larger than needed (and drops the old one).
+    """
+
+    def __init__(self):
+        self._buffers = {}
+
+    def buffer_of(self, a, size, dtype):
+        base = a.base if isinstance(a, np.ndarray) else None
+        if base is None or id(base) not in self._buffers or self._buffers[id(base)] is not base:
+            return None
+        if base.dtype != dtype or len(base) < size or base.shape[1:] != a.shape[1:] or \
+                a.__array_interface__["data"][0] != base.__array_interface__["data"][0]:
+            return None
+        return base
+
+    def new(self, old, size, dtype):
+        base = old.base if isinstance(old, np.ndarray) else None
+        if base is not None and self._buffers.get(id(base)) is base:
+            del self._buffers[id(base)]
+        buf = np.empty((size + size // 4 + 64,) + old.shape[1:], dtype=dtype)
+        self._buffers[id(buf)] = buf
+        return buf[:size]
+
+
 class _Slots:
     """Where rows go when the ``keep`` rows of an array stay and ``n_new`` rows come.
 
@@ -444,7 +484,8 @@ class _Slots:
     and the few moved indices are renumbered with :meth:`renumber`.
     """
 
-    def __init__(self, keep, n_new):
+    def __init__(self, keep, n_new, pool=None):
+        self.pool = pool
         n_old = len(keep)
         self.n_old = n_old
         holes = np.flatnonzero(~keep)
@@ -460,7 +501,19 @@ class _Slots:
         self.copy = min(n_old, self.size)
 
     def place(self, old, new):
-        out = np.empty((self.size,) + old.shape[1:], dtype=np.result_type(old, new))
+        """``old``'s kept rows and ``new`` in one array; written into ``old``'s own buffer when
+        the pool owns it (then ``old`` is spliced, not copied)."""
+        dtype = np.result_type(old, new)
+        buf = None if self.pool is None else self.pool.buffer_of(old, self.size, dtype)
+        if buf is not None:
+            out = buf[:self.size]
+            out[self.new] = new
+            out[self.dst] = buf[self.src]
+            return out
+        if self.pool is None:
+            out = np.empty((self.size,) + old.shape[1:], dtype=dtype)
+        else:
+            out = self.pool.new(old, self.size, dtype)
         out[:self.copy] = old[:self.copy]
         out[self.new] = new
         out[self.dst] = old[self.src]
@@ -578,8 +631,14 @@ class _Dirty:
         lo = blocks * BLOCK
         nc = len(self.a)
         half = 0.5 * BLOCK * np.sqrt(3.0)
+        cols = [blocks[:, c] for c in range(3)]
         for k, (blo, bhi) in enumerate(zip(self.lo, self.hi)):
-            near = np.flatnonzero(np.all((blocks >= blo) & (blocks <= bhi), axis=1))
+            box = (cols[0] >= blo[0]) & (cols[0] <= bhi[0])  # column by column: see meets_edges
+            for c in (1, 2):
+                box &= (cols[c] >= blo[c]) & (cols[c] <= bhi[c])
+            near = np.flatnonzero(box)
+            if len(near) == 0:
+                continue
             if k >= nc:
                 a, b = self.box_lo[k - nc], self.box_hi[k - nc]
                 hit[near[np.all((lo[near] <= b) & (lo[near] + BLOCK >= a), axis=1)]] = True
@@ -598,26 +657,41 @@ class _Dirty:
 
         A vertex on an edge no region meets keeps its position (both end
         samples are unchanged), its normal and its colors (the field along
-        the edge is unchanged).
+        the edge is unchanged). Column by column (a reduction over a short
+        axis of (V, 3) arrays costs NumPy several times more), and each
+        region looks only at the edges inside its box.
         """
         edges = np.asarray(edges, dtype=np.int64).reshape(-1, 4)
         hit = np.zeros(len(edges), dtype=bool)
-        p = edges[:, :3].astype(np.float64)
-        along = np.arange(3) == edges[:, 3:4]  # (V, 3): the edge's own axis
-        mid = p + 0.5 * along
+        if len(edges) == 0:
+            return hit
+        p = [edges[:, c].astype(np.float64) for c in range(3)]
+        axis = edges[:, 3]
         for a, b, r in zip(self.a, self.b, self.radii):
-            box = (p >= np.minimum(a, b) - r - 1.0) & (p <= np.maximum(a, b) + r)
-            near = np.flatnonzero(np.all(box, axis=1))
+            lo, hi = np.minimum(a, b) - r - 1.0, np.maximum(a, b) + r
+            box = (p[0] >= lo[0]) & (p[0] <= hi[0])
+            for c in (1, 2):
+                box &= (p[c] >= lo[c]) & (p[c] <= hi[c])
+            near = np.flatnonzero(box)
+            if len(near) == 0:
+                continue
+            ax = axis[near]
             if np.array_equal(a, b):
-                d = a - p[near]
-                # the nearest point of the edge p + t e_axis, t in [0, 1]
-                d -= along[near] * np.clip(d, 0.0, 1.0)
-                hit[near[np.einsum("ij,ij->i", d, d) <= r * r]] = True
+                d2 = np.zeros(len(near))
+                for c in range(3):
+                    d = a[c] - p[c][near]
+                    own = ax == c  # the nearest point of the edge p + t e_axis, t in [0, 1]
+                    d[own] -= np.clip(d[own], 0.0, 1.0)
+                    d2 += d * d
+                hit[near[d2 <= r * r]] = True
             else:  # the edge lies within half a unit of its midpoint
-                hit[near[_segment_distance2(mid[near], a, b) <= (r + 0.5) ** 2]] = True
-        top = p + along
+                mid = [p[c][near] + 0.5 * (ax == c) for c in range(3)]
+                hit[near[_segment_distance2(mid, a, b) <= (r + 0.5) ** 2]] = True
         for a, b in zip(self.box_lo, self.box_hi):
-            hit |= np.all((p <= b) & (top >= a), axis=1)
+            box = np.ones(len(edges), dtype=bool)
+            for c in range(3):
+                box &= (p[c] <= b[c]) & (p[c] + (axis == c) >= a[c])
+            hit |= box
         return hit
 
     def candidates(self, grid, shift):
@@ -638,9 +712,9 @@ class _Dirty:
 
 
 def _segment_distance2(p, a, b):
-    """Squared distances from points ``p`` (N, 3) to the segment ``[a, b]`` (column by column)."""
+    """Squared distances from points ``p`` (N, 3, or a list of its 3 columns) to the segment ``[a, b]``."""
     e = b - a
-    x = [p[:, c] - a[c] for c in range(3)]
+    x = [(p[c] if isinstance(p, list) else p[:, c]) - a[c] for c in range(3)]
     t = x[0] * e[0] + x[1] * e[1] + x[2] * e[2]
     t *= 1.0 / max(float(e @ e), 1e-300)
     np.clip(t, 0.0, 1.0, out=t)
@@ -662,6 +736,55 @@ def _freeze(mesh):
 def _copy_mesh(mesh):
     return Mesh(mesh.vertices, mesh.faces, mesh.normals, dict(mesh.vertex_attributes),
                 dict(mesh.face_attributes), list(mesh.element_names), mesh.edges, mesh.corner_edges)
+
+
+def _splice_numbered_edges(om, gone_f, sf, sv, new_faces, new_edges, new_corner):
+    """:func:`_splice_edges` for new faces whose sides come numbered (the compiled extraction).
+
+    ``new_edges`` (En, 2, new vertex numbering) and ``new_corner`` (Fn, 3)
+    number the new faces' sides: a side whose partner is a new face shares
+    its edge, a side along the border of the re-extracted blocks has an
+    edge of its own, which must be an old edge that lost one face. So only
+    those few are matched by vertex pair, not every side. None as there.
+    """
+    if om.edges is None or om.corner_edges is None or len(om.corner_edges) != len(om.faces):
+        return None
+    old_e, old_ce = np.asarray(om.edges), np.asarray(om.corner_edges)
+    ids = old_ce[gone_f].ravel()
+    if len(ids) and (ids.min() < 0 or ids.max() >= len(old_e)):
+        return None
+    seen = np.bincount(ids, minlength=len(old_e))[ids]
+    if len(seen) and seen.max() > 2:
+        return None
+    keep_e = np.ones(len(old_e), dtype=bool)
+    keep_e[ids[seen == 2]] = False
+    half = ids[seen == 1]  # once each: an edge seen once is listed once
+    sides = np.bincount(new_corner.ravel(), minlength=len(new_edges))
+    if len(sides) != len(new_edges) or (len(sides) and sides.max() > 2):
+        return None
+    single = np.flatnonzero(sides == 1)
+    if len(single) != len(half):
+        return None
+    half_v = sv.renumber(old_e[half].astype(np.int64), in_place=True)
+    if half_v is None:
+        return None
+    single_v = new_edges[single].astype(np.int64)
+    v = np.int64(sv.size)
+    hk = half_v.min(axis=1) * v + half_v.max(axis=1)
+    sk = single_v.min(axis=1) * v + single_v.max(axis=1)
+    ho, so = np.argsort(hk), np.argsort(sk)
+    if not np.array_equal(hk[ho], sk[so]) or (len(hk) > 1 and np.any(hk[ho][1:] == hk[ho][:-1])):
+        return None  # a border side without its old edge, or two on one vertex pair
+    fresh = np.flatnonzero(sides == 2)
+    se = _Slots(keep_e, len(fresh), sf.pool)
+    local = np.empty(len(new_edges), dtype=np.int64)
+    local[single[so]] = half[ho]
+    local[fresh] = se.new
+    corner = se.renumber(sf.place(old_ce, local[new_corner].astype(old_ce.dtype)), in_place=True)
+    edges = sv.renumber(se.place(old_e, new_edges[fresh].astype(old_e.dtype)), in_place=True)
+    if corner is None or edges is None:
+        return None
+    return edges, corner
 
 
 def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):
@@ -705,7 +828,7 @@ def _splice_edges(om, keep_f, sf, sv, new_faces, n_vertices):
     keep_e = np.ones(len(old_e), dtype=bool)
     keep_e[gone] = False
     fresh_pairs = ~joins
-    se = _Slots(keep_e, int(fresh_pairs.sum()))
+    se = _Slots(keep_e, int(fresh_pairs.sum()), sf.pool)
     side_edge = np.empty(len(a), dtype=np.int64)
     side_edge[second[joins] - n_half] = half[first[joins]]
     side_edge[first[fresh_pairs] - n_half] = se.new

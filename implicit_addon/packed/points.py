@@ -101,14 +101,6 @@ class PointElements(Elements):
             self._support = (self.centers - h, self.centers + h)
         return self._support
 
-    def block_pair_bound(self, side, blocks=np.inf):
-        """An upper bound on the (block, ball) pairs among ``blocks`` blocks of ``side``: per ball,
-        the blocks of one world-anchored grid its support box spans, at most ``blocks`` (one pass
-        over ``(M, 3)`` arrays)."""
-        lo, hi = self.support_boxes()
-        spans = np.floor(hi / side) - np.floor(lo / side) + 1.0
-        return float(np.minimum(np.prod(spans, axis=1), blocks).sum())
-
     def dirty_shapes(self, rows):
         """``("capsules", c, c, radii)``: balls of each ball's support radius (an ellipsoid's
         largest semi-axis) with the 0.2 % margin :meth:`block_pairs` pairs blocks with."""
