@@ -56,10 +56,12 @@ import time
 
 import numpy as np
 
+from ..errors import BudgetError
 from ..field.model import Model
 from ..meshing.polygonize import polygonize
 from ..meshing.remesh import Remesher
 from ..nodes.balls import Balls
+from ..printable import one_line
 from .bench import STIFFNESS, THRESHOLD, fmt_ms, median_min, pass_text, ratio_of, same_mesh
 
 #: The slab's sides (x, y, z).
@@ -338,5 +340,11 @@ def run_particles(counts=COUNTS, resolutions=RESOLUTIONS, reps=5, blender=None, 
           "process meshing the case once", file=out)
     print(HEADER, file=out)
     print("|" + "---|" * (HEADER.count("|") - 1), file=out)
-    rows = [run_case(n, res, reps, blender, mesher, out, seed, memory) for n in counts for res in resolutions]
+    rows = []
+    for n in counts:
+        for res in resolutions:
+            try:
+                rows.append(run_case(n, res, reps, blender, mesher, out, seed, memory))
+            except BudgetError as e:  # the memory plan's refusal is a result too: say it, go on
+                print(f"| {n} | {res}³ | refused: {one_line(str(e))} |", file=out, flush=True)
     return rows

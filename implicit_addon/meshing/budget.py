@@ -88,6 +88,14 @@ def format_bytes(n):
     return f"{int(n)} bytes"
 
 
+def _point_leaf(node):
+    """Is ``node`` a leaf of point blobs (its pack's elements are ``PointElements``)?"""
+    from ..packed.points import PointElements
+
+    f = getattr(node, "packed_elements", None)
+    return f is not None and isinstance(f(), PointElements)
+
+
 @dataclass
 class _Leaf:
     """A leaf's element boxes, how far a query box reaches beyond them, and its crowding."""
@@ -96,6 +104,7 @@ class _Leaf:
     hi: np.ndarray
     widen: float
     crowd: tuple = None  # (most at a point, typical at a point, typical for a box)
+    points: bool = False  # point blobs: their bounds count the boundary blobs' overlaps, no box pairs
 
 
 class MemoryPlan:
@@ -150,7 +159,8 @@ class MemoryPlan:
                 get = getattr(node, "support_boxes", None)
                 if get is not None:
                     lo, hi = get()
-                    out.append(_Leaf(np.asarray(lo, np.float64), np.asarray(hi, np.float64), widen))
+                    out.append(_Leaf(np.asarray(lo, np.float64), np.asarray(hi, np.float64), widen,
+                                     points=_point_leaf(node)))
                     continue
                 b = node.support()
                 b = node.bounds(node.iso) if b is None else b
@@ -200,8 +210,14 @@ class MemoryPlan:
     # -- the checks -------------------------------------------------------------
     def check_bounds(self):
         """Before the model's bounds are computed (a leaf pairs its overlapping element boxes)."""
-        self.crowding()
-        pairs = max((len(leaf.lo) * leaf.crowd[2] for leaf in self.leaves()), default=0.0)
+        # Point blobs' bounds (PointElements.sum_bounds) count only the boundary blobs' overlaps,
+        # chunk by chunk, from one bulk binning: no pair per overlapping box (issue 15)
+        pairs = 0.0
+        for leaf in self.leaves():
+            if not leaf.points:
+                if leaf.crowd is None:
+                    leaf.crowd = crowding(leaf.lo, leaf.hi)
+                pairs = max(pairs, len(leaf.lo) * leaf.crowd[2])
         self._check(self.elements * ELEMENT_BYTES + pairs * BOX_PAIR_BYTES,
                     f"bounding {self.elements} elements (about {pairs:.3g} overlapping pairs)")
 
