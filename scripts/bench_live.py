@@ -207,8 +207,9 @@ class Bench:
             ms.voxel_size = 0.05
             self.bpy.context.view_layer.update()
             old += self._steps(model, blobs[0], max(2, self.args.steps // 3))
-            old_n = ms.last_vertices
-        ok = path.startswith("incremental")
+            old_n, old_error = ms.last_vertices, ms.last_error
+        # the baseline must really mesh at its finer voxel (a refused meshing keeps the last mesh)
+        ok = path.startswith("incremental") and not old_error and old_n > n
         self.row(f"drag step, {len(blobs)} point blobs, defaults, end to end (viewport level)", _med(steps),
                  f"old default voxel 0.05: {_med(old)}", f"{_ms(steps) / _ms(old):.2f}", "<= 33 ms",
                  _yes(_ms(steps) <= 33), "PASS" if ok else "FAIL",

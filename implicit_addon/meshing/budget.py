@@ -296,18 +296,29 @@ def _surfaces(root):
 
 
 def _shape(root):
-    """``(widest, holding, depth)`` of a tree: the most children of a node, the most of a node that
-    holds its children's point values at once (a sum adds them one at a time), the most nodes on a
-    root-to-leaf path."""
+    """``(widest, holding, depth)`` of a tree: the most lattices or point arrays a node holds at
+    once (:func:`_width`), the most of a node that holds its children's point values at once (a
+    sum adds them one at a time), the most nodes on a root-to-leaf path."""
     widest, holding, depth, stack = 1, 1, 1, [(root, 1)]
     while stack:
         node, d = stack.pop()
         kids = node.children
-        widest, depth = max(widest, len(kids)), max(depth, d)
+        width = _width(node)
+        widest, depth = max(widest, width), max(depth, d)
         if node.type_name != "sum":
-            holding = max(holding, len(kids))
+            holding = max(holding, width)
         stack.extend((c, d + 1) for c in kids)
     return widest, holding, depth
+
+
+def _width(node):
+    """The parts a node combines at once: a packing blend's groups (one per pack of leaves of one
+    kind, one per other child: :class:`..packed.blend.Groups`), else its children."""
+    groups = getattr(node, "groups", None)
+    if callable(groups):
+        g = groups()
+        return len(g.packs) + len(g.singles)
+    return len(node.children)
 
 
 def crowding(lo, hi):

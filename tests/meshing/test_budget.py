@@ -155,3 +155,17 @@ def test_crowding_bounds_the_boxes_holding_a_point(rng):
         assert held.max() <= most and held[:len(centers)].mean() <= typical
         a, _ = candidate_pairs(centers, lo - (hi - lo).max() / 2, hi + (hi - lo).max() / 2)
         assert len(a) / len(centers) <= per_box * 1.0001 or per_box == len(centers)
+
+
+def test_a_sum_of_many_ball_nodes_is_estimated_as_the_one_pack_it_evaluates(rng):
+    """The blend packs its 200 ball children into one lattice per block: the estimate counts one
+    part, not 200 (it refused 100 blobs at a fine voxel size under the 1 GiB default, asking for
+    2.4 GiB where meshing takes a tenth of that)."""
+    root = {"type": "sum", "children": [{"type": "ball", "center": c, "radius": 0.7}
+                                        for c in rng.uniform(-4, 4, (200, 3)).tolist()]}
+    model = scene_from_dict({"root": root}).model
+    plan = B.MemoryPlan(model, None, 1 << 40)
+    assert plan.widest == 1
+    mesh, peak = peak_of(lambda: polygonize(model, resolution=96, budget_bytes=1 << 40))
+    estimate = mesh.stats["memory_estimate"]
+    assert peak <= estimate <= 8 * peak, (peak / MiB, estimate / MiB)
