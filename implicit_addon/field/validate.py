@@ -23,6 +23,21 @@ def join(path, key):
     return f"{path}.{key}" if path else str(key)
 
 
+def spelled(path):
+    """The text of a lazy path: a string, or ``(parent, key)`` pairs nested from the root.
+
+    Walks over large trees keep ``(parent, key)`` and spell a path only when it is reported:
+    formatting one string per container is most of such a walk's time.
+    """
+    keys = []
+    while isinstance(path, tuple):
+        path, key = path
+        keys.append(key)
+    for key in reversed(keys):
+        path = join(path, key)
+    return path
+
+
 def type_name(v):
     return {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null"}.get(
         type(v), "number" if isinstance(v, (int, float)) else type(v).__name__

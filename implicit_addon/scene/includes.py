@@ -68,6 +68,9 @@ class _Part:
         self.threshold = None
 
 
+_NUMBERS = {float, int}
+
+
 class Includes:
     """The include files of one load, each read, parsed, counted and validated once.
 
@@ -90,14 +93,14 @@ class Includes:
         total = Census()
         todo = [(v, path, 1)]
         while todo:
-            v, path, depth = todo.pop()
+            v, path, depth = todo.pop()  # path: lazy (validate.spelled), spelled where an include is
             total.depth = max(total.depth, depth)
             if isinstance(v, dict):
                 total.containers += 1
                 total.items += len(v)
                 t = v.get("type")
                 if t == INCLUDE:
-                    total.add(self._part_census(v, path, base_dir, stack), depth - 1)
+                    total.add(self._part_census(v, validate.spelled(path), base_dir, stack), depth - 1)
                     total.includes += 1
                     continue
                 if isinstance(t, str):
@@ -107,6 +110,9 @@ class Includes:
             elif isinstance(v, list):
                 total.containers += 1
                 total.items += len(v)
+                if set(map(type, v)) <= _NUMBERS:  # a vector or a matrix row: nothing inside to walk
+                    total.numbers += len(v)
+                    continue
                 total.numbers += sum(1 for c in v if type(c) is float or type(c) is int)
                 kids = enumerate(v)
             else:
@@ -115,7 +121,7 @@ class Includes:
                 continue
             for k, c in kids:
                 if isinstance(c, (dict, list)):
-                    todo.append((c, validate.join(path, k), depth + 1))
+                    todo.append((c, (path, k), depth + 1))
                 elif isinstance(c, str):
                     total.text += len(c)
         return total

@@ -111,29 +111,48 @@ def check_json_values(v, path=""):
     """
     stack = [(v, path, 0)]
     while stack:
-        v, path, depth = stack.pop()
+        v, path, depth = stack.pop()  # path: lazy (validate.spelled), spelled when reported
         if isinstance(v, dict):
             items = v.items()
             for k in getattr(v, "duplicates", ()):
-                raise ModelError(validate.join(path, k), "duplicate key (JSON keeps only the last one)")
+                raise ModelError(validate.join(validate.spelled(path), k),
+                                 "duplicate key (JSON keeps only the last one)")
         elif isinstance(v, list):
+            if _plain_floats(v):
+                continue
             items = enumerate(v)
         else:
-            _check_scalar(v, path)
+            _check_scalar(v, validate.spelled(path))
             continue
         if depth >= MAX_NESTING and v:
-            raise too_deep(path)
+            raise too_deep(validate.spelled(path))
         kids = []
         for k, c in items:
             if isinstance(c, (dict, list)):
-                kids.append((c, validate.join(path, k), depth + 1))
+                kids.append((c, (path, k), depth + 1))
             elif isinstance(c, (int, float)) and not isinstance(c, bool) and (
                     type(c) is _NonFinite or not -MAX_MAGNITUDE <= c <= MAX_MAGNITUDE):
                 # checked (and reported) once what precedes it in the file is
-                kids.append((c, validate.join(path, k), depth + 1))
+                kids.append((c, (path, k), depth + 1))
                 break
         # Reversed so the first offending value in file order is reported.
         stack.extend(reversed(kids))
+
+
+def _plain_floats(v):
+    """Is list ``v`` plain finite floats within range (a vector, a matrix row)? Checked in a few
+    C calls: most of a scene's lists are such, and a walk of their numbers one by one in
+    Python was most of a Blender update's scene check. Anything else takes the slow walk."""
+    if not v or set(map(type, v)) != _FLOAT:  # (the literals NaN, Infinity are a float subclass)
+        return False
+    try:
+        total = math.fsum(v)  # NaN or infinite if any is
+    except OverflowError:  # finite values past a double's range together: out of range anyway
+        return False
+    return math.isfinite(total) and -MAX_MAGNITUDE <= min(v) and max(v) <= MAX_MAGNITUDE
+
+
+_FLOAT = {float}
 
 
 def too_deep(path):

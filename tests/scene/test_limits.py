@@ -330,3 +330,21 @@ def test_limits_as_an_object_or_as_keywords(tmp_path):
     assert read_scene(main, limits=LoadLimits(max_nodes=5)).model is not None
     with pytest.raises(TypeError):
         read_scene(main, limits=LoadLimits(), max_nodes=5)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), 2e12, -2e12, 1e308])
+def test_a_bad_number_among_plain_floats_is_found_where_it_is(bad):
+    """Lists of plain floats are checked in bulk: a bad value inside one is still named exactly."""
+    from implicit_addon.scene.parsing import check_json_values
+
+    row = [0.5, 1.5, 2.5, 3.5]
+    d = {"root": {"type": "sum", "children": [{"type": "ball", "center": [0.0, 1.0, 2.0]},
+                                              {"type": "ball", "transform": [list(row) for _ in range(4)]}]}}
+    d["root"]["children"][1]["transform"][2][3] = bad
+    if bad == 1e308:
+        d["root"]["children"][1]["transform"][2][2] = 1e308  # together past a double's range
+    with pytest.raises(ModelError) as e:
+        check_json_values(d)
+    want = "root.children[1].transform[2][2]" if bad == 1e308 else "root.children[1].transform[2][3]"
+    assert e.value.path == want
+    check_json_values({"root": {"type": "ball", "center": [1e12, -1e12, 0.0]}})  # at the limit: fine
