@@ -13,8 +13,6 @@ import json
 import math
 import re
 
-import numpy as np
-
 from ..errors import ModelError
 from ..field import validate
 from .schema import MAX_MAGNITUDE, MAX_NESTING
@@ -113,50 +111,48 @@ def check_json_values(v, path=""):
     """
     stack = [(v, path, 0)]
     while stack:
-        v, path, depth = stack.pop()
+        v, path, depth = stack.pop()  # path: lazy (validate.spelled), spelled when reported
         if isinstance(v, dict):
             items = v.items()
             for k in getattr(v, "duplicates", ()):
-                raise ModelError(validate.join(path, k), "duplicate key (JSON keeps only the last one)")
+                raise ModelError(validate.join(validate.spelled(path), k),
+                                 "duplicate key (JSON keeps only the last one)")
         elif isinstance(v, list):
+            if _plain_floats(v):
+                continue
             items = enumerate(v)
         else:
-            _check_scalar(v, path)
+            _check_scalar(v, validate.spelled(path))
             continue
         if depth >= MAX_NESTING and v:
-            raise too_deep(path)
-        if isinstance(v, list) and len(v) >= 64 and (type(v[0]) is not list or depth + 1 < MAX_NESTING) \
-                and _finite_numbers(v):
-            continue  # numbers or rows of numbers (10^5 blob centers, radii): one vectorized pass
+            raise too_deep(validate.spelled(path))
         kids = []
         for k, c in items:
             if isinstance(c, (dict, list)):
-                kids.append((c, validate.join(path, k), depth + 1))
+                kids.append((c, (path, k), depth + 1))
             elif isinstance(c, (int, float)) and not isinstance(c, bool) and (
                     type(c) is _NonFinite or not -MAX_MAGNITUDE <= c <= MAX_MAGNITUDE):
                 # checked (and reported) once what precedes it in the file is
-                kids.append((c, validate.join(path, k), depth + 1))
+                kids.append((c, (path, k), depth + 1))
                 break
         # Reversed so the first offending value in file order is reported.
         stack.extend(reversed(kids))
 
 
-def _finite_numbers(v):
-    """True when ``v`` is a regular list of plain numbers, or of rows of them, all finite and in range.
-
-    Anything else (ragged rows, strings, dicts, a bad number) returns False,
-    and the caller walks ``v`` value by value to name the exact spot.
-    """
-    first = v[0]
-    row = first if type(first) is list else [first]
-    if not row or not all(type(c) is float or type(c) is int for c in row):
+def _plain_floats(v):
+    """Is list ``v`` plain finite floats within range (a vector, a matrix row)? Checked in a few
+    C calls: most of a scene's lists are such, and a walk of their numbers one by one in
+    Python was most of a Blender update's scene check. Anything else takes the slow walk."""
+    if not v or set(map(type, v)) != _FLOAT:  # (the literals NaN, Infinity are a float subclass)
         return False
     try:
-        a = np.array(v)
-    except (ValueError, TypeError, OverflowError):
+        total = math.fsum(v)  # NaN or infinite if any is
+    except OverflowError:  # finite values past a double's range together: out of range anyway
         return False
-    return a.ndim == (2 if type(first) is list else 1) and a.dtype.kind in "if" and bool(
-        np.isfinite(a).all() and (np.abs(a) <= MAX_MAGNITUDE).all())
+    return math.isfinite(total) and -MAX_MAGNITUDE <= min(v) and max(v) <= MAX_MAGNITUDE
+
+
+_FLOAT = {float}
 
 
 def too_deep(path):
