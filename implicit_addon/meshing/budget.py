@@ -45,6 +45,12 @@ from ..errors import BudgetError
 #: Bytes every element costs in a culling, sampling or bounds pass whatever
 #: its size (its support box, the hash-grid cells it is entered in).
 ELEMENT_BYTES = 4096
+#: The same for a point blob (a ball or ellipsoid row of a pack: center, radius, weight, color,
+#: material, its support box and bins): about 200 bytes measured with tracemalloc at 10^5
+#: and 10^6 blobs, counted with a margin.
+POINT_ELEMENT_BYTES = 512
+#: Scene types whose elements are point blobs (:data:`POINT_ELEMENT_BYTES` each).
+POINT_TYPES = frozenset({"ball", "balls", "ellipsoid"})
 #: Bytes per (block, element) candidate pair of a culling or block-sampling pass.
 PAIR_BYTES = 160
 #: Bytes per (point, element) pair of a point evaluation (samples, normals,
@@ -133,7 +139,8 @@ class MemoryPlan:
         self.elements = int(model.root.element_count())
         self.widest, self.holding, self.depth = _shape(model.root)
         self.peak = 0  # the largest estimate checked so far (reported in mesh.stats)
-        self._check(self.elements * ELEMENT_BYTES, f"the {self.elements} elements of the tree")
+        self.element_bytes = _element_bytes(model.root)
+        self._check(self.element_bytes, f"the {self.elements} elements of the tree")
         self._leaves = None
         self.model = model
         self.skeletal, self.closed_forms = _surfaces(model.root)
@@ -155,7 +162,9 @@ class MemoryPlan:
                 if node.children:
                     stack.extend((c, warps) for c in node.children)
                     continue
-                widen = 3.0 + 3.0 * warps
+                # a box of extent e meets at most e / step + 2 blocks per axis; point packs pair
+                # blocks with their support boxes padded by 1e-3 of the extent (2.1 holds it)
+                widen = (2.1 if node.type_name in POINT_TYPES else 3.0) + 3.0 * warps
                 get = getattr(node, "support_boxes", None)
                 if get is not None:
                     lo, hi = get()
@@ -218,7 +227,7 @@ class MemoryPlan:
                 if leaf.crowd is None:
                     leaf.crowd = crowding(leaf.lo, leaf.hi)
                 pairs = max(pairs, len(leaf.lo) * leaf.crowd[2])
-        self._check(self.elements * ELEMENT_BYTES + pairs * BOX_PAIR_BYTES,
+        self._check(self.element_bytes + pairs * BOX_PAIR_BYTES,
                     f"bounding {self.elements} elements (about {pairs:.3g} overlapping pairs)")
 
     def level_need(self, blocks, size, dims):
@@ -226,7 +235,7 @@ class MemoryPlan:
         total, most = self.pairs(size, dims)
         cap = float(blocks) * max(self.elements, 1)
         total, most = min(total, cap), min(most, cap)
-        return self.elements * ELEMENT_BYTES + most * PAIR_BYTES + blocks * 64.0, total
+        return self.element_bytes + most * PAIR_BYTES + blocks * 64.0, total
 
     def check_level(self, blocks, size, dims):
         """Before a culling level tests ``blocks`` blocks of ``size`` cells (``dims`` per axis)."""
@@ -237,7 +246,7 @@ class MemoryPlan:
     def samples_need(self, blocks):
         """``(bytes, pairs)`` of sampling ``blocks`` active blocks."""
         points = blocks * float((self.grid.block_size + 1) ** 3)
-        need = points * self.grid.sample_bytes + self.elements * ELEMENT_BYTES
+        need = points * self.grid.sample_bytes + self.element_bytes
         if getattr(self.model.root, "block_values", None) is not None:
             # the block fast path: (block, element) pairs of the final level, kept by the
             # leaves; an inner node holds its children's lattices at once
@@ -295,6 +304,20 @@ class MemoryPlan:
                               f"memory budget of {format_bytes(self.budget)}; use a larger voxel_size (lower "
                               "resolution), fewer elements, or raise the budget (--budget, budget_bytes, "
                               "Memory Limit)")
+
+
+def _element_bytes(root):
+    """What the tree's elements cost in a pass: :data:`POINT_ELEMENT_BYTES` per point blob,
+    :data:`ELEMENT_BYTES` per other element."""
+    total, stack = 0, [root]
+    while stack:
+        node = stack.pop()
+        if node.children:
+            stack.extend(node.children)
+            continue
+        per = POINT_ELEMENT_BYTES if node.type_name in POINT_TYPES else ELEMENT_BYTES
+        total += per * max(1, int(node.element_count()))
+    return total
 
 
 def _surfaces(root):

@@ -173,7 +173,8 @@ def polygonize(model, voxel_size=None, resolution=None, bounds=None, mesher="aut
     stats.update(active_blocks=len(blocks), seconds_cull=time.perf_counter() - t0)
     if len(blocks) == 0:
         return finish(Mesh.empty(), stats, backend, h, t_start)
-    stats["work_estimate"] = check_work(plan, len(blocks), max_work)
+    if max_work is not None or report:  # projected only when asked for: it counts the crowding
+        stats["work_estimate"] = check_work(plan, len(blocks), max_work)
 
     t0 = time.perf_counter()
     # Outside model.bounds() F <= T already; only a user box needs clamping.

@@ -37,6 +37,10 @@ from .blocks import block_plan, cached_pairs
 from .elements import Elements, grid_pairs, row, runs
 from .skeletal import kernel_key
 
+#: Most balls per block for which attributes are blended from the block's pairs (every ball of
+#: a point's block at the point); more take the pointwise path (a spatial query per point).
+MAX_BLOCK_RANKS = 48
+
 
 class PointElements(Elements):
     """Balls (and ellipsoids) of one kernel.
@@ -415,7 +419,9 @@ class PointElements(Elements):
         """
         plan = block_plan(pack, point_block, origins, step, n)
         p = np.asarray(points, dtype=np.float64)
-        if plan is None:
+        if plan is None or len(plan[1]) > MAX_BLOCK_RANKS:
+            # crowded blocks (dense particles): the block's every ball at every point is far
+            # more pairs than the spatial query's balls whose support holds the point
             return pack.accumulate_attributes(p, acc, unit_ids)
         order, steps = plan
         q = p[order]

@@ -94,7 +94,8 @@ def test_work_far_beyond_the_limit_is_refused_up_front(monkeypatch):
 def test_the_projection_after_culling_is_checked_too():
     model = scene_from_dict({"root": {"type": "balls", "centers": np.random.default_rng(0).uniform(
         -3, 3, (300, 3)).tolist(), "radii": 0.8}}).model
-    mesh = polygonize(model, resolution=32)
+    assert "work_estimate" not in polygonize(model, resolution=32).stats  # not projected unless asked
+    mesh = polygonize(model, resolution=32, max_work=1e30)
     work = mesh.stats["work_estimate"]
     assert work > 0
     with pytest.raises(BudgetError) as e:  # the up-front figure is below it: refused after culling
