@@ -26,7 +26,7 @@ from ..runtime import cache, frames
 from ..runtime.state import STATE
 from ..runtime.update import error_message, mesh_model
 from . import alembic_frame
-from .common import active_model
+from .common import active_model, end_modal_progress, poll_object_mode
 
 _WHICH = [("ACTIVE", "Active", "The active model"), ("ALL", "All", "Every model of the scene")]
 
@@ -167,6 +167,13 @@ def _at_frame(error, frame, scene_dict):
     return e
 
 
+def frame_range(op, scene):
+    """``(start, end)`` of an operator's ``frame_start`` / ``frame_end`` (-1: the scene's)."""
+    start = scene.frame_start if op.frame_start < 0 else op.frame_start
+    end = scene.frame_end if op.frame_end < 0 else op.frame_end
+    return start, end
+
+
 def target_models(context, which):
     """The active object's model (``"ACTIVE"``) or every model of the scene (``"ALL"``)."""
     if which == "ALL":
@@ -191,8 +198,7 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Only in Object Mode")
+        if not poll_object_mode(cls, context):
             return False
         if not bpy.data.filepath:
             cls.poll_message_set("Save the .blend first: the cache is written next to it")
@@ -203,10 +209,7 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
         return True
 
     def frame_range(self, context):
-        scene = context.scene
-        start = scene.frame_start if self.frame_start < 0 else self.frame_start
-        end = scene.frame_end if self.frame_end < 0 else self.frame_end
-        return start, end
+        return frame_range(self, context.scene)
 
     def execute(self, context):
         """Bake in place (scripts, ``blender -b``, farms): nothing to stop."""
@@ -274,13 +277,7 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
         self._end(context)
 
     def _end(self, context):
-        wm = context.window_manager
-        if getattr(self, "_timer", None) is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-            wm.progress_end()
-            if context.workspace is not None:
-                context.workspace.status_text_set(None)
+        end_modal_progress(self, context)
         steps = self._steps
         if steps.error:
             self.report({"ERROR"}, steps.error)
@@ -413,8 +410,7 @@ class IMPLICIT_OT_play_bake(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Only in Object Mode")
+        if not poll_object_mode(cls, context):
             return False
         if not frames.models_in(context.scene):
             cls.poll_message_set("The scene has no Implicit Model")
@@ -423,8 +419,7 @@ class IMPLICIT_OT_play_bake(bpy.types.Operator):
 
     def execute(self, context):
         scene = context.scene
-        start = scene.frame_start if self.frame_start < 0 else self.frame_start
-        end = scene.frame_end if self.frame_end < 0 else self.frame_end
+        start, end = frame_range(self, scene)
         models = target_models(context, self.models)
         if not models:
             self.report({"ERROR"}, "No Implicit Model (select one, or choose All)")

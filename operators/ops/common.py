@@ -35,6 +35,18 @@ def poll_object_mode(cls, context):
     return True
 
 
+def end_modal_progress(op, context):
+    """Undo what a modal operator's ``invoke`` set up for a long run: its event timer, the window
+    manager's progress and the status-bar text (idempotent: ``op._timer`` is cleared)."""
+    wm = context.window_manager
+    if getattr(op, "_timer", None) is not None:
+        wm.event_timer_remove(op._timer)
+        op._timer = None
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+
+
 def link(context, obj):
     coll = context.collection or context.scene.collection
     coll.objects.link(obj)

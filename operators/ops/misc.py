@@ -6,7 +6,7 @@ from bpy.props import BoolProperty
 from ..convert import scene_from_blender as sfb
 from ..runtime.background import BackgroundUpdates
 from ..runtime.update import update_model
-from .common import active_model, link, poll_model, select_only
+from .common import active_model, end_modal_progress, link, poll_model, select_only
 
 
 class IMPLICIT_OT_update(bpy.types.Operator):
@@ -70,13 +70,7 @@ class IMPLICIT_OT_update(bpy.types.Operator):
         self._end(context)
 
     def _end(self, context):
-        wm = context.window_manager
-        if getattr(self, "_timer", None) is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-            wm.progress_end()
-            if context.workspace is not None:
-                context.workspace.status_text_set(None)
+        end_modal_progress(self, context)
         jobs = self._jobs
         if jobs.errors:
             self.report({"WARNING"}, "; ".join(jobs.errors))
