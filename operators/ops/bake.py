@@ -211,16 +211,24 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
     def frame_range(self, context):
         return frame_range(self, context.scene)
 
-    def execute(self, context):
-        """Bake in place (scripts, ``blender -b``, farms): nothing to stop."""
+    def _targets(self, context):
+        """``(start, end, models)`` to bake, or ``None`` after reporting why there is nothing."""
         start, end = self.frame_range(context)
         if end < start:
             self.report({"ERROR"}, f"End frame {end} is before start frame {start}")
-            return {"CANCELLED"}
+            return None
         models = target_models(context, self.models)
         if not models:
             self.report({"ERROR"}, "No Implicit Model to bake (select one, or bake All)")
+            return None
+        return start, end, models
+
+    def execute(self, context):
+        """Bake in place (scripts, ``blender -b``, farms): nothing to stop."""
+        targets = self._targets(context)
+        if targets is None:
             return {"CANCELLED"}
+        start, end, models = targets
         context.scene.render.use_lock_interface = True
         wm = context.window_manager
         total = (end - start + 1) * len(models)
@@ -248,14 +256,10 @@ class IMPLICIT_OT_bake(bpy.types.Operator):
         and Esc stops between two frames (the frames baked so far stay in the cache)."""
         if bpy.app.background or context.window is None:
             return self.execute(context)
-        start, end = self.frame_range(context)
-        if end < start:
-            self.report({"ERROR"}, f"End frame {end} is before start frame {start}")
+        targets = self._targets(context)
+        if targets is None:
             return {"CANCELLED"}
-        models = target_models(context, self.models)
-        if not models:
-            self.report({"ERROR"}, "No Implicit Model to bake (select one, or bake All)")
-            return {"CANCELLED"}
+        start, end, models = targets
         self._steps = BakeSteps(context, models, start, end, self.play)
         wm = context.window_manager
         self._timer = wm.event_timer_add(0.05, window=context.window)
