@@ -274,11 +274,32 @@ def intervals(cells, dims, origin, step, lo, hi, slo, shi, centers, inv_r2, weig
     the pair arrays.
     """
     nb = cells.shape[0]
-    table = _cell_table(cells, dims)
     fmin = np.zeros(nb)
     fmax = np.zeros(nb)
-    for e in range(centers.shape[0]):
+    every = np.arange(centers.shape[0])
+    intervals_slab(fmin, fmax, 0, dims[0], every, cells, dims, origin, step, lo, hi, slo, shi, centers,
+                   inv_r2, weights)
+    return fmin, fmax
+
+
+@njit(cache=True, nogil=True)
+def intervals_slab(fmin, fmax, x_begin, x_end, balls, cells, dims, origin, step, lo, hi, slo, shi, centers,
+                   inv_r2, weights):
+    """:func:`intervals` added into ``fmin``, ``fmax`` for the boxes of grid columns ``x_begin <= x < x_end``.
+
+    ``balls``: ascending indices of the balls to visit (at least those whose
+    support box reaches the slab). Slabs that do not overlap touch disjoint
+    boxes, and each box still sums its balls in ascending order, so slabs
+    run in parallel threads give bitwise the one call's result.
+    """
+    table = _cell_table(cells, dims)
+    for q in range(balls.shape[0]):
+        e = balls[q]
         x0, x1 = _cell_range(slo[e, 0], shi[e, 0], origin, step, dims, 0)
+        x0 = max(x0, x_begin)
+        x1 = min(x1, x_end - 1)
+        if x1 < x0:
+            continue
         y0, y1 = _cell_range(slo[e, 1], shi[e, 1], origin, step, dims, 1)
         z0, z1 = _cell_range(slo[e, 2], shi[e, 2], origin, step, dims, 2)
         r2 = inv_r2[e]
@@ -309,7 +330,6 @@ def intervals(cells, dims, origin, step, lo, hi, slo, shi, centers, inv_r2, weig
                     klo = w * klo * klo * klo
                     fmin[a] += min(khi, klo)
                     fmax[a] += max(khi, klo)
-    return fmin, fmax
 
 
 @njit(cache=True, nogil=True)
@@ -321,6 +341,38 @@ def block_pairs(cells, dims, origin, step, lo, hi, slo, shi, centers, reach2):
     radius) the block. Returns ``(start (B + 1,), balls)``: block ``b``'s
     balls are ``balls[start[b]:start[b + 1]]``, ascending.
     """
+    m = centers.shape[0]
+    return block_pairs_range(cells, dims, origin, step, lo, hi, slo, shi, centers, reach2, 0, m)
+
+
+@njit(cache=True, nogil=True)
+def merge_block_lists(start_a, balls_a, start_b, balls_b):
+    """One ``(start, balls)`` from two block lists whose every ball of ``a`` precedes every ball of ``b``.
+
+    Block ``k``'s list is ``a``'s then ``b``'s, so it stays ascending:
+    :func:`block_pairs_range` over consecutive ball ranges, merged in
+    order, is bitwise :func:`block_pairs` over all balls.
+    """
+    nb = start_a.shape[0] - 1
+    start = np.empty(nb + 1, dtype=np.int64)
+    start[0] = 0
+    for k in range(nb):
+        start[k + 1] = start[k] + (start_a[k + 1] - start_a[k]) + (start_b[k + 1] - start_b[k])
+    out = np.empty(start[nb], dtype=np.int64)
+    for k in range(nb):
+        p = start[k]
+        for q in range(start_a[k], start_a[k + 1]):
+            out[p] = balls_a[q]
+            p += 1
+        for q in range(start_b[k], start_b[k + 1]):
+            out[p] = balls_b[q]
+            p += 1
+    return start, out
+
+
+@njit(cache=True, nogil=True)
+def block_pairs_range(cells, dims, origin, step, lo, hi, slo, shi, centers, reach2, e_begin, e_end):
+    """:func:`block_pairs` of balls ``e_begin <= e < e_end`` only (one thread's part)."""
     nb = cells.shape[0]
     table = _cell_table(cells, dims)
     count = np.zeros(nb + 1, dtype=np.int64)
@@ -330,7 +382,7 @@ def block_pairs(cells, dims, origin, step, lo, hi, slo, shi, centers, reach2):
                 count[b + 1] += count[b]
             out = np.empty(count[nb], dtype=np.int64)
             fill = count[:nb].copy()
-        for e in range(centers.shape[0]):
+        for e in range(e_begin, e_end):
             x0, x1 = _cell_range(slo[e, 0], shi[e, 0], origin, step, dims, 0)
             y0, y1 = _cell_range(slo[e, 1], shi[e, 1], origin, step, dims, 1)
             z0, z1 = _cell_range(slo[e, 2], shi[e, 2], origin, step, dims, 2)

@@ -111,6 +111,14 @@ class _Leaf:
     widen: float
     crowd: tuple = None  # (most at a point, typical at a point, typical for a box)
     points: bool = False  # point blobs: their bounds count the boundary blobs' overlaps, no box pairs
+    extent: np.ndarray = None  # hi - lo, inf where not finite: computed once, read by every level
+
+    def extents(self):
+        if self.extent is None:
+            with np.errstate(invalid="ignore", over="ignore"):
+                ext = self.hi - self.lo
+            self.extent = np.where(np.isfinite(ext), ext, np.inf)
+        return self.extent
 
 
 class MemoryPlan:
@@ -142,6 +150,7 @@ class MemoryPlan:
         self.element_bytes = _element_bytes(model.root)
         self._check(self.element_bytes, f"the {self.elements} elements of the tree")
         self._leaves = None
+        self._pairs = {}  # pairs() by (step, dims, points)
         self.model = model
         self.skeletal, self.closed_forms = _surfaces(model.root)
 
@@ -188,15 +197,20 @@ class MemoryPlan:
         (``size`` 1, ``dims`` the points per axis): ``prod(extent / h + 1)`` per element."""
         step = size * self.grid.h
         cap = np.maximum(np.asarray(dims, dtype=np.float64), 1.0)
+        key = (float(step), tuple(cap.tolist()), bool(points))
+        if key in self._pairs:  # the last culling level and the sampling ask the same
+            return self._pairs[key]
         total = most = 0.0
         for leaf in self.leaves():
             n, widen = 0.0, 1.0 if points else leaf.widen
-            for s in range(0, len(leaf.lo), _CHUNK):
-                with np.errstate(invalid="ignore", over="ignore"):
-                    ext = leaf.hi[s:s + _CHUNK] - leaf.lo[s:s + _CHUNK]
-                    span = np.where(np.isfinite(ext), ext / step + widen, np.inf)
-                n += float(np.prod(np.minimum(np.maximum(span, 1.0), cap), axis=1).sum())
+            extent = leaf.extents()
+            for s in range(0, len(extent), _CHUNK):
+                span = extent[s:s + _CHUNK] / step  # inf stays inf, then the cap
+                span += widen
+                np.clip(span, 1.0, cap, out=span)
+                n += float(np.prod(span, axis=1).sum())
             total, most = total + n, max(most, n)
+        self._pairs[key] = (total, most)
         return total, most
 
     def point_pairs(self, points, per_point):

@@ -34,6 +34,8 @@ MAX_INDEX = 2.0**52
 #: The block fast path (per-block fills) evaluates this many times faster than the point path,
 #: so its progress chunks are this many times larger.
 FAST_PATH_CHUNKS = 8
+#: Elements per box above which a coarse culling level is skipped (:meth:`Lattice.start_level`).
+CROWDED_BOXES = 8
 
 
 def domain(model, bounds):
@@ -154,6 +156,20 @@ class Lattice:
         """Culling levels above the 8-cell blocks (top blocks: <= 4 per axis)."""
         return max(0, int(np.ceil(np.log2(max(float(self.nblocks.max()) / 4.0, 1.0)))))
 
+    def start_level(self, elements):
+        """The culling level to start at: the top, or finer where the coarse boxes are crowded.
+
+        Every element visits every level it reaches, so a level of far fewer
+        boxes than elements (``CROWDED_BOXES`` or more per box: 10^5 particles
+        in one slab) costs a pass over all elements and prunes next to
+        nothing. Starting finer keeps the same surface blocks: a block is
+        kept when its own interval allows the surface, whatever its parent's.
+        """
+        level = self.levels()
+        while level > 0 and np.prod(np.ceil(self.nblocks / 2 ** (level - 1))) * CROWDED_BOXES <= elements:
+            level -= 1
+        return level
+
     def _refuse(self, nbytes, budget, what):
         return BudgetError(
             "resolution",
@@ -172,7 +188,7 @@ class Lattice:
         """
         plan = budget.attach(self) if isinstance(budget, MemoryPlan) else MemoryPlan(model, self, budget)
         self.plan, budget = plan, plan.budget
-        level = top = self.levels()
+        level = top = self.start_level(plan.elements)
         per = np.ceil(self.nblocks / 2**level).astype(np.int64)
         coords = np.stack(np.meshgrid(*[np.arange(n) for n in per], indexing="ij"), -1).reshape(-1, 3)
         inside = []

@@ -27,16 +27,25 @@ References
        Objects," The Visual Computer, vol. 2, no. 4, pp. 227-234, 1986.
 """
 
+from functools import partial
+
 import numpy as np
 
 from .. import jit
 from ..field.bounds import Box
 from ..field.spatial import lattice_coords, lattice_grid
+from ..jit import threads
 from .binning import BoxGrid, side_candidates
 from .blocks import block_plan, cached_pairs
 from .elements import Elements, grid_pairs, row, runs
 from .skeletal import kernel_key
 
+#: Fewest vertices whose gradients are split between threads (below, one thread is faster).
+GRADIENT_SPLIT = 8_192
+#: Fewest balls whose culling pass is split between threads (slabs of grid columns).
+INTERVAL_SPLIT = 2_000
+#: Fewest balls whose (block, ball) pairs are listed by several threads.
+PAIRS_SPLIT = 2_000
 #: Most balls per block for which attributes are blended from the block's pairs (every ball of
 #: a point's block at the point); more take the pointwise path (a spatial query per point).
 MAX_BLOCK_RANKS = 48
@@ -245,8 +254,7 @@ class PointElements(Elements):
             # the same pairs, in the same order, from compiled loops
             pad = 1e-3 * (shi - slo)
             reach2 = (1.002 * self.radii * self.kernel.support) ** 2
-            start, ei = fast.balls.block_pairs(grid[2], grid[3], grid[0], grid[1], blo, bhi, slo - pad,
-                                               shi + pad, self.centers, reach2)
+            start, ei = self._compiled_block_pairs(fast, grid, blo, bhi, slo - pad, shi + pad, reach2)
             bi = np.repeat(np.arange(nb), np.diff(start))
         else:
             bi, ei = self.block_pairs(blo, bhi)
@@ -257,8 +265,12 @@ class PointElements(Elements):
             if start is None:
                 start = np.searchsorted(bi, np.arange(nb + 1))
             cw, wf = self.separable_weights()
-            fast.balls.block_values(out, axes, start, ei, self.centers, 1.0 / self.radii ** 2, cw,
-                                    wf.astype(np.float32))
+            fill = partial(fast.balls.block_values, balls=ei, centers=self.centers,
+                           inv_r2=1.0 / self.radii ** 2, cube_root_w=cw, w_factor=wf.astype(np.float32))
+            # blocks are independent: contiguous runs of them, about equal in pairs, one thread each
+            parts = threads.cuts(np.diff(start))
+            threads.run([partial(fill, out[a:b], axes[a:b], start[a:b + 1])
+                         for a, b in zip(parts[:-1], parts[1:])])
             return out
         flat = out.reshape(nb, -1)
         first = np.flatnonzero(np.r_[True, bi[1:] != bi[:-1]])
@@ -286,6 +298,18 @@ class PointElements(Elements):
                 acc[rows] += v[r0:r1]
             flat[b[:nblk]] = acc
         return out
+
+    def _compiled_block_pairs(self, fast, grid, blo, bhi, slo, shi, reach2):
+        """``fast.balls.block_pairs`` over consecutive ball ranges, one thread each, merged in order."""
+        origin, step, cells, dims = grid
+        pairs = partial(fast.balls.block_pairs_range, cells, dims, origin, step, blo, bhi, slo, shi,
+                        self.centers, reach2)
+        parts = threads.even_cuts(len(self.centers), minimum=PAIRS_SPLIT)
+        lists = threads.run([partial(pairs, a, b) for a, b in zip(parts[:-1], parts[1:])])
+        start, ei = lists[0]
+        for more in lists[1:]:
+            start, ei = fast.balls.merge_block_lists(start, ei, *more)
+        return start, ei
 
     def block_terms(self, axes, e, dtype):
         return self.pair_block_values(axes, e, self.kernel.name == "blender", dtype)
@@ -371,8 +395,12 @@ class PointElements(Elements):
                 axes = lattice_coords(np.reshape(origins, (-1, 3)), step, n)
                 slack = 1e-6 * (1.0 + np.abs(axes).max(axis=(1, 2)))
                 reach2 = (1.002 * self.radii * self.kernel.support) ** 2
-                return None, fast.balls.octant_gradients(np.ascontiguousarray(p), pb, axes, start, ei,
-                                                         self.centers, reach2, slack, params)
+                p = np.ascontiguousarray(p)
+                grad = partial(fast.balls.octant_gradients, axes=axes, start=start, balls=ei,
+                               centers=self.centers, reach2=reach2, slack=slack, params=params)
+                parts = threads.even_cuts(len(p), minimum=GRADIENT_SPLIT)  # vertices are independent
+                g = threads.run([partial(grad, p[a:b], pb[a:b]) for a, b in zip(parts[:-1], parts[1:])])
+                return None, g[0] if len(g) == 1 else np.concatenate(g)
             plan = block_plan(pack, point_block, origins, step, n)
         if plan is None:
             v, g = self.sum_evaluate(p, pack.pairs(p))
@@ -494,11 +522,36 @@ class PointElements(Elements):
             fast = jit.kernels()
             grid = lattice_grid(lo, hi) if fast is not None else None
             if grid is not None:  # the polygonizer's blocks: the same sums from compiled loops
-                return fast.balls.intervals(grid[2], grid[3], grid[0], grid[1], lo, hi, slo, shi,
-                                            self.centers, 1.0 / self.radii ** 2, self.weights)
+                return self._compiled_intervals(fast, grid, lo, hi, slo, shi)
         bi, ei = grid_pairs(lo, hi, slo, shi)
         a, b = self._pair_ranges(lo, hi, bi, ei)
         return np.bincount(bi, a, minlength=nb), np.bincount(bi, b, minlength=nb)
+
+    def _compiled_intervals(self, fast, grid, lo, hi, slo, shi):
+        """:meth:`sum_interval` by the compiled loops, in slabs of grid columns, one thread each."""
+        origin, step, cells, dims = grid
+        fmin = np.zeros(len(lo))
+        fmax = np.zeros(len(lo))
+        fill = partial(fast.balls.intervals_slab, fmin, fmax, cells=cells, dims=dims, origin=origin,
+                       step=step, lo=lo, hi=hi, slo=slo, shi=shi, centers=self.centers,
+                       inv_r2=1.0 / self.radii ** 2, weights=self.weights)
+        m = len(self.centers)
+        edges = [0, int(dims[0])]
+        if threads.threads() > 1 and dims[0] > 1 and m >= INTERVAL_SPLIT:
+            # slabs of grid columns split at quantiles of the centers' columns, each visiting
+            # only the balls whose support box reaches it (a box sums its balls in order)
+            q = np.quantile(self.centers[:, 0], np.arange(1, threads.threads()) / threads.threads())
+            inner = np.clip(np.floor((q - origin[0]) / step[0]).astype(np.int64), 1, dims[0] - 1)
+            edges = [0] + sorted(set(inner.tolist())) + [int(dims[0])]
+        if len(edges) == 2:
+            fill(0, edges[1], np.arange(m))
+            return fmin, fmax
+        # the column range _cell_range gives each ball (a superset is harmless: the kernel clamps)
+        x0 = np.floor((slo[:, 0] - origin[0]) / step[0]) - 1
+        x1 = np.floor((shi[:, 0] - origin[0]) / step[0] + 1e-6)
+        threads.run([partial(fill, a, b, np.flatnonzero((x1 >= a) & (x0 <= b - 1)))
+                     for a, b in zip(edges[:-1], edges[1:])])
+        return fmin, fmax
 
     def leaf_intervals(self, lo, hi, pack):
         lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
