@@ -45,38 +45,82 @@ def extract(vals, n, bc, above, case_ntri, case_tris, edge_axis, edge_origin, ve
     NumPy extraction's vertex table, for the caller's fix-up; a side whose
     face segment's owner was not sampled has edge -1 (the caller numbers
     those).
+
+    The phases, in one thread: :func:`case_bits`, :func:`active_cells`,
+    :func:`cell_offsets`, :func:`emit`. The caller may instead run the
+    first, second and fourth on parts (blocks, blocks, active cells) in
+    parallel threads: each part's results are exactly those of the whole.
     """
     c = n - 1
     nb = bc.shape[0]
+    n3 = n * n * n
+    cases = np.empty(nb * n3, dtype=np.uint8)
+    case_bits(vals, n, cases, 0, nb)
+    row_first = np.empty(nb * c * c, dtype=np.int32)
+    row_mask = np.zeros(nb * c * c, dtype=np.int32)
+    act = active_cells(cases, n, row_first, row_mask, 0, nb)
+    vfirst, ffirst, efirst, nv, nt, ne = cell_offsets(cases, act, vert_slot, case_ntri, n_own)
+    verts = np.empty((nv, 3), dtype=np.float64)
+    vblock = np.empty(nv, dtype=np.int64)
+    faces = np.empty((nt, 3), dtype=np.int64)
+    fblock = np.empty(nt, dtype=np.int64)
+    corner = np.empty((nt, 3), dtype=np.int32)
+    emit(vals, n, bc, above, cases, act, row_first, row_mask, vfirst, ffirst, efirst, case_ntri, case_tris,
+         edge_axis, edge_origin, vert_slot, side_code, seg_off, verts, vblock, faces, fblock, corner, 0,
+         act.shape[0])
+    return verts, vblock, faces, fblock, corner, ne
+
+
+@njit(cache=True, nogil=True)
+def case_bits(vals, n, cases, b0, b1):
+    """The marching-cubes case of every lattice point of blocks ``b0 <= b < b1`` into ``cases``.
+
+    Corner (x, y, z) of a point's cube is bit x + 2y + 4z, inside when
+    ``vals > 0``, as the NumPy extraction's OR of 8 shifted views of the
+    flat inside mask; points whose cube leaves the lattice get the bits
+    that stay in it (they are not cells: :func:`active_cells` skips them).
+    """
     n2 = n * n
-    n3 = n2 * n
-    npts = nb * n3
-    # Case bits per lattice point, as in the NumPy extraction: an OR of 8
-    # shifted views of the inside mask (plain loops over slices vectorize).
-    ins = np.empty(npts, dtype=np.uint8)
-    for p in range(npts):
-        ins[p] = vals[p] > 0
-    span = npts - (n2 + n + 1)
-    cases = np.zeros(npts, dtype=np.uint8)
-    dst = cases[:span]
-    for p in range(span):
+    npts = vals.shape[0]
+    p0 = b0 * n2 * n
+    p1 = b1 * n2 * n
+    reach = n2 + n + 1
+    # the inside mask of the range and the corners its cubes reach, then an OR of 8 shifted
+    # views of it: plain loops over slices, which vectorize (a loop of 8 compares does not)
+    top = min(p1 + reach, npts)
+    ins = np.empty(top - p0, dtype=np.uint8)
+    for p in range(top - p0):
+        ins[p] = vals[p0 + p] > 0
+    span = min(p1, npts - reach) - p0
+    dst = cases[p0:p1]
+    for p in range(max(span, 0)):
         dst[p] = ins[p]
+    for p in range(max(span, 0), p1 - p0):  # the last points: never cells, kept as NumPy has them (0)
+        dst[p] = 0
     for bit in range(1, 8):
         off = (bit & 1) * n2 + ((bit >> 1) & 1) * n + ((bit >> 2) & 1)
-        src = ins[off:off + span]
+        src = ins[off:off + max(span, 0)]
         shift = np.uint8(bit)
-        for p in range(span):
+        for p in range(max(span, 0)):
             dst[p] |= src[p] << shift
-    # Active cells in order (block, i, j, k). A cell's ordinal among them is
-    # found from its row (b, i, j): the ordinal of the row's first active cell
-    # plus the active cells before it in the row's mask (no lattice-sized map,
-    # whose fresh pages would cost more than the scan).
-    rows = nb * c * c
-    row_first = np.empty(rows, dtype=np.int32)
-    row_mask = np.zeros(rows, dtype=np.int32)
-    act = np.empty(nb * c * c * c, dtype=np.int32)  # pages past the active cells are never touched
+
+
+@njit(cache=True, nogil=True)
+def active_cells(cases, n, row_first, row_mask, b0, b1):
+    """The active cells (case not 0 or 255) of blocks ``b0 <= b < b1``, in order (block, i, j, k).
+
+    Returns their flat lattice-point indices; per row (b, i, j) of cells,
+    ``row_first`` gets the ordinal of its first active cell counted from
+    block ``b0`` (the caller adds the active cells before ``b0``) and
+    ``row_mask`` the bit mask of its active cells (no lattice-sized map,
+    whose fresh pages would cost more than the scan).
+    """
+    c = n - 1
+    n2 = n * n
+    n3 = n2 * n
+    act = np.empty((b1 - b0) * c * c * c, dtype=np.int32)  # pages past the active cells are never touched
     na = 0
-    for b in range(nb):
+    for b in range(b0, b1):
         for i in range(c):
             for j in range(c):
                 row = b * n3 + i * n2 + j * n
@@ -91,7 +135,15 @@ def extract(vals, n, bc, above, case_ntri, case_tris, edge_axis, edge_origin, ve
                     act[na] = row + k
                     na += 1
                 row_mask[r] = mask
+    return act[:na]
+
+
+@njit(cache=True, nogil=True)
+def cell_offsets(cases, act, vert_slot, case_ntri, n_own):
+    """Per active cell, where its vertices, faces and own edges start; and the three totals."""
+    na = act.shape[0]
     vfirst = np.empty(na, dtype=np.int32)
+    ffirst = np.empty(na, dtype=np.int32)
     efirst = np.empty(na, dtype=np.int32)
     nv = 0
     nt = 0
@@ -99,22 +151,31 @@ def extract(vals, n, bc, above, case_ntri, case_tris, edge_axis, edge_origin, ve
     for x in range(na):
         case = cases[act[x]]
         vfirst[x] = nv
+        ffirst[x] = nt
         efirst[x] = ne
         nv += (vert_slot[case, 0] >= 0) + (vert_slot[case, 1] >= 0) + (vert_slot[case, 2] >= 0)
         nt += case_ntri[case]
         ne += n_own[case]
-    verts = np.empty((nv, 3), dtype=np.float64)
-    vblock = np.empty(nv, dtype=np.int64)
-    faces = np.empty((nt, 3), dtype=np.int64)
-    fblock = np.empty(nt, dtype=np.int64)
-    corner = np.empty((nt, 3), dtype=np.int32)
+    return vfirst, ffirst, efirst, nv, nt, ne
+
+
+@njit(cache=True, nogil=True)
+def emit(vals, n, bc, above, cases, act, row_first, row_mask, vfirst, ffirst, efirst, case_ntri, case_tris,
+         edge_axis, edge_origin, vert_slot, side_code, seg_off, verts, vblock, faces, fblock, corner, x0, x1):
+    """The vertices, faces and face edges of active cells ``x0 <= x < x1`` into the output arrays.
+
+    Each cell writes only its own rows (from ``vfirst``, ``ffirst``) and
+    reads the tables of the whole lattice, so parts run in parallel give
+    the one call's arrays.
+    """
+    c = n - 1
+    n2 = n * n
+    n3 = n2 * n
     stride = np.empty(3, dtype=np.int64)
     stride[0] = n2
     stride[1] = n
     stride[2] = 1
-    v = 0
-    f = 0
-    for x in range(na):
+    for x in range(x0, x1):
         p = act[x]
         case = cases[p]
         b = p // n3
@@ -123,6 +184,7 @@ def extract(vals, n, bc, above, case_ntri, case_tris, edge_axis, edge_origin, ve
         r -= i * n2
         j = r // n
         k = r - j * n
+        v = vfirst[x]
         for a in range(3):
             if vert_slot[case, a] >= 0:
                 v0 = np.float64(vals[p])
@@ -137,6 +199,7 @@ def extract(vals, n, bc, above, case_ntri, case_tris, edge_axis, edge_origin, ve
                 vblock[v] = b
                 v += 1
         own_e = efirst[x]
+        f = ffirst[x]
         for s in range(case_ntri[case]):
             for m in range(3):
                 e = case_tris[case, s, m]
@@ -173,7 +236,6 @@ def extract(vals, n, bc, above, case_ntri, case_tris, edge_axis, edge_origin, ve
                     corner[f, m] = eid
             fblock[f] = b
             f += 1
-    return verts, vblock, faces, fblock, corner, ne
 
 
 @njit(cache=True, nogil=True, inline="always")

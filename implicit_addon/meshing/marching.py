@@ -20,12 +20,16 @@ by the block holding its origin point in ``[0, c)^3``, so vertex ids are
 unique and the output is one welded mesh with no post-hoc merging.
 """
 
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
 
 from .. import jit
+from ..jit import threads
 
+#: Fewest blocks whose compiled extraction is split between threads.
+EXTRACT_SPLIT = 128
 #: Corner ``n`` of a cube sits at offset ``(n & 1, n >> 1 & 1, n >> 2 & 1)``.
 CORNER_OFFSETS = np.array([[n & 1, (n >> 1) & 1, (n >> 2) & 1] for n in range(8)], dtype=np.int64)
 
@@ -364,9 +368,7 @@ def _output(verts, faces, vb, fb, return_blocks, details):
 def _extract_compiled(k, values, bc, c, return_blocks, details, empty):
     """The compiled extraction (:func:`.jit.marching.extract`): the same mesh, and its edges."""
     vals = np.ascontiguousarray(values, dtype=np.float32).reshape(-1)
-    verts, vb, faces, fb, corner, n_edges = k.extract(
-        vals, c + 1, bc, _neighbours(bc, 1), CASE_NTRI, CASE_TRIS, EDGE_AXIS, EDGE_ORIGIN,
-        VERT_SLOT, SIDE_CODE, SEG_OFF, N_OWN)
+    verts, vb, faces, fb, corner, n_edges = _compiled_phases(k, vals, c + 1, bc, _neighbours(bc, 1))
     if len(faces) == 0:
         return empty
     missing = faces < 0
@@ -376,6 +378,53 @@ def _extract_compiled(k, values, bc, c, return_blocks, details, empty):
         return _output(verts, faces, vb, fb, return_blocks, details)
     edges, corner = k.edge_vertices(faces, corner, n_edges)
     return Extraction(verts, faces, vb, fb, edges, corner)
+
+
+def _compiled_phases(k, vals, n, bc, above, parts=None):
+    """:func:`.jit.marching.extract`, its phases on parts in parallel threads when there are enough blocks.
+
+    Case bits and active cells by runs of blocks, the emission by runs of
+    active cells; each part computes exactly what the one call would, so
+    the arrays are bitwise the same (``tests/jit/test_threads.py``).
+    ``parts``: block boundaries to use instead of the thread count's.
+    """
+    tables = (CASE_NTRI, CASE_TRIS, EDGE_AXIS, EDGE_ORIGIN, VERT_SLOT, SIDE_CODE, SEG_OFF, N_OWN)
+    nb, c = len(bc), n - 1
+    parts = threads.even_cuts(nb, minimum=EXTRACT_SPLIT) if parts is None else parts
+    if len(parts) == 2:
+        return k.extract(vals, n, bc, above, *tables)
+    runs = list(zip(parts[:-1], parts[1:]))
+    cases = np.empty(nb * n ** 3, dtype=np.uint8)
+    threads.run([partial(k.case_bits, vals, n, cases, a, b) for a, b in runs])
+    row_first = np.empty(nb * c * c, dtype=np.int32)
+    row_mask = np.zeros(nb * c * c, dtype=np.int32)
+    acts = threads.run([partial(k.active_cells, cases, n, row_first, row_mask, a, b) for a, b in runs])
+    before = 0
+    for (a, b), act in zip(runs, acts):  # ordinals counted from each run's first block: made global
+        row_first[a * c * c:b * c * c] += before
+        before += len(act)
+    act = np.concatenate(acts)
+    vfirst, ffirst, efirst, nv, nt, ne = k.cell_offsets(cases, act, VERT_SLOT, CASE_NTRI, N_OWN)
+    verts = np.empty((nv, 3), dtype=np.float64)
+    vblock = np.empty(nv, dtype=np.int64)
+    faces = np.empty((nt, 3), dtype=np.int64)
+    fblock = np.empty(nt, dtype=np.int64)
+    corner = np.empty((nt, 3), dtype=np.int32)
+    emit = partial(k.emit, vals, n, bc, above, cases, act, row_first, row_mask, vfirst, ffirst, efirst,
+                   CASE_NTRI, CASE_TRIS, EDGE_AXIS, EDGE_ORIGIN, VERT_SLOT, SIDE_CODE, SEG_OFF, verts, vblock,
+                   faces, fblock, corner)
+    cells = [0, len(act)] if len(runs) == 1 else threads.even_cuts(len(act), minimum=0)
+    threads.run([partial(emit, a, b) for a, b in zip(cells[:-1], cells[1:])])
+    return verts, vblock, faces, fblock, corner, ne
+
+
+def warm_up_parts(k):
+    """Compile the split extraction's phases as the threads call them (a model too small to be split)."""
+    n = 3
+    vals = np.full(2 * n ** 3, -1.0, dtype=np.float32)
+    vals[n ** 3 - 1] = 1.0
+    bc = np.array([[0, 0, 0], [0, 0, 1]], dtype=np.int64)
+    _compiled_phases(k, vals, n, bc, _neighbours(bc, 1), parts=[0, 1, 2])
 
 
 def _fill_missing(faces, missing, f, verts, vb, values, bc, c):

@@ -80,7 +80,7 @@ from ..field.bounds import Box
 from .backends import extract_openvdb, extract_skimage, pick_mesher
 from .budget import MemoryPlan
 from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, check_indices, domain, voxel_size_for
-from .marching import Extraction, extract_blocks
+from .marching import Extraction, extract_blocks, warm_up_parts
 from .mesh import Mesh
 from .progress import WORK_PER_CHUNK, Progress, check_work, per_point, upfront_work
 from .vertex_data import attribute_set, vertex_data
@@ -326,6 +326,7 @@ def _warm_up_kernels():
     # the merge of block lists that threads made (a model this small is never split)
     start, balls = np.array([0, 1, 1], dtype=np.int64), np.array([0], dtype=np.int64)
     jit.kernels().balls.merge_block_lists(start, balls, start, balls)
+    warm_up_parts(jit.kernels().marching)
     # a domain box cut through the model: the extraction's fix-up path for unsampled owners
     polygonize(model, resolution=12, bounds=(np.array([-1.2, -1.2, -1.2]), np.array([0.3, 1.2, 1.2])))
     # segment packs (bones, capsules: one segment a leaf; curves: several), both blends, both radii

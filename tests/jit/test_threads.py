@@ -167,3 +167,34 @@ def test_threaded_remesh_equals_a_from_scratch_mesh(thread_count):
     assert edited.stats["remesh"] == "incremental"
     thread_count(1)
     assert same_mesh(edited, polygonize(moved, voxel_size=0.12, attributes=False))
+
+
+def test_split_extraction_gives_the_one_call_arrays(thread_count):
+    """Case bits, active cells and the emission on parts: the very arrays of one extract call."""
+    from implicit_addon.meshing import marching
+
+    model = Model(Balls(np.random.default_rng(2).uniform(-5, 5, (60, 3)), 1.5, 2.0, kernel="blender"), 0.6)
+    seen = {}
+    real = marching._compiled_phases
+
+    def keep(k, vals, n, bc, above):
+        seen.update(k=k, args=(vals, n, bc, above))
+        return real(k, vals, n, bc, above)
+
+    marching._compiled_phases = keep
+    try:
+        polygonize(model, resolution=96, attributes=False)
+    finally:
+        marching._compiled_phases = real
+    k, (vals, n, bc, above) = seen["k"], seen["args"]
+    assert len(bc) >= 3 * marching.EXTRACT_SPLIT  # enough blocks for three parts
+    tables = (marching.CASE_NTRI, marching.CASE_TRIS, marching.EDGE_AXIS, marching.EDGE_ORIGIN,
+              marching.VERT_SLOT, marching.SIDE_CODE, marching.SEG_OFF, marching.N_OWN)
+    one = k.extract(vals, n, bc, above, *tables)
+    assert len(one[2]) > 1000
+    for count in (2, 3):
+        thread_count(count)
+        parts = real(k, vals, n, bc, above)
+        for a, b in zip(one[:5], parts[:5]):
+            np.testing.assert_array_equal(a, b)
+        assert one[5] == parts[5]
