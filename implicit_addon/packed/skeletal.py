@@ -26,14 +26,19 @@ References
        Graphics (Proc. SIGGRAPH '91), vol. 25, no. 4, pp. 251-256, 1991.
 """
 
+from functools import partial
+
 import numpy as np
 
 from .. import jit
+from ..jit import threads
 from ..nodes import convolution as conv
 from ..nodes import geometry
 from .elements import Elements, row, runs
 
 _GREY = (0.8, 0.8, 0.8, 1.0)
+#: Fewest vertices whose gradients are split between threads (below, one thread is faster).
+GRADIENT_SPLIT = 8_192
 _EYE3, _EYE4 = np.eye(3), np.eye(4)
 
 
@@ -207,7 +212,8 @@ class SkeletalElements(Elements):
                 start = np.searchsorted(pairs[0], np.arange(len(np.reshape(origins, (-1, 3))) + 1))
                 table = segment_fast.segment_table(self, np.float32)
                 pb = np.asarray(point_block, dtype=np.int64)
-                g = fast.segments.gradients(p.astype(np.float32), pb, start, pairs[1], table)
+                g = _by_vertex_runs(fast.segments.gradients, (p.astype(np.float32), pb),
+                                    (start, pairs[1], table))
                 return None, g, np.full(len(p), -1, dtype=np.int64)
         curves = segments and self.kernel.name == "blender" and not single
         if curves and blend == "sum" and dtype == np.float32 and not values:
@@ -218,9 +224,9 @@ class SkeletalElements(Elements):
                 pb = np.asarray(point_block, dtype=np.int64)
                 p64 = np.ascontiguousarray(p, dtype=np.float64)
                 tables = [segment_fast.segment_table(self, t) for t in (np.float32, np.float64)]
-                g = fast.segments.nearest_gradients(
-                    p64.astype(np.float32), p64, pb, start, pairs[1], np.asarray(self.leaf, dtype=np.int64),
-                    *tables, np.asarray(self.weight, dtype=np.float64), np.float32(self.kernel.support))
+                rest = (start, pairs[1], np.asarray(self.leaf, dtype=np.int64), *tables,
+                        np.asarray(self.weight, dtype=np.float64), np.float32(self.kernel.support))
+                g = _by_vertex_runs(fast.segments.nearest_gradients, (p64.astype(np.float32), p64, pb), rest)
                 return None, g, np.full(len(p), -1, dtype=np.int64)
         plan = block_plan(pack, point_block, origins, step, n)
         if plan is None:
@@ -556,13 +562,24 @@ class SegmentElements(SkeletalElements):
                                    c(self.dr.astype(dtype)), c(self.weight.astype(dtype)))
         a, u, sc, scale, ra, dr, w = self._compiled_args
         start = np.searchsorted(bi, np.arange(len(out) + 1))
-        fast.segments.block_values(out, axes, start, ei, self.leaf, a, u, sc, scale, ra, dr, w, self.uniform,
-                                   blend == "max", self.n_leaves)
+        rest = (ei, self.leaf, a, u, sc, scale, ra, dr, w, self.uniform, blend == "max", self.n_leaves)
+        parts = threads.cuts(np.diff(start))  # blocks are independent: runs of them, one thread each
+        threads.run([partial(fast.segments.block_values, out[b0:b1], axes[b0:b1], start[b0:b1 + 1], *rest)
+                     for b0, b1 in zip(parts[:-1], parts[1:])])
         return True
 
     def _block_terms_t(self, axes, e, dtype):
         return segment_s2(axes, self.a[e], self.e[e], self.inv_l2[e], self.ra[e], self.dr[e], self.uniform,
                           dtype)
+
+
+def _by_vertex_runs(grad, per_vertex, rest):
+    """``grad(*per_vertex, *rest)`` on runs of the vertices, one thread each, concatenated (they are
+    independent)."""
+    parts = threads.even_cuts(len(per_vertex[-1]), minimum=GRADIENT_SPLIT)
+    g = threads.run([partial(grad, *(x[v0:v1] for x in per_vertex), *rest)
+                     for v0, v1 in zip(parts[:-1], parts[1:])])
+    return g[0] if len(g) == 1 else np.concatenate(g)
 
 
 def _inner(terms, dtype):

@@ -198,3 +198,23 @@ def test_split_extraction_gives_the_one_call_arrays(thread_count):
         for a, b in zip(one[:5], parts[:5]):
             np.testing.assert_array_equal(a, b)
         assert one[5] == parts[5]
+
+
+@pytest.mark.parametrize("scene", ["capsules", "skeleton", "armature"])
+def test_segment_packs_on_threads_give_the_one_thread_mesh(thread_count, splits, scene):
+    """Capsules (single segments, summed), curves (several segments a leaf) and bones (a maximum)."""
+    from implicit_addon.cli import bench
+
+    make = {"capsules": bench.capsule_figure, "skeleton": bench.skeleton_scene,
+            "armature": bench.armature_figure}[scene]
+    model = make()[0]
+    thread_count(1)
+    one = polygonize(model, resolution=112, attributes=False)
+    thread_count(2)
+    splits.clear()
+    two = polygonize(model, resolution=112, attributes=False)
+    assert splits.count(2) >= 2  # the fill and the extraction at least
+    assert len(one.vertices) > 20_000
+    np.testing.assert_array_equal(one.vertices, two.vertices)
+    np.testing.assert_array_equal(one.faces, two.faces)
+    np.testing.assert_array_equal(one.normals, two.normals)
