@@ -74,6 +74,7 @@ import numpy as np
 from .. import jit
 from ..field.model import Model
 from ..field.spatial import candidate_pairs
+from ..jit import threads
 from ..meshing.analysis import corner_edges
 from ..meshing.backends import MESHERS
 from ..meshing.polygonize import polygonize
@@ -737,7 +738,8 @@ def run_bench(counts=(10, 100, 1000), resolutions=(64, 128, 256), reps=5, skelet
     t = time.perf_counter()
     ready = jit.kernels(wait=True) is not None  # compile (or load) before timing anything
     why = jit.status()["error"]
-    jit_line = (f"compiled kernels (numba {_numba_version()}, ready in {time.perf_counter() - t:.1f} s)"
+    jit_line = (f"compiled kernels (numba {_numba_version()}, ready in {time.perf_counter() - t:.1f} s), "
+                f"{threads.threads()} thread(s) (--threads, IMPLICIT_THREADS)"
                 if ready else "NumPy only" + (f" ({why})" if why else ""))
     blender = _blender(mesh_writer) if blender else None
     out = sys.stdout if out is None else out

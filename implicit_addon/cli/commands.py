@@ -28,6 +28,7 @@ from pathlib import Path
 
 from ..animation.bake import DEFAULT_FORMAT, ENGINE_FORMATS, VELOCITY_MODES
 from ..errors import ModelError
+from ..jit import threads
 from ..meshing.backends import MESHERS
 from ..printable import one_line
 from ..scene.schema import MAX_NODES
@@ -68,6 +69,9 @@ class _CommandParser(Parser):
 
 
 def _bench(args):
+    if args.threads is not None:  # here and in the peak-memory processes the bench starts
+        os.environ["IMPLICIT_THREADS"] = str(args.threads)
+        threads.set_threads(args.threads)
     writer = None if args.no_blender else host.extension_mesh_writer()
     if args.attributes:
         return bench_attributes.cmd(args, mesh_writer=writer)
@@ -170,6 +174,8 @@ def build_parser():
     b.add_argument("--vs-numpy", action="store_true",
                    help="also time each from-scratch run without the compiled kernels, interleaved")
     b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--threads", type=whole_number, default=None, metavar="N",
+                   help="threads of the compiled kernels (default: one per CPU, or IMPLICIT_THREADS)")
     b.add_argument("--clock", choices=sorted(bench.CLOCKS), default="wall",
                    help="time with the wall clock (default) or this process's CPU time (cpu: steadier "
                         "on a loaded machine; Blender's threads count too)")

@@ -327,6 +327,20 @@ def test_bench_and_bake_get_their_arguments(monkeypatch):
     assert (k.scene, k.frames, k.out, k.jobs, k.velocity) == ("s.json", "1-4", "out", 1, "full")
 
 
+def test_bench_threads_option_sets_the_kernels_thread_count_and_prints_it(monkeypatch, capsys):
+    from implicit_addon.jit import threads
+
+    monkeypatch.delenv("IMPLICIT_THREADS", raising=False)
+    old = threads.set_threads(None)
+    try:
+        r = run_main(capsys, "bench", "--cases", "balls", "--balls", "5", "--res", "16", "--reps", "1",
+                     "--no-blender", "--naive-max", "0", "--threads", "1")
+        assert r.returncode == 0 and "1 thread(s)" in r.stdout
+        assert threads.threads() == 1 and os.environ["IMPLICIT_THREADS"] == "1"  # the child processes' too
+    finally:
+        threads.set_threads(old)
+
+
 def test_engine_bug_is_reported_as_internal_error(tmp_path, monkeypatch, capsys):
     from implicit_addon.cli import commands as cli
     from implicit_addon.cli import scenes
