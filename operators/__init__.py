@@ -53,3 +53,6 @@ def unregister():
         _registered.pop().unregister()
     STATE.clear()
     STATE.render_finished()
+    from ..implicit_addon.jit import threads
+
+    threads.shutdown()  # the kernels' idle worker threads go with the add-on

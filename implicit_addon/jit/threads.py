@@ -66,6 +66,14 @@ def _pool():
         return _STATE["pool"]
 
 
+def shutdown():
+    """Stop the pool's threads (after the running parts end); the next split starts a new pool."""
+    with _LOCK:
+        pool, _STATE["pool"] = _STATE["pool"], None
+    if pool is not None:
+        pool.shutdown(wait=True)
+
+
 def cuts(weights, parts=None, minimum=MIN_SPLIT):
     """Boundaries ``0 = c_0 <= ... <= c_k = len(weights)`` of ``k`` parts of about equal total weight.
 

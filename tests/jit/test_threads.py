@@ -218,3 +218,14 @@ def test_segment_packs_on_threads_give_the_one_thread_mesh(thread_count, splits,
     np.testing.assert_array_equal(one.vertices, two.vertices)
     np.testing.assert_array_equal(one.faces, two.faces)
     np.testing.assert_array_equal(one.normals, two.normals)
+
+
+def test_shutdown_stops_the_pool_and_a_later_split_starts_another(thread_count):
+    thread_count(2)
+    assert threads.run([lambda: 1, lambda: 2]) == [1, 2]
+    pool = threads._STATE["pool"]
+    assert pool is not None
+    threads.shutdown()
+    assert threads._STATE["pool"] is None
+    assert threads.run([lambda: 3, lambda: 4]) == [3, 4]
+    assert threads._STATE["pool"] is not pool
