@@ -16,7 +16,9 @@ forward through the warps above them (:meth:`..nodes.warps.Warp.forward_box`).
   elements;
 * its *units*: every pack of leaves (a blend's packed children, or a leaf
   of its own) with one fingerprint row per element
-  (:meth:`..packed.elements.Elements.fingerprint`), and the warps above it.
+  (:meth:`..packed.elements.Elements.fingerprint`, kept as a copy of its
+  columns where the elements list them, ``fingerprint_parts``), and the
+  warps above it.
 
 :func:`changed_regions` compares two descriptions' units row by row and
 returns the capsules and boxes (world space) outside which nothing changed,
@@ -41,7 +43,7 @@ class Unit:
 
     path: str
     elements: object = None  # Elements, or None for a leaf evaluated on its own terms
-    fingerprint: np.ndarray = None
+    fingerprint: tuple = None  # copies of the fingerprint's columns (see :func:`fingerprint_of`)
     warps: tuple = ()  # warp nodes above, outermost first
     text: str = ""  # a leaf without elements: its scene serialization
     support: Box = None  # ... and its support box (None: unbounded)
@@ -49,11 +51,55 @@ class Unit:
     extra: dict = field(default_factory=dict)
 
 
-def describe(model):
-    """``(signature, units)`` of a model (see the module docstring)."""
+def describe(model, previous=None):
+    """``(signature, units)`` of a model (see the module docstring).
+
+    ``previous``: the units of the last description (a re-mesher's). A unit
+    at the same place with fingerprint columns of the same shapes does not
+    copy its columns: the previous copy is brought up to date in place (the
+    changed rows only, found on the way and kept for :func:`changed_rows`)
+    and handed on, so an edit of one of 10^5 balls allocates nothing of the
+    balls' size. The previous units' fingerprints are then this model's:
+    :func:`undo_updates` puts them back (a caller that keeps the previous
+    description after a failure).
+    """
     sig, units = [("threshold", float(model.threshold))], []
     _walk(model.root, "root", (), sig, units)
+    previous = list(previous or ())
+    for i, u in enumerate(units):
+        if u.elements is None:
+            continue
+        old = previous[i] if i < len(previous) else None
+        if old is None or old.path != u.path or old.elements is None or not _update(old, u):
+            u.fingerprint = fingerprint_of(u.elements)
     return tuple(sig), units
+
+
+def _update(old_unit, new_unit):
+    """Bring ``old_unit``'s fingerprint copy up to ``new_unit``'s elements in place; False if it cannot."""
+    parts = getattr(new_unit.elements, "fingerprint_parts", None)
+    fa = old_unit.fingerprint
+    if parts is None or fa is None:
+        return False
+    live = [np.asarray(p) for p in parts()]
+    if len(live) != len(fa) or any(x.shape != y.shape or x.dtype != y.dtype for x, y in zip(fa, live)):
+        return False
+    rows = _diff(fa, live)
+    undo = [(x, x[rows].copy()) for x in fa] if len(rows) else []
+    for x, y in zip(fa, live):
+        x[rows] = y[rows]
+    new_unit.fingerprint = fa
+    new_unit.extra["changed_rows"] = (id(old_unit), rows)
+    new_unit.extra["undo"] = (rows, undo)
+    return True
+
+
+def undo_updates(units):
+    """Put back the fingerprint copies :func:`describe` brought up to date for ``units``."""
+    for u in units:
+        rows, undo = u.extra.pop("undo", (None, ()))
+        for x, before in undo:
+            x[rows] = before
 
 
 def _walk(node, path, warps, sig, units):
@@ -77,7 +123,7 @@ def _walk(node, path, warps, sig, units):
             el = pack.elements
             where = f"{path}.children{idx.tolist()}"
             sig.append((where, "pack", repr(el.key()), el.n_elements, names_key(el.names)))
-            units.append(Unit(where, el, el.fingerprint(), warps, leaves=tuple(pack.leaves)))
+            units.append(Unit(where, el, None, warps, leaves=tuple(pack.leaves)))
     for i, c in enumerate(node.children):
         if i not in packed:
             _walk(c, f"{path}.children[{i}]", warps, sig, units)
@@ -88,7 +134,7 @@ def _leaf(node, path, warps, sig, units):
     el = f() if f is not None else None
     if el is not None:
         sig.append((path, "leaf", type(node).__name__, repr(el.key()), el.n_elements, names_key(el.names)))
-        units.append(Unit(path, el, el.fingerprint(), warps, leaves=(node,)))
+        units.append(Unit(path, el, None, warps, leaves=(node,)))
         return
     text = json.dumps(node.to_dict(), sort_keys=True, default=repr)
     support = node.support()
@@ -97,6 +143,50 @@ def _leaf(node, path, warps, sig, units):
         return
     sig.append((path, "leaf", type(node).__name__))
     units.append(Unit(path, None, None, warps, text, support))
+
+
+def fingerprint_of(elements):
+    """A copy of ``elements``' fingerprint as a tuple of column arrays, one row per element.
+
+    Elements that list their fingerprint's columns (``fingerprint_parts``,
+    e.g. :class:`..packed.points.PointElements`) are copied column by column:
+    for 10^5 balls that is a few contiguous copies instead of one (E, 10)
+    concatenation, and :func:`changed_rows` compares them the same way. A
+    copy, so an edit made in place to the elements' arrays is still seen.
+    """
+    parts = getattr(elements, "fingerprint_parts", None)
+    if parts is None:
+        return (np.asarray(elements.fingerprint()),)
+    return tuple(np.array(p, copy=True) for p in parts())
+
+
+def changed_rows(old_unit, new_unit):
+    """Ascending indices of the elements whose fingerprint row differs; None if the shapes differ.
+
+    Column block by column block: one elementwise compare and one
+    ``flatnonzero`` each (a reduction along a short axis costs NumPy
+    several times more). Cached on ``new_unit`` for the same ``old_unit``
+    (the re-mesher asks for it more than once per edit).
+    """
+    cached = new_unit.extra.get("changed_rows")  # by id: holding old_unit would chain every edit's units
+    if cached is not None and cached[0] == id(old_unit):
+        return cached[1]
+    fa, fb = old_unit.fingerprint, new_unit.fingerprint
+    if len(fa) != len(fb) or any(x.shape != y.shape for x, y in zip(fa, fb)):
+        rows = None
+    else:
+        rows = _diff(fa, fb)
+    new_unit.extra["changed_rows"] = (id(old_unit), rows)
+    return rows
+
+
+def _diff(fa, fb):
+    hits = []
+    for x, y in zip(fa, fb):
+        hit = np.flatnonzero(np.not_equal(x, y).reshape(-1))
+        width = max(int(np.prod(x.shape[1:])), 1)
+        hits.append(hit // width if width > 1 else hit)
+    return np.unique(np.concatenate(hits)) if hits else np.zeros(0, np.int64)
 
 
 def first_difference(old, new):
@@ -140,10 +230,9 @@ def changed_regions(old_units, new_units):
             if not _add_boxes(lo, hi, b.warps, out.los, out.his):
                 return f"{b.path}: a warp above the changed node maps it everywhere"
             continue
-        fa, fb = a.fingerprint, b.fingerprint
-        if fa.shape != fb.shape:
+        rows = changed_rows(a, b)
+        if rows is None:
             return f"{b.path}: the elements changed shape"
-        rows = np.flatnonzero(np.any(fa != fb, axis=1))
         if len(rows) == 0:
             continue
         for u in (a, b):
@@ -164,12 +253,14 @@ def rest_regions(old_units, new_units):
     """
     out = _Regions()
     for a, b in zip(old_units, new_units):
-        if b.elements is None or a.fingerprint.shape != b.fingerprint.shape:
+        if b.elements is None:
             continue
         spans = [bool(getattr(leaf, "rest_spans_leaf", False)) for leaf in b.leaves]
         if not any(spans):
             continue
-        rows = np.flatnonzero(np.any(a.fingerprint != b.fingerprint, axis=1))
+        rows = changed_rows(a, b)
+        if rows is None:
+            continue
         leaf = b.elements.leaf
         touched = np.unique(leaf[rows])
         touched = touched[np.asarray(spans)[touched]]

@@ -43,8 +43,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..field.attributes import AttributeAccumulator
+from ..field.bounds import Box
 from .backends import pick_mesher
-from .edits import changed_regions, describe, first_difference, rest_regions
+from .edits import changed_regions, changed_rows, describe, first_difference, rest_regions, undo_updates
 from .lattice import BLOCK, DEFAULT_BUDGET, Lattice, domain, voxel_size_for
 from .marching import extract_blocks, lattice_edges
 from .mesh import Mesh
@@ -89,6 +90,7 @@ class _State:
     vertex_keys: np.ndarray = None  # (V,) key of the vertex's lattice edge
     box: object = None  # the model's bounds this run meshed (None: a meshing box was given)
     pool: object = None  # the arrays the splices write into (Remesher(reuse_arrays=True)), or None
+    widest: float = None  # a bound on every support box's side (point blobs, kept_bounds), or None
 
     def index(self):
         if self.vertex_keys is None:
@@ -139,21 +141,27 @@ class Remesher:
                               curvature, budget_bytes)
             mesh.stats.update(remesh="full", remesh_reason=reason)
             return mesh
-        signature, units = describe(model)
-        box = kept_bounds(self._state, model, signature, units) if bounds is None else None
-        kept = box is not None
-        if box is None:
-            box = domain(model, bounds)
+        old = self._state
+        signature, units = describe(model, old.units if old is not None else None)
+        try:  # describe updated the last run's fingerprints: a refusal here must put them back
+            edited = kept_bounds(old, model, signature, units) if bounds is None else None
+            kept = edited is not None
+            box, widest, sides = edited if kept else (None, None, None)
+            if box is None:
+                box = domain(model, bounds)
+            if box is not None:
+                h = voxel_size_for(box, voxel_size, resolution)
+                grid = Lattice(box, h)
+                grid.check_size(budget)
+        except BaseException:
+            undo_updates(units)
+            raise
         if box is None:
             self._state = None
             return finish(Mesh.empty(), {"remesh": "full", "remesh_reason": "empty domain"},
                            "numpy", None, t_start)
-        h = voxel_size_for(box, voxel_size, resolution)
-        grid = Lattice(box, h)
-        grid.check_size(budget)
         groups = attribute_set(attributes)
         settings = (h, _bounds_key(bounds), float(model.threshold), groups, bool(curvature), budget)
-        old = self._state
         self._state = None  # a failure below must not leave a stale state
         reason = _mismatch(old, settings, signature, grid)
         if reason:
@@ -168,49 +176,171 @@ class Remesher:
                                     units)
                 mesh.stats.update(remesh="full", remesh_reason=reason)
         state.box = box if bounds is None else None  # the model's bounds, for kept_bounds
+        state.widest = widest
         mesh.stats["bounds_kept"] = kept
+        mesh.stats["bounds_sides_redone"] = sides
         self._state = state
         return finish(mesh, mesh.stats, "numpy", h, t_start)
 
 
 def kept_bounds(old, model, signature, units):
-    """The last run's bounds when an edit of point blobs provably leaves them as they were, else None.
+    """The edited model's bounds from the last run's, when an edit of point blobs provably allows it,
+    else None: ``(box, widest, sides)`` (``sides``: how many sides were redone locally).
 
     ``model.bounds()`` of many blobs is the union of the blobs' boxes
     (:meth:`..packed.points.PointElements.sum_bounds`), and a blob's box
-    depends on itself and on how many support boxes meet its own. A changed
-    blob can only change its own box and those of the blobs whose support
-    boxes meet its old or new one, all inside its old and new support boxes
-    grown by the widest support box; when that region lies strictly inside
-    the last bounds, no blob that sets a side is touched and the union is
-    the same box, bitwise. Taken only for a model whose root is one point
-    leaf (a particle system, a point cloud), with the same signature (kind,
-    kernel, count) and threshold; the full bounds otherwise.
+    depends on itself and on how many support boxes meet its own (``K``).
+    So an edit changes only the boxes of the changed blobs and of the blobs
+    whose support boxes meet a changed one's old or new support box (the set
+    ``S``), all inside those supports grown by the widest support box (the
+    region ``R``). A side ``R`` does not reach is the same, bitwise. On a
+    side it reaches, the old side is the best of the blobs outside ``S``
+    (unchanged) whenever no blob of ``S`` had a box reaching it before the
+    edit, and the new side is then the better of it and the blobs of ``S``
+    after the edit: both found from the few blobs of ``S`` whose support
+    reaches the side, their counts ``K`` taken among the support boxes
+    meeting ``R`` -- no pass over all blobs but a few column compares. When
+    a blob of ``S`` did set the side, None (the full bounds). Taken only for
+    a model whose root is one point leaf (a particle system, a point
+    cloud), with the same signature (kind, kernel, count) and threshold.
+
+    ``widest`` is a bound on every support box's side, carried from run to
+    run (the last one's, grown by the changed blobs' new boxes).
     """
     from ..packed.points import PointElements
 
     box = getattr(old, "box", None)
     if box is None or old.signature != signature or len(units) != 1 or len(old.units) != 1:
         return None
-    if old.settings[2] != float(model.threshold) or units[0].leaves != (model.root,):
+    level = float(model.threshold)
+    if old.settings[2] != level or units[0].leaves != (model.root,) or level <= 0:
         return None
     new_el, old_el = units[0].elements, old.units[0].elements
     if not (isinstance(new_el, PointElements) and isinstance(old_el, PointElements)) or units[0].warps:
         return None
-    a, b = old.units[0].fingerprint, units[0].fingerprint
-    if a is None or b is None or a.shape != b.shape:
-        return None
-    rows = np.flatnonzero(np.any(a != b, axis=1))
-    if len(rows) == 0 or len(rows) > 64:
-        return None  # nothing changed (the incremental path says so), or many blobs: recompute
-    (olo, ohi), (nlo, nhi) = old_el.support_boxes(), new_el.support_boxes()
-    widest = max(float((ohi - olo).max()), float((nhi - nlo).max()))
-    lo = np.minimum(olo[rows].min(axis=0), nlo[rows].min(axis=0)) - widest
-    hi = np.maximum(ohi[rows].max(axis=0), nhi[rows].max(axis=0)) + widest
+    rows = changed_rows(old.units[0], units[0])
+    if rows is None or len(rows) > MAX_BOUNDS_ROWS:
+        return None  # many blobs: recompute
+    widest = old.widest
+    if widest is None:
+        olo_all, ohi_all = old_el.support_boxes()
+        widest = float((ohi_all - olo_all).max())
+    if len(rows) == 0:
+        return box, widest, 0  # the same blobs: the same bounds
+    (olo, ohi), (nlo, nhi) = _row_supports(old_el, rows), _row_supports(new_el, rows)
+    widest = max(widest, float((nhi - nlo).max()))
+    clo = np.minimum(olo.min(axis=0), nlo.min(axis=0))  # the changed supports' box
+    chi = np.maximum(ohi.max(axis=0), nhi.max(axis=0))
+    lo, hi = clo - widest, chi + widest
     margin = 1e-6 * float(np.max(box.hi - box.lo)) + 1e-9
-    if not (np.all(np.isfinite([lo, hi])) and np.all(lo > box.lo + margin) and np.all(hi < box.hi - margin)):
+    if not np.all(np.isfinite([lo, hi])):
         return None
-    return box
+    reached = [(0, a) for a in range(3) if not lo[a] > box.lo[a] + margin]
+    reached += [(1, a) for a in range(3) if not hi[a] < box.hi[a] - margin]
+    if not reached:
+        return box, widest, 0
+    out = np.array([box.lo, box.hi], dtype=np.float64)
+    near = _near_blobs(old_el, new_el, rows, clo, chi, lo, hi, widest, level)
+    for side, axis in reached:
+        sign = 1.0 if side == 0 else -1.0
+        best = sign * out[side, axis]
+        before, after = near[0].best(side, axis, best), near[1].best(side, axis, best)
+        if before is None or after is None or before <= best:
+            return None  # a blob the edit reaches had set this side (or too many to count): in full
+        out[side, axis] = sign * min(best, after)
+    return Box(out[0], out[1]), widest, len(reached)
+
+
+#: Changed blobs above which an edit's bounds are recomputed in full.
+MAX_BOUNDS_ROWS = 64
+#: (ball, box) pairs counted for one side of an edit's bounds, above which they are recomputed in full.
+MAX_BOUNDS_PAIRS = 1 << 22
+
+
+def _row_supports(el, rows):
+    """``el.support_boxes()`` of balls ``rows`` only, bitwise (the same elementwise operations)."""
+    h = el._half_extent_rows(el.radii[rows] * el.kernel.support, rows)
+    c = el.centers[rows]
+    return c - h, c + h
+
+
+def _near_blobs(old_el, new_el, rows, clo, chi, lo, hi, widest, level):
+    """:class:`_NearBlobs` of the elements before and after an edit of balls ``rows``.
+
+    The balls whose center lies within ``widest`` of ``[lo, hi]`` (a ball's
+    center lies within ``widest`` of its box), found once, by column
+    compares on the new centers (the others are the same balls, and the
+    changed ones lie inside), then their boxes: the new ones, and the old
+    ones where the balls changed.
+    """
+    # a superset is harmless (the counts test boxes exactly): room for the rounding of c - h, c + h
+    tiny = 1e-9 * (float(np.max(np.abs([lo, hi]))) + widest)
+    lo, hi = lo - tiny, hi + tiny
+    pad = widest + tiny
+    c = new_el.centers
+    idx = np.flatnonzero((c[:, 0] >= lo[0] - pad) & (c[:, 0] <= hi[0] + pad))
+    for a in (1, 2):
+        idx = idx[(c[idx, a] >= lo[a] - pad) & (c[idx, a] <= hi[a] + pad)]
+    idx = np.union1d(idx, rows)
+    nlo, nhi = _row_supports(new_el, idx)
+    at = np.searchsorted(idx, rows)
+    olo, ohi = nlo.copy(), nhi.copy()
+    olo[at], ohi[at] = _row_supports(old_el, rows)
+    return (_NearBlobs(old_el, idx, olo, ohi, clo, chi, lo, hi, level),
+            _NearBlobs(new_el, idx, nlo, nhi, clo, chi, lo, hi, level))
+
+
+def _meets(alo, ahi, blo, bhi):
+    """Closed boxes ``[alo, ahi]`` (n, 3) meeting the box ``[blo, bhi]``, column by column."""
+    hit = (alo[:, 0] <= bhi[0]) & (ahi[:, 0] >= blo[0])
+    for a in (1, 2):
+        hit &= (alo[:, a] <= bhi[a]) & (ahi[:, a] >= blo[a])
+    return hit
+
+
+class _NearBlobs:
+    """The positive balls of one version of the elements whose support box meets ``[lo, hi]``.
+
+    ``[clo, chi]`` holds every changed ball's old and new support box and
+    ``[lo, hi]`` is it grown by a bound on every support box's side: a ball
+    whose box meets a changed one's lies inside ``[lo, hi]``, and so do the
+    boxes its own meets. ``idx``: candidate balls (ascending) with their
+    support boxes ``[blo, bhi]`` in this version.
+    """
+
+    def __init__(self, el, idx, blo, bhi, clo, chi, lo, hi, level):
+        self.el, self.level = el, level
+        keep = (el.weights[idx] > 0) & _meets(blo, bhi, lo, hi)
+        self.idx, self.lo, self.hi = idx[keep], blo[keep], bhi[keep]
+        # the set S: those meeting the changed supports' box
+        self.s = np.flatnonzero(_meets(self.lo, self.hi, clo, chi))
+
+    def best(self, side, axis, limit):
+        """The best (``sign * coordinate``, least) box side of the balls of ``S`` on one side, or inf
+        (None: too many pairs to count here).
+
+        Only balls whose support reaches ``limit`` (with a rounding margin)
+        can reach it: their counts ``K`` among the boxes here, then their
+        boxes as :meth:`..packed.points.PointElements.sum_bounds` computes them.
+        """
+        sign = 1.0 if side == 0 else -1.0
+        ends = self.lo if side == 0 else self.hi
+        reach = sign * ends[self.s, axis]
+        q = self.s[reach <= limit + 1e-9 * (abs(limit) + 1.0)]
+        if len(q) == 0:
+            return np.inf
+        if len(q) * len(self.idx) > MAX_BOUNDS_PAIRS:
+            return None
+        qlo, qhi = self.lo[q], self.hi[q]
+        meets = np.ones((len(q), len(self.idx)), dtype=bool)
+        for a in range(3):  # closed boxes, as the binning's overlap counts
+            meets &= (qlo[:, a, None] <= self.hi[None, :, a]) & (qhi[:, a, None] >= self.lo[None, :, a])
+        rows = self.idx[q]
+        r, ok = self.el._bound_radii(rows, meets.sum(axis=1), self.level)
+        if not ok.any():
+            return np.inf
+        h = self.el._half_extent_rows(r, rows[ok])[:, axis]
+        return float(np.min(sign * (self.el.centers[rows[ok], axis] - sign * h)))
 
 
 # -- eligibility ----------------------------------------------------------------

@@ -44,6 +44,7 @@ from ..scene.registry import register
 from .leaf_files import kernel_dict, kernel_from
 
 _GREY = (0.8, 0.8, 0.8, 1.0)
+_GREY_RGBA = np.array(_GREY)
 _EYE = np.eye(3)
 _NEAR_EYE = 1e-8 + 1e-5 * _EYE  # numpy.allclose's default tolerance against the identity
 
@@ -97,7 +98,8 @@ class Balls(Node):
             raise ValueError("balls: centers, radii and weights must be finite")
         if (r <= 0).any():
             raise ValueError(f"balls: radius {int(np.argmax(r <= 0))} must be > 0")
-        self._input = dict(centers=c.copy(), matrices=None if matrices is None else np.array(matrices, float),
+        # c is not written in place below (a transform makes a new array): no copy of 10^5 centers
+        self._input = dict(centers=c, matrices=None if matrices is None else np.array(matrices, float),
                            transform=None if transform is None else np.array(transform, float))
         lin = None
         if matrices is not None:
@@ -128,8 +130,11 @@ class Balls(Node):
         self.linear = lin  # local-to-world (M,3,3) or None
         self.inv = None if lin is None else np.linalg.inv(lin)
         self.kernel = make_kernel(kernel) if isinstance(kernel, str) else kernel
-        self.colors = np.tile(_GREY, (m, 1)) if colors is None else rgba(colors, m, "balls: colors")
-        self.materials = np.zeros(m, np.int64) if materials is None else _per_element(materials, m, np.int64)
+        # the defaults are read-only views of one value: 10^5 particles allocate no colors of their own
+        self.colors = (np.broadcast_to(_GREY_RGBA, (m, 4)) if colors is None
+                       else rgba(colors, m, "balls: colors"))
+        self.materials = (np.broadcast_to(np.int64(0), (m,)) if materials is None
+                          else _per_element(materials, m, np.int64))
         # the default names are made only when read (10^6 particles have no names of their own)
         self.names = IndexedNames("ball", m) if names is None else [str(s) for s in names]
         if len(self.names) != m:

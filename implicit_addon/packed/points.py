@@ -42,6 +42,24 @@ from .skeletal import kernel_key
 MAX_BLOCK_RANKS = 48
 
 
+#: Balls below which :meth:`PointElements.local_balls` does not look for the few near some blocks.
+LOCAL_MIN_BALLS = 4096
+
+
+def paired_balls(ei, n):
+    """``(used, local)``: the balls ``ei`` names, ascending, and ``ei`` renumbered into them, when
+    they are few of the ``n`` (the pairs of an edit's blocks); else ``(slice(None), ei)`` (every ball:
+    ``a[used]`` is then a view of ``a``).
+
+    The per-ball arrays a compiled loop reads are then gathered for those
+    balls only; the pairs keep their order, so every sum is the same, bitwise.
+    """
+    if 4 * len(ei) >= n:
+        return slice(None), ei
+    used, local = np.unique(ei, return_inverse=True)
+    return used, local.astype(np.int64)
+
+
 class PointElements(Elements):
     """Balls (and ellipsoids) of one kernel.
 
@@ -69,6 +87,8 @@ class PointElements(Elements):
 
     def derive(self):
         self._support = None
+        self._widest = None
+        self._local = None  # the last local_balls: (lo, hi, balls, rows)
 
     @classmethod
     def concat(cls, parts):
@@ -119,6 +139,52 @@ class PointElements(Elements):
         if self.linear is not None:
             parts.append(self.linear.reshape(-1, 9))
         return np.concatenate(parts, axis=1)
+
+    def local_balls(self, lo, hi):
+        """``(balls, rows)``: the spheres whose (padded) support box may meet the box ``[lo, hi]``,
+        as elements of their own, and their indices here (ascending); None when that is most of them.
+
+        For the few blocks an edit re-samples out of 10^5 balls: a ball
+        outside is paired with none of the blocks (:meth:`block_pairs` pads
+        the support box by 0.1 % a side, this by 1 %), and the balls inside
+        keep their order, so the blocks' sums and bounds are bitwise those
+        of every ball. Found by column compares of the centers, no per-ball
+        boxes; a box inside the last one's reuses its balls (more balls than
+        needed change no sum).
+        """
+        n = len(self.centers)
+        if self.linear is not None or n < LOCAL_MIN_BALLS or getattr(self, "_is_local", False):
+            return None
+        if self._widest is None:
+            self._widest = 1.01 * float(self.radii.max()) * float(self.kernel.support)
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        last = self._local
+        if last is not None and np.all(lo >= last[0]) and np.all(hi <= last[1]):
+            return last[2], last[3]  # inside the last box (the sampled blocks are among the culled)
+        pad = self._widest + 1e-9 * (1.0 + float(np.max(np.abs([lo, hi]))))
+        if not (np.isfinite(pad) and np.all(np.isfinite([lo, hi]))):
+            return None
+        c = self.centers
+        rows = np.flatnonzero((c[:, 0] >= lo[0] - pad) & (c[:, 0] <= hi[0] + pad))
+        for a in (1, 2):
+            if 2 * len(rows) > n:
+                return None
+            rows = rows[(c[rows, a] >= lo[a] - pad) & (c[rows, a] <= hi[a] + pad)]
+        if 2 * len(rows) > n:
+            return None
+        sub = PointElements(self.leaf[rows], self.names, self.shared,
+                            **{k: getattr(self, k)[rows] for k in self.element_fields})
+        sub._is_local = True
+        self._local = (lo, hi, sub, rows)
+        return sub, rows
+
+    def fingerprint_parts(self):
+        """The columns of :meth:`fingerprint` as they are, one array each (a re-mesher diffs them
+        one by one: no (E, 10) concatenation of 10^5 balls per edit)."""
+        parts = [self.centers, self.radii, self.weights, self.colors, self.materials]
+        if self.linear is not None:
+            parts.append(self.linear)
+        return parts
 
     def local_offsets(self, d, e):
         """``A_e d`` for pair offsets ``d = p - c_e`` (K, 3)."""
@@ -236,6 +302,12 @@ class PointElements(Elements):
             return out
         axes = lattice_coords(origins, step, n)  # (B, 3, n)
         blo, bhi = axes[:, :, 0], axes[:, :, -1]
+        local = self.local_balls(blo.min(axis=0), bhi.max(axis=0))
+        if local is not None:  # a few blocks (an edit's): the balls near them, the same sums
+            out = local[0].sum_block_values(pack, origins, step, n, dtype)
+            o, s, m, bi, ei = pack.block_cache
+            pack.block_cache = (o, s, m, bi, local[1][ei])  # the pairs in this pack's numbering
+            return out
         blender = self.kernel.name == "blender"
         fast = jit.kernels() if blender and self.inv_linear is None and dtype == np.float32 else None
         slo, shi = self.support_boxes()
@@ -361,18 +433,20 @@ class PointElements(Elements):
             if pairs is not None:  # compiled loops: the same float32 sums, bitwise
                 bi, ei = pairs
                 start = np.searchsorted(bi, np.arange(len(np.reshape(origins, (-1, 3))) + 1))
-                params = np.empty((len(self.centers), 5), dtype=np.float32)
-                params[:, :3] = self.centers
-                params[:, 3] = 1.0 / self.radii ** 2
-                params[:, 4] = self.weights
+                used, ei = paired_balls(ei, len(self.centers))  # an edit's few blocks: their balls only
+                centers, radii = self.centers[used], self.radii[used]
+                params = np.empty((len(centers), 5), dtype=np.float32)
+                params[:, :3] = centers
+                params[:, 3] = 1.0 / radii ** 2
+                params[:, 4] = self.weights[used]
                 pb = np.asarray(point_block, dtype=np.int64)
                 # Each vertex reads the balls of its block's octant only: the others are
                 # exactly 0 there, so the sums are bitwise those over the block's list.
                 axes = lattice_coords(np.reshape(origins, (-1, 3)), step, n)
                 slack = 1e-6 * (1.0 + np.abs(axes).max(axis=(1, 2)))
-                reach2 = (1.002 * self.radii * self.kernel.support) ** 2
+                reach2 = (1.002 * radii * self.kernel.support) ** 2
                 return None, fast.balls.octant_gradients(np.ascontiguousarray(p), pb, axes, start, ei,
-                                                         self.centers, reach2, slack, params)
+                                                         centers, reach2, slack, params)
             plan = block_plan(pack, point_block, origins, step, n)
         if plan is None:
             v, g = self.sum_evaluate(p, pack.pairs(p))
@@ -488,6 +562,9 @@ class PointElements(Elements):
         lo = np.asarray(lo, dtype=np.float64).reshape(-1, 3)
         hi = np.asarray(hi, dtype=np.float64).reshape(-1, 3)
         nb = len(lo)
+        local = self.local_balls(lo.min(axis=0), hi.max(axis=0)) if nb else None
+        if local is not None:  # a few boxes (an edit's): the balls near them give the same sums
+            return local[0].sum_interval(lo, hi)
         slo, shi = self.support_boxes()
         spheres = self.kernel.name == "blender" and self.inv_linear is None
         if spheres and nb and np.all(np.isfinite([slo, shi])):
