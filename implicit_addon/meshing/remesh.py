@@ -213,7 +213,7 @@ def kept_bounds(old, model, signature, units):
     if box is None or old.signature != signature or len(units) != 1 or len(old.units) != 1:
         return None
     level = float(model.threshold)
-    if old.settings[2] != level or units[0].leaves != (model.root,) or level <= 0:
+    if old.settings[2] != level or units[0].leaves != (model.root,):
         return None
     new_el, old_el = units[0].elements, old.units[0].elements
     if not (isinstance(new_el, PointElements) and isinstance(old_el, PointElements)) or units[0].warps:
@@ -239,6 +239,8 @@ def kept_bounds(old, model, signature, units):
     reached += [(1, a) for a in range(3) if not hi[a] < box.hi[a] - margin]
     if not reached:
         return box, widest, 0
+    if level <= 0:
+        return None  # the counts K bound the boxes of a positive level only
     out = np.array([box.lo, box.hi], dtype=np.float64)
     near = _near_blobs(old_el, new_el, rows, clo, chi, lo, hi, widest, level)
     for side, axis in reached:
