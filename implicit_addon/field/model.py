@@ -32,6 +32,22 @@ class Model:
         self.root = root.bind(self.threshold)
         self.name = name
 
+    @classmethod
+    def over_bound(cls, root, threshold, name="model"):
+        """A model over ``root``, a tree already bound to ``threshold`` (:meth:`Node.bind`), as is.
+
+        For a tree assembled from the bound nodes of other models of the same
+        threshold (:class:`..scene.reuse.SceneReuse`): binding it again would
+        copy every node and drop what each has packed.
+        """
+        model = cls.__new__(cls)
+        model.threshold = float(threshold)
+        if getattr(root, "iso", None) != model.threshold:
+            raise ValueError("over_bound: the tree is not bound to this threshold")
+        model.root = root
+        model.name = name
+        return model
+
     def values(self, points):
         return self.root.values(points)
 

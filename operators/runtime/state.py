@@ -67,6 +67,7 @@ class LiveState:
         self._members = {}  # object uid -> model uid it belonged to when that model was last meshed
         self._conflicts = set()  # model uids refused for sharing a mesh with a model with sources
         self._remeshers = {}  # model uid -> {level: implicit_addon.meshing.remesh.Remesher}
+        self._reuses = {}  # model uid -> implicit_addon.scene.reuse.SceneReuse (the last build's parts)
         self._frames = {}  # model uid -> {"frame", "mode", "sig"} of the frame handler's last write
         self._history = {}  # model uid -> {integer frame: scene dict}
         self._caches = {}  # cache directory -> (index mtime, Cache)
@@ -243,11 +244,20 @@ class LiveState:
             per_level[level] = make()
         return per_level[level]
 
+    def scene_reuse(self, model, make):
+        """``model``'s :class:`~implicit_addon.scene.reuse.SceneReuse` (made by ``make()`` on first
+        use): the engine scene it last built, for the next build to reuse what an edit left."""
+        k = self.key(model)
+        hit = self._reuses.get(k)
+        if hit is None:
+            hit = self._reuses[k] = make()
+        return hit
+
     def forget_deleted(self):
         """Drop what is kept for models that no longer exist (meshes, scene dicts)."""
         alive = {o.session_uid for o in bpy.data.objects}
-        for table in (self._remeshers, self._scenes, self._signatures, self._frames, self._history,
-                      self._names, self._members, self._queued_at, self._edits, self._costs,
+        for table in (self._remeshers, self._reuses, self._scenes, self._signatures, self._frames,
+                      self._history, self._names, self._members, self._queued_at, self._edits, self._costs,
                       self._fresh_frames):
             for gone in [k for k in table if k not in alive]:
                 del table[gone]
@@ -258,6 +268,7 @@ class LiveState:
 
     def forget_remeshers(self):
         self._remeshers.clear()
+        self._reuses.clear()
 
     # -- frame handler -------------------------------------------------------------
 

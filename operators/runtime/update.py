@@ -46,6 +46,12 @@ def _new_remesher():
     return Remesher(reuse_arrays=True)  # each mesh is written into Blender before the next edit
 
 
+def _new_scene_reuse():
+    from ...implicit_addon.scene.reuse import SceneReuse
+
+    return SceneReuse()
+
+
 def _canonical(v):
     """JSON-able digest of a scene dict value.
 
@@ -202,12 +208,18 @@ def plan_mesh(model, depsgraph=None, render=False, scene_dict=None, level=None, 
     # the tree as read from Blender: the engine packs what it evaluates together (point
     # blobs, segments, bones... of one kind under one blend), the tree keeps the user's shape
     try:
-        scene = sfb.model_from_scene_dict(d)
+        # viewport levels rebuild from the last build's parts what an edit left as it was (a
+        # drag of one source of many: its node, not the tree); renders build from scratch
+        reuse = None if render else STATE.scene_reuse(model, _new_scene_reuse)
+        if fresh and reuse is not None:
+            reuse.reset()  # from scratch: the tree too
+        scene = sfb.model_from_scene_dict(d) if reuse is None else reuse.build(d)
         ms = model.evaluated_get(depsgraph).implicit.model
         kwargs = sfb.meshing_settings(ms)
         box = kwargs["bounds"]
         if box is None:
-            field = scene.model.bounds()  # a relative resolution sizes itself on it
+            # a relative resolution sizes itself on it (kept from the last build when provably equal)
+            field = scene.model.bounds() if reuse is None else reuse.bounds(scene)
             # ... and the re-mesher asks again: this engine model is built for this meshing
             # and never changes, so its bounds are computed once
             scene.model.bounds = lambda: field

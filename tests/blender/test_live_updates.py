@@ -56,6 +56,8 @@ def test_dragging_one_of_many_empties_remeshes_only_near_it(scene, live_state):
         assert ms.last_remesh.startswith("incremental: "), ms.last_remesh
         done, total = (int(x) for x in ms.last_remesh.split(": ")[1].split(" blocks")[0].split(" of "))
         assert 0 < done < 0.3 * total
+        # the engine tree was rebuilt from the last one's nodes (the moved empty's alone)
+        assert live_state.scene_reuse(model, None).last_path == "reused"
     # what Blender shows is the full polygonize of the same scene
     dg = bpy.context.evaluated_depsgraph_get()
     d = sfb.scene_dict_for(model, dg)
