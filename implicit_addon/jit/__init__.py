@@ -117,7 +117,7 @@ def _compile():
             from types import SimpleNamespace
 
             ns = SimpleNamespace(balls=_load("balls"), marching=_load("marching"), segments=_load("segments"),
-                                 binning=_load("binning"))
+                                 binning=_load("binning"), wyvill=_load("wyvill"))
             _LOCAL.kernels = ns
             try:
                 _warm_up()

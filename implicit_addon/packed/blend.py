@@ -20,6 +20,7 @@ from ..field.bounds import union as box_union
 from ..nodes.inner import culled_evaluate, culled_values
 from .elements import Elements
 from .pack import Pack
+from .points import PointElements
 
 
 def _calibration(node):
@@ -61,6 +62,72 @@ class Groups:
             self.packs.append((Pack(type(els[0]).concat(els), [children[i] for i in idx]), idx))
             self.members.append(els)
         self.singles.sort()
+
+    @classmethod
+    def after_edit(cls, old, children, changed):
+        """The groups of ``children`` when only ``children[i]`` for ``i`` in ``changed`` differ from
+        the children ``old`` was made of, or None when that needs a fresh :class:`Groups`.
+
+        A changed leaf of a pack of balls with as many balls as before and the
+        same kernel keeps its place: the pack's arrays are copied with its rows
+        replaced (the arrays :meth:`.points.PointElements.concat` would make,
+        value for value); every other pack keeps its element set. Anything else
+        (a leaf that joins or leaves a pack, another kind of pack) returns None.
+        """
+        where = {int(i): (k, j) for k, (_, idx) in enumerate(old.packs) for j, i in enumerate(idx)}
+        edits = {}
+        for i in changed:
+            f = getattr(children[i], "packed_elements", None)
+            el = f() if f is not None else None
+            if i not in where:
+                if isinstance(el, Elements):
+                    return None  # a single child that may now join a pack
+                continue
+            k, j = where[i]
+            was = old.members[k][j]
+            if not (isinstance(el, PointElements) and type(el) is type(was) and el.key() == was.key()
+                    and len(el.centers) == len(was.centers) and el.n_leaves == was.n_leaves):
+                return None
+            edits.setdefault(k, []).append((j, el))
+        new = cls.__new__(cls)
+        new.calibration, new.singles = old.calibration, list(old.singles)
+        new.packs, new.members = [], []
+        for k, ((pack, idx), members) in enumerate(zip(old.packs, old.members)):
+            members = list(members)
+            el = pack.elements
+            if k in edits:
+                for j, m in edits[k]:
+                    members[j] = m
+                el = _replaced_rows(el, members, [j for j, _ in edits[k]])
+                if el is None:
+                    return None
+            new.packs.append((Pack(el, [children[i] for i in idx]), idx))
+            new.members.append(members)
+        return new
+
+
+def _replaced_rows(el, members, changed):
+    """``el`` (the concat of the old ``members``) with the rows of members ``changed`` taken from
+    the new ``members`` (same counts), or None when its frames do not allow it."""
+    starts = np.cumsum([0] + [len(m.centers) for m in members])
+    arrays = {k: getattr(el, k).copy() for k in el.element_fields}
+    names = list(el.names)
+    linear, inv = el.linear, el.inv_linear
+    if linear is not None:
+        linear, inv = linear.copy(), inv.copy()
+    for j in changed:
+        m, rows = members[j], slice(starts[j], starts[j + 1])
+        for k in el.element_fields:
+            arrays[k][rows] = getattr(m, k)
+        names[rows] = list(m.names)
+        if (linear is None) != (m.linear is None):
+            if linear is None:
+                return None  # the pack gains frames: concat's identity rows elsewhere
+            linear[rows], inv[rows] = np.eye(3), np.eye(3)
+        elif linear is not None:
+            linear[rows], inv[rows] = m.linear, m.inv_linear
+    shared = members[0].shared if 0 in changed else el.shared
+    return type(el)(el.leaf, names, shared, linear=linear, inv_linear=inv, **arrays)
 
 
 class PackedBlend:

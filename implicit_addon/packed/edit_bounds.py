@@ -87,13 +87,19 @@ def kept_sum_bounds(old, new, old_box, level):
     k_new = BoxGrid(nlo, nhi).overlap_counts(nlo[reach], nhi[reach])
     # a ball the edit left as it was, with the same count, has the same box (bitwise): only
     # the changed balls and those whose count changed can move a side
-    moved = np.isin(reach, rows) | (k_old != k_new)
-    margin = 1e-6 * float(np.max(old_box.hi - old_box.lo)) + 1e-9
-    for el, counts in ((old, k_old), (new, k_new)):
-        blo, bhi = _ball_boxes(el, reach[moved], counts[moved], level)
-        if len(blo) and not (np.all(blo > old_box.lo + margin) and np.all(bhi < old_box.hi - margin)):
+    is_changed = np.zeros(len(olo), dtype=bool)
+    is_changed[rows] = True
+    moved = is_changed[reach] | (k_old != k_new)
+    lo, hi = old_box.lo, old_box.hi
+    margin = 1e-6 * float(np.max(hi - lo)) + 1e-9
+    for el, slo, shi, counts in ((old, olo, ohi, k_old), (new, nlo, nhi, k_new)):
+        m = reach[moved]
+        if np.all(slo[m] > lo + margin) and np.all(shi[m] < hi - margin):
+            continue  # a ball's box lies in its support box: inside, without the kernel's inverse
+        blo, bhi = _ball_boxes(el, m, counts[moved], level)
+        if len(blo) and not (np.all(blo > lo + margin) and np.all(bhi < hi - margin)):
             return None  # such a ball sets (or may set) a side
-    return Box(old_box.lo.copy(), old_box.hi.copy())
+    return Box(lo.copy(), hi.copy())
 
 
 def _ball_boxes(el, rows, counts, level):

@@ -32,6 +32,7 @@ import numpy as np
 from .. import jit
 from ..field.bounds import Box
 from ..field.spatial import lattice_coords, lattice_grid
+from . import wyvill_blocks
 from .binning import BoxGrid, side_candidates
 from .blocks import block_plan, cached_pairs
 from .elements import Elements, grid_pairs, row, runs
@@ -234,6 +235,10 @@ class PointElements(Elements):
         out = np.zeros((nb, n, n, n), dtype=dtype)
         if nb == 0:
             return out
+        if wyvill_blocks.takes(self, dtype):  # the add-on's default kernel, compiled
+            fast = wyvill_blocks.block_values(self, pack, origins, step, n)
+            if fast is not None:
+                return fast
         axes = lattice_coords(origins, step, n)  # (B, 3, n)
         blo, bhi = axes[:, :, 0], axes[:, :, -1]
         blender = self.kernel.name == "blender"
@@ -355,6 +360,10 @@ class PointElements(Elements):
         """
         p = np.asarray(points, dtype=np.float64)
         plan = None
+        if wyvill_blocks.takes(self):  # the add-on's default kernel, compiled (the float64 sums below)
+            fast = wyvill_blocks.evaluate_in_blocks(self, pack, p, point_block, origins, step, n, values)
+            if fast is not None:
+                return fast
         if self.kernel.name == "blender" and self.inv_linear is None:
             fast = jit.kernels() if dtype == np.float32 and not values else None
             pairs = cached_pairs(pack, origins, step, n) if fast is not None else None

@@ -63,6 +63,18 @@ def assert_same_mesh(a, b):
         assert np.array_equal(a.vertex_attributes[k], b.vertex_attributes[k]), k
 
 
+def assert_same_packs(a, b):
+    """Groups kept from the last tree (rows replaced) hold the arrays a fresh grouping makes."""
+    assert a.singles == b.singles and len(a.packs) == len(b.packs)
+    for (pa, ia), (pb, ib) in zip(a.packs, b.packs):
+        assert np.array_equal(ia, ib)
+        ea, eb = pa.elements, pb.elements
+        for k in (*ea.element_fields, "leaf", "linear", "inv_linear"):
+            x, y = getattr(ea, k), getattr(eb, k)
+            assert (x is None and y is None) or np.array_equal(x, y), k
+        assert list(ea.names) == list(eb.names) and ea.key() == eb.key()
+
+
 def assert_same_box(a, b):
     assert np.array_equal(a.lo, b.lo) and np.array_equal(a.hi, b.hi)
 
@@ -79,11 +91,13 @@ def test_a_moved_leaf_rebuilds_only_itself_and_gives_the_full_builds_mesh(kw):
         d["root"]["children"][i]["radius"] *= 1.01 if step % 2 else 1.0
         got = reuse.build(d)
         assert reuse.last_path == "reused", reuse.last_reason
+        assert got.model.root._groups_cache is not None  # the last packs, rows replaced
         want = scene_from_dict(copy.deepcopy(d))
         assert_same_box(reuse.bounds(got), want.model.bounds())
         assert got.model.root.element_count() == want.model.root.element_count()
         assert_same_mesh(polygonize(got.model, voxel_size=VOXEL), polygonize(want.model, voxel_size=VOXEL))
         assert got.materials == want.materials and got.tree_bytes == want.tree_bytes
+        assert_same_packs(got.model.root.groups(), want.model.root.groups())
 
 
 def test_the_incremental_remesher_on_reused_scenes_gives_the_from_scratch_mesh():

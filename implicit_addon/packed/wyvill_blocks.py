@@ -1,0 +1,129 @@
+"""The compiled block paths of point blobs with the Wyvills' kernel (:mod:`..jit.wyvill`).
+
+:class:`.points.PointElements` hands spheres with the
+:class:`~..field.kernels.WyvillKernel` (the add-on's default kernel) to
+these functions on the polygonizer's block paths: the lattice samples of a
+block fill and the vertex gradients (normals) from its (block, ball) pairs.
+The block fill returns None when the compiled kernels are not there (or
+the blocks are not a lattice), and the caller takes its NumPy path, which
+gives the same samples bitwise; the gradients have a NumPy twin here
+(``tests/jit/test_wyvill.py`` compares both).
+"""
+
+import numpy as np
+
+from .. import jit
+from ..field.spatial import lattice_coords, lattice_grid
+from .blocks import cached_pairs
+
+
+def takes(el, dtype=np.float32):
+    """Whether ``el`` (PointElements) is for these paths: spheres, the Wyvill kernel, float32 samples."""
+    return el.kernel.name == "wyvill" and el.inv_linear is None and dtype == np.float32
+
+
+def block_values(el, pack, origins, step, n):
+    """:meth:`.points.PointElements.sum_block_values` (float32) from compiled loops, or None.
+
+    Sets ``pack.block_cache`` to the (block, ball) pairs, as the NumPy path does.
+    """
+    fast = jit.kernels()
+    if fast is None:
+        return None
+    origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+    nb = len(origins)
+    axes = lattice_coords(origins, step, n)  # (B, 3, n)
+    blo, bhi = axes[:, :, 0], axes[:, :, -1]
+    slo, shi = el.support_boxes()
+    grid = lattice_grid(blo, bhi) if np.all(np.isfinite([slo, shi])) else None
+    if grid is None:
+        return None
+    # the pairs of PointElements.block_pairs, in the same order, from compiled loops
+    pad = 1e-3 * (shi - slo)
+    centers = np.ascontiguousarray(el.centers, dtype=np.float64)
+    reach2 = (1.002 * el.radii * el.kernel.support) ** 2
+    start, ei = fast.balls.block_pairs(grid[2], grid[3], grid[0], grid[1], blo, bhi, slo - pad, shi + pad,
+                                       centers, reach2)
+    bi = np.repeat(np.arange(nb), np.diff(start))
+    pack.block_cache = (origins.copy(), float(step), int(n), bi, ei)
+    out = np.zeros((nb, n, n, n), dtype=np.float32)
+    if len(ei):
+        fast.wyvill.block_values(out, axes, start, ei, centers, (1.0 / el.radii ** 2).astype(np.float32),
+                                 el.weights.astype(np.float32))
+    return out
+
+
+def evaluate_in_blocks(el, pack, points, point_block, origins, step, n, values):
+    """``(values or None, gradients)`` of the sum at points in the last filled blocks, float64,
+    from that fill's (block, ball) pairs (None when the last fill was not on these blocks).
+
+    Each point sums the balls of its block in ascending order (a superset of
+    those whose support holds it: the others add nothing), ``r^2`` from
+    column products ``(q_x^2 + q_y^2) + q_z^2``: compiled loops, or the same
+    operations in NumPy (:func:`_numpy_evaluate`), bitwise equal. The
+    pointwise :meth:`.points.PointElements.sum_evaluate` gives the same to
+    rounding (its ``einsum`` may sum ``r^2`` in another order).
+    """
+    pairs = cached_pairs(pack, origins, step, n)
+    if pairs is None:
+        return None
+    bi, ei = pairs
+    nb = len(np.reshape(origins, (-1, 3)))
+    start = np.searchsorted(bi, np.arange(nb + 1))
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    pb = np.ascontiguousarray(point_block, dtype=np.int64)
+    fast = jit.kernels()
+    if fast is None:
+        f, g = _numpy_evaluate(el, p, pb, start, ei, values)
+    else:
+        f, g = fast.wyvill.evaluate(p, pb, start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
+                                    np.ascontiguousarray(el.radii, dtype=np.float64),
+                                    np.ascontiguousarray(el.weights, dtype=np.float64), bool(values))
+    return (f if values else None), g
+
+
+#: Points per NumPy chunk of :func:`_numpy_evaluate` (each with every ball of its block).
+POINT_CHUNK = 32768
+
+
+def _numpy_evaluate(el, p, point_block, start, balls, values):
+    """The loops of :func:`..jit.wyvill.evaluate` in NumPy: the same terms summed in the same order."""
+    nv = len(p)
+    f = np.zeros(nv if values else 0)
+    g = np.zeros((nv, 3))
+    count = np.diff(start)
+    for a in range(0, nv, POINT_CHUNK):
+        pb = point_block[a:a + POINT_CHUNK]
+        k = count[pb]
+        pi = np.repeat(np.arange(len(pb)), k)
+        e = balls[np.arange(len(pi)) - np.repeat(np.cumsum(k) - k, k) + np.repeat(start[pb], k)]
+        q = [p[a:a + POINT_CHUNK, axis][pi] - el.centers[e, axis] for axis in range(3)]
+        r = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
+        rad = el.radii[e]
+        s = r / rad
+        w = el.weights[e]
+        m = len(pb)
+        if values:
+            f[a:a + m] = np.bincount(pi, w * el.kernel.value(s), minlength=m)
+        c = w * el.kernel.derivative(s) / (np.where(r > 0, r, 1.0) * rad)
+        for axis in range(3):
+            g[a:a + m, axis] = np.bincount(pi, q[axis] * c, minlength=m)
+    return f, g
+
+
+def _warm_up():
+    """These kernels once, with a real run's argument types (:func:`..jit.add_warm_up`)."""
+    from ..field.model import Model
+    from ..meshing.polygonize import polygonize
+    from ..meshing.remesh import Remesher
+    from ..nodes.balls import Balls
+
+    centers = np.array([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0]])
+    remesher = Remesher()
+    for dx in (0.0, 0.05):
+        model = Model(Balls(centers + [dx, 0.0, 0.0], [1.0, 0.8], [2.0, 1.0], kernel="wyvill"), 0.6)
+        remesher.polygonize(model, resolution=12, attributes=True)
+    polygonize(model, resolution=12, attributes=True)
+
+
+jit.add_warm_up(_warm_up)
