@@ -87,7 +87,13 @@ class AttributeAccumulator:
         self._next_id += len(names)
         self.names.extend(names)
         if chart is not None and len(names):
-            self.charts.append((first, len(names), chart))
+            last = self.charts[-1] if self.charts else None
+            if chart is spherical_chart and last is not None and last[2] is chart and sum(last[:2]) == first:
+                # one range for a run of leaves with the spherical chart (it ignores the element
+                # indices): uvs() then maps them in one call, not one pass over the vertices each
+                self.charts[-1] = (last[0], last[1] + len(names), chart)
+            else:
+                self.charts.append((first, len(names), chart))
         return first
 
     def add(self, rows, weights, colors, materials, element_ids, rest=None):

@@ -130,3 +130,45 @@ def evaluate(points, point_block, start, balls, centers, radii, weights, values)
         g[v, 1] = gy
         g[v, 2] = gz
     return f, g
+
+
+@njit(cache=True, nogil=True)
+def attributes(points, point_block, start, balls, centers, radii, weights, colors, rest):
+    """Per point, over the balls of its block (ascending): ``(wsum, csum (V, 4), rsum (V, 3) or
+    (0, 3), best, elem)``, the sums of the positive terms ``w k(s)``, of them times the ball's
+    color and (``rest``) its offset ``p - c``, and the largest term with its ball (the first on
+    a tie; -1 where none is positive), as :meth:`.packed.points.PointElements.accumulate_in_blocks`.
+    """
+    nv = points.shape[0]
+    wsum = np.zeros(nv)
+    csum = np.zeros((nv, 4))
+    rsum = np.zeros((nv if rest else 0, 3))
+    best = np.zeros(nv)
+    elem = np.full(nv, -1, dtype=np.int64)
+    for v in range(nv):
+        b = point_block[v]
+        px = points[v, 0]
+        py = points[v, 1]
+        pz = points[v, 2]
+        for p in range(start[b], start[b + 1]):
+            e = balls[p]
+            qx = px - centers[e, 0]
+            qy = py - centers[e, 1]
+            qz = pz - centers[e, 2]
+            s = np.sqrt(qx * qx + qy * qy + qz * qz) / radii[e]
+            if not s < 1.0:
+                continue
+            t = weights[e] * _value(s)
+            if not t > 0.0:
+                continue  # only positive terms blend (a zero adds nothing)
+            wsum[v] += t
+            for c in range(4):
+                csum[v, c] += t * colors[e, c]
+            if rest:
+                rsum[v, 0] += t * qx
+                rsum[v, 1] += t * qy
+                rsum[v, 2] += t * qz
+            if t > best[v]:
+                best[v] = t
+                elem[v] = e
+    return wsum, csum, rsum, best, elem

@@ -426,6 +426,9 @@ class PointElements(Elements):
         its material, ties to the first) without a spatial query; falls
         back to the pointwise path.
         """
+        if wyvill_blocks.takes(self) and wyvill_blocks.accumulate_in_blocks(
+                self, pack, points, acc, unit_ids, point_block, origins, step, n, MAX_BLOCK_RANKS):
+            return  # the add-on's default kernel, compiled
         plan = block_plan(pack, point_block, origins, step, n)
         p = np.asarray(points, dtype=np.float64)
         if plan is None or len(plan[1]) > MAX_BLOCK_RANKS:

@@ -111,6 +111,73 @@ def _numpy_evaluate(el, p, point_block, start, balls, values):
     return f, g
 
 
+def accumulate_in_blocks(el, pack, points, acc, unit_ids, point_block, origins, step, n, max_balls):
+    """:meth:`.points.PointElements.accumulate_in_blocks` from the last fill's pairs: the positive
+    terms of each point's block's balls (ascending), compiled or in NumPy (:func:`_numpy_attributes`,
+    bitwise equal). False (nothing added) when the last fill was not on these blocks or a block
+    holds more than ``max_balls`` balls (the caller's pointwise path)."""
+    pairs = cached_pairs(pack, origins, step, n)
+    if pairs is None:
+        return False
+    bi, ei = pairs
+    nb = len(np.reshape(origins, (-1, 3)))
+    start = np.searchsorted(bi, np.arange(nb + 1))
+    pb = np.ascontiguousarray(point_block, dtype=np.int64)
+    if len(pb) and np.diff(start)[pb].max() > max_balls:
+        return False
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    rest = acc.rest is not None
+    fast = jit.kernels()
+    if fast is None:
+        wsum, csum, rsum, best, elem = _numpy_attributes(el, p, pb, start, ei, rest)
+    else:
+        wsum, csum, rsum, best, elem = fast.wyvill.attributes(
+            p, pb, start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
+            np.ascontiguousarray(el.radii, dtype=np.float64),
+            np.ascontiguousarray(el.weights, dtype=np.float64),
+            np.ascontiguousarray(el.colors, dtype=np.float64), rest)
+    acc.weight += wsum
+    acc.color += csum
+    if rest:
+        acc.rest += rsum
+    hit = np.flatnonzero(elem >= 0)
+    acc.dominate(hit, best[hit], np.asarray(unit_ids)[elem[hit]], el.materials[elem[hit]])
+    return True
+
+
+def _numpy_attributes(el, p, point_block, start, balls, rest):
+    """The loops of :func:`..jit.wyvill.attributes` in NumPy: the same terms, summed in the same order."""
+    nv = len(p)
+    wsum, csum = np.zeros(nv), np.zeros((nv, 4))
+    rsum = np.zeros((nv if rest else 0, 3))
+    best, elem = np.zeros(nv), np.full(nv, -1, dtype=np.int64)
+    count = np.diff(start)
+    for a in range(0, nv, POINT_CHUNK):
+        pb = point_block[a:a + POINT_CHUNK]
+        m = len(pb)
+        k = count[pb]
+        pi = np.repeat(np.arange(m), k)
+        e = balls[np.arange(len(pi)) - np.repeat(np.cumsum(k) - k, k) + np.repeat(start[pb], k)]
+        q = [p[a:a + m, axis][pi] - el.centers[e, axis] for axis in range(3)]
+        t = el.weights[e] * el.kernel.value(np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) / el.radii[e])
+        pos = t > 0.0
+        pi, e, t, q = pi[pos], e[pos], t[pos], [x[pos] for x in q]
+        wsum[a:a + m] = np.bincount(pi, t, minlength=m)
+        for c in range(4):
+            csum[a:a + m, c] = np.bincount(pi, t * el.colors[e, c], minlength=m)
+        if rest:
+            for axis in range(3):
+                rsum[a:a + m, axis] = np.bincount(pi, t * q[axis], minlength=m)
+        if len(pi):  # per point the first largest term (the pairs are sorted by point, then ball)
+            starts = np.flatnonzero(np.r_[True, pi[1:] != pi[:-1]])
+            run = np.repeat(np.arange(len(starts)), np.diff(np.r_[starts, len(pi)]))
+            top = np.flatnonzero(t == np.maximum.reduceat(t, starts)[run])
+            top = top[np.r_[True, run[top][1:] != run[top][:-1]]]
+            best[a + pi[top]] = t[top]
+            elem[a + pi[top]] = e[top]
+    return wsum, csum, rsum, best, elem
+
+
 def _warm_up():
     """These kernels once, with a real run's argument types (:func:`..jit.add_warm_up`)."""
     from ..field.model import Model

@@ -122,3 +122,37 @@ def test_one_soft_object_meshes_the_sphere_of_half_its_radius():
     assert np.abs(d - R / 2).max() < 2e-3
     assert np.abs(np.einsum("ni,ni->n", mesh.normals, q / d[:, None]) - 1).max() < 1e-3
     assert jit.enabled() and Lattice is not None
+
+
+@pytest.mark.parametrize("rest", [False, True])
+def test_vertex_attributes_match_numpy_bitwise_and_the_pointwise_blend(rest):
+    from implicit_addon.field.attributes import AttributeAccumulator
+
+    balls = Model(wyvill_blobs(60, 5, mixed=True), 0.5).root
+    h = 0.09
+    origins = _blocks(h)
+    rng = np.random.default_rng(2)
+    point_block = rng.integers(0, len(origins), 20000)
+    points = origins[point_block] + rng.uniform(0, BLOCK * h, (20000, 3))
+    balls.block_values(origins, h, BLOCK + 1)
+    accs = []
+    for compiled in (True, False):
+        acc = AttributeAccumulator(len(points), rest=rest)
+        if compiled:
+            balls.accumulate_attributes_in_blocks(points, acc, point_block, origins, h, BLOCK + 1)
+        else:
+            with numpy_only:
+                balls.accumulate_attributes_in_blocks(points, acc, point_block, origins, h, BLOCK + 1)
+        accs.append(acc)
+    fast, ref = accs
+    for k in ("weight", "color", "best", "element", "material") + (("rest",) if rest else ()):
+        assert np.array_equal(getattr(fast, k), getattr(ref, k)), k
+    assert (fast.element >= 0).mean() > 0.3 and len(np.unique(fast.element)) > 20
+    # the pointwise blend (a spatial query per point) names the same elements, the same sums to rounding
+    point = AttributeAccumulator(len(points), rest=rest)
+    balls.accumulate_attributes(points, point)
+    assert np.array_equal(point.element, fast.element) and np.array_equal(point.material, fast.material)
+    np.testing.assert_allclose(point.color, fast.color, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(point.weight, fast.weight, rtol=1e-12, atol=1e-12)
+    if rest:
+        np.testing.assert_allclose(point.rest, fast.rest, rtol=1e-12, atol=1e-12)
