@@ -172,3 +172,63 @@ def attributes(points, point_block, start, balls, centers, radii, weights, color
                 best[v] = t
                 elem[v] = e
     return wsum, csum, rsum, best, elem
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cell_range(lo, hi, origin, step, dims, axis):
+    """Grid cells a closed box may meet along ``axis`` (as :func:`.field.spatial.lattice_box_pairs`)."""
+    i0 = np.floor((lo - origin[axis]) / step[axis]) - 1
+    i1 = np.floor((hi - origin[axis]) / step[axis] + 1e-6)
+    return max(np.int64(i0), 0), min(np.int64(i1), dims[axis] - 1)
+
+
+@njit(cache=True, nogil=True)
+def intervals(cells, dims, origin, step, lo, hi, slo, shi, centers, radii, weights):
+    """``(fmin, fmax)`` of the blob sum over grid boxes, as :meth:`.packed.points.PointElements.sum_interval`.
+
+    For each ball in ascending order, the boxes of the grid (``cells``, in
+    ``dims`` cells from ``origin``, ``step`` wide) its support box
+    ``[slo, shi]`` meets get ``w k(s)`` at the box's nearest and farthest
+    point (the NumPy version's pairs and terms; its sums to rounding).
+    """
+    nb = cells.shape[0]
+    table = np.empty(dims[0] * dims[1] * dims[2], dtype=np.int32)
+    for x in range(table.shape[0]):
+        table[x] = -1
+    for b in range(nb):
+        table[(cells[b, 0] * dims[1] + cells[b, 1]) * dims[2] + cells[b, 2]] = b
+    fmin = np.zeros(nb)
+    fmax = np.zeros(nb)
+    for e in range(centers.shape[0]):
+        x0, x1 = _cell_range(slo[e, 0], shi[e, 0], origin, step, dims, 0)
+        y0, y1 = _cell_range(slo[e, 1], shi[e, 1], origin, step, dims, 1)
+        z0, z1 = _cell_range(slo[e, 2], shi[e, 2], origin, step, dims, 2)
+        rad = radii[e]
+        w = weights[e]
+        for ix in range(x0, x1 + 1):
+            for iy in range(y0, y1 + 1):
+                for iz in range(z0, z1 + 1):
+                    a = table[(ix * dims[1] + iy) * dims[2] + iz]
+                    if a < 0:
+                        continue
+                    near2 = 0.0
+                    far2 = 0.0
+                    meets = True
+                    for d in range(3):
+                        if lo[a, d] > shi[e, d] or hi[a, d] < slo[e, d]:
+                            meets = False
+                        qc = abs(0.5 * (lo[a, d] + hi[a, d]) - centers[e, d])
+                        qh = 0.5 * (hi[a, d] - lo[a, d])
+                        near = max(qc - qh, 0.0)
+                        far = qc + qh
+                        near2 += near * near
+                        far2 += far * far
+                    if not meets:
+                        continue
+                    s = np.sqrt(near2) / rad
+                    khi = w * _value(s) if s < 1.0 else 0.0
+                    s = np.sqrt(far2) / rad
+                    klo = w * _value(s) if s < 1.0 else 0.0
+                    fmin[a] += min(khi, klo)
+                    fmax[a] += max(khi, klo)
+    return fmin, fmax

@@ -508,6 +508,10 @@ class PointElements(Elements):
             if grid is not None:  # the polygonizer's blocks: the same sums from compiled loops
                 return fast.balls.intervals(grid[2], grid[3], grid[0], grid[1], lo, hi, slo, shi,
                                             self.centers, 1.0 / self.radii ** 2, self.weights)
+        if nb and wyvill_blocks.takes(self):  # the add-on's default kernel, compiled
+            fast = wyvill_blocks.intervals(self, lo, hi)
+            if fast is not None:
+                return fast
         bi, ei = grid_pairs(lo, hi, slo, shi)
         a, b = self._pair_ranges(lo, hi, bi, ei)
         return np.bincount(bi, a, minlength=nb), np.bincount(bi, b, minlength=nb)

@@ -178,6 +178,20 @@ def _numpy_attributes(el, p, point_block, start, balls, rest):
     return wsum, csum, rsum, best, elem
 
 
+def intervals(el, lo, hi):
+    """:meth:`.points.PointElements.sum_interval` over the polygonizer's blocks from compiled loops
+    (the NumPy pairs and terms; the sums to rounding), or None (not compiled, not a lattice)."""
+    fast = jit.kernels()
+    slo, shi = el.support_boxes()
+    grid = lattice_grid(lo, hi) if fast is not None and np.all(np.isfinite([slo, shi])) else None
+    if grid is None:
+        return None
+    return fast.wyvill.intervals(grid[2], grid[3], grid[0], grid[1], lo, hi, slo, shi,
+                                 np.ascontiguousarray(el.centers, dtype=np.float64),
+                                 np.ascontiguousarray(el.radii, dtype=np.float64),
+                                 np.ascontiguousarray(el.weights, dtype=np.float64))
+
+
 def _warm_up():
     """These kernels once, with a real run's argument types (:func:`..jit.add_warm_up`)."""
     from ..field.model import Model

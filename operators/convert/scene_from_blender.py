@@ -134,7 +134,7 @@ def source_tree(model):
 
 
 def _rows(m):
-    return [[float(m[i][j]) for j in range(4)] for i in range(4)]
+    return [list(r) for r in m]  # a Matrix's rows as lists of (Python) floats
 
 
 def _np_matrix(m):
@@ -184,11 +184,12 @@ class ModelSpace:
             o = o.parent
         if o is None:
             return self.world_inv @ obj_eval.matrix_world
-        m = Matrix.Identity(4)
+        m = None
         for o in reversed(chain):
             e = o.evaluated_get(self.depsgraph)
-            m = m @ e.matrix_parent_inverse @ e.matrix_basis
-        return m
+            local = e.matrix_parent_inverse @ e.matrix_basis
+            m = local if m is None else m @ local
+        return Matrix.Identity(4) if m is None else m
 
 
 def _common(src, obj):

@@ -156,3 +156,18 @@ def test_vertex_attributes_match_numpy_bitwise_and_the_pointwise_blend(rest):
     np.testing.assert_allclose(point.weight, fast.weight, rtol=1e-12, atol=1e-12)
     if rest:
         np.testing.assert_allclose(point.rest, fast.rest, rtol=1e-12, atol=1e-12)
+
+
+def test_block_intervals_match_numpy_and_hold_the_samples():
+    balls = Model(wyvill_blobs(80, 9, mixed=True), 0.5).root
+    h = 0.071
+    origins = _blocks(h)
+    lo, hi = origins, origins + BLOCK * h
+    fast = balls.interval(lo, hi)
+    with numpy_only:
+        ref = balls.interval(lo, hi)
+    for a, b in zip(fast, ref):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert np.abs(fast[1]).max() > 0.5 and np.abs(fast[0]).max() > 0.1
+    v = balls.block_values(origins, h, BLOCK + 1).reshape(len(origins), -1)
+    assert np.all(v.min(axis=1) >= fast[0] - 1e-5) and np.all(v.max(axis=1) <= fast[1] + 1e-5)
