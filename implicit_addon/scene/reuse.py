@@ -58,6 +58,7 @@ class SceneReuse:
         self._bounds = None  # (scene, its model's bounds)
         self._edited = None  # (scene before, scene after) of the last reused build
         self.last_path, self.last_reason = "full", "first build"
+        self.bounds_kept = False  # whether the last bounds() kept the previous box
 
     # -- the scene ----------------------------------------------------------------
     def build(self, d):
@@ -153,6 +154,7 @@ class SceneReuse:
             old, new = _one_ball_pack(last[0].model), _one_ball_pack(scene.model)
             if old is not None and new is not None:
                 box = kept_sum_bounds(old, new, last[1], scene.model.threshold)
+        self.bounds_kept = box is not None
         if box is None:
             box = scene.model.bounds()
         self._bounds = (scene, box)

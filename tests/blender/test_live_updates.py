@@ -174,3 +174,38 @@ def test_the_change_signature_sees_every_ball_of_many(scene):
     renamed = list(names)
     renamed[3] = "Other"
     assert update.signature(tree(c, renamed)) != base
+
+
+def test_dragging_default_blobs_rebuilds_one_node_keeps_the_bounds_and_shows_the_scratch_surface(scene,
+                                                                                               live_state):
+    """The add-on's defaults (Wyvill kernel, relative resolution): a drag rebuilds the moved
+    empty's node only, keeps the model's bounds while the blob stays inside, finds them again
+    when it moves out, and Blender shows the from-scratch surface every step."""
+    from implicit_modeling.implicit_addon.field.spatial import candidate_pairs
+    from implicit_modeling.implicit_addon.meshing.polygonize import polygonize
+    from implicit_modeling.operators.convert import scene_from_blender as sfb
+
+    model = new_model()
+    ms = model.implicit.model
+    ms.resolution_mode = "RELATIVE"
+    rng = np.random.default_rng(5)
+    blobs = [add_empty(model, f"Blob{i:02d}", location=tuple(rng.uniform(-2.5, 2.5, 3)),
+                       radius=float(rng.uniform(0.8, 1.4))) for i in range(30)]
+    bpy.context.view_layer.update()
+    reuse = live_state.scene_reuse(model, None)
+    inner = min(blobs, key=lambda o: o.location.length)
+    outer = max(blobs, key=lambda o: o.location.x)
+    for obj, dx, kept in ((inner, 0.03, True), (inner, -0.03, True), (outer, 0.6, False)):
+        obj.location.x += dx
+        bpy.context.view_layer.update()
+        assert ms.last_error == "", ms.last_error
+        assert reuse.last_path == "reused" and reuse.bounds_kept == kept
+        if kept:
+            assert ms.last_remesh.startswith("incremental: "), ms.last_remesh
+        dg = bpy.context.evaluated_depsgraph_get()
+        d = sfb.scene_dict_for(model, dg)
+        ref = polygonize(sfb.model_from_scene_dict(d).model, voxel_size=d["voxel_size"], attributes=False)
+        got, want = verts(model), ref.vertices
+        assert got.shape == want.shape and len(model.data.polygons) == len(ref.faces)
+        gi, wi = candidate_pairs(got, want - 1e-5, want + 1e-5)
+        assert len(gi) == len(got) and np.array_equal(np.sort(wi), np.arange(len(want)))
