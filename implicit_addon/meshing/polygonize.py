@@ -323,6 +323,9 @@ def _warm_up_kernels():
 
     model = Model(Balls([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0]], [1.0, 0.8], [2.0, -0.2], kernel="blender"), 0.6)
     polygonize(model, resolution=12, attributes=True)
+    # the add-on's default kernel (Wyvill: jit/wyvill.py)
+    polygonize(Model(Balls([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0]], [1.0, 0.8], [2.0, 1.0], kernel="wyvill"), 0.6),
+               resolution=12, attributes=True)
     # a domain box cut through the model: the extraction's fix-up path for unsampled owners
     polygonize(model, resolution=12, bounds=(np.array([-1.2, -1.2, -1.2]), np.array([0.3, 1.2, 1.2])))
     # segment packs (bones, capsules: one segment a leaf; curves: several), both blends, both radii

@@ -152,6 +152,14 @@ class PackedBlend:
         self._groups_cache = None
         super().on_bind(iso)
 
+    def adopt_groups(self, old, changed):
+        """Group this blend's children from ``old``'s groups (``old``: a blend of the same type
+        and threshold whose children were these but ``changed``), rows replaced where a changed
+        leaf keeps its pack (:meth:`Groups.after_edit`); else they are grouped on first use."""
+        g = old._groups_cache
+        ok = g is not None and g.calibration == _calibration(self) and len(old.children) == len(self.children)
+        self._groups_cache = Groups.after_edit(g, self.children, changed) if ok else None
+
     def _parts(self, p, gradient):
         """``(values, gradients, child index)`` of every group at ``p`` (the index per point for packs)."""
         g = self.groups()

@@ -190,21 +190,3 @@ def intervals(el, lo, hi):
                                  np.ascontiguousarray(el.centers, dtype=np.float64),
                                  np.ascontiguousarray(el.radii, dtype=np.float64),
                                  np.ascontiguousarray(el.weights, dtype=np.float64))
-
-
-def _warm_up():
-    """These kernels once, with a real run's argument types (:func:`..jit.add_warm_up`)."""
-    from ..field.model import Model
-    from ..meshing.polygonize import polygonize
-    from ..meshing.remesh import Remesher
-    from ..nodes.balls import Balls
-
-    centers = np.array([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0]])
-    remesher = Remesher()
-    for dx in (0.0, 0.05):
-        model = Model(Balls(centers + [dx, 0.0, 0.0], [1.0, 0.8], [2.0, 1.0], kernel="wyvill"), 0.6)
-        remesher.polygonize(model, resolution=12, attributes=True)
-    polygonize(model, resolution=12, attributes=True)
-
-
-jit.add_warm_up(_warm_up)

@@ -25,7 +25,6 @@ the last bounds are kept when provably unchanged
 import copy
 
 from ..field.model import Model
-from ..packed.blend import Groups, _calibration
 from ..packed.edit_bounds import kept_sum_bounds
 from ..packed.points import PointElements
 from ..scene.registry import NODE_TYPES, build_nodes
@@ -127,11 +126,9 @@ class SceneReuse:
             kids[i] = node.bind(old_model.threshold)
         root_node = copy.copy(old_model.root)  # bound: its iso and settings as they were
         root_node.children = tuple(kids)
-        root_node._groups_cache = None  # packed again on first use, unless:
-        old_groups = old_model.root._groups_cache
-        if old_groups is not None and old_groups.calibration == _calibration(root_node):
-            # the packs of the last tree with the changed leaves' rows replaced
-            root_node._groups_cache = Groups.after_edit(old_groups, kids, changed)
+        # the last tree's packs with the changed leaves' rows replaced (each kept child keeps
+        # its own pack)
+        root_node.adopt_groups(old_model.root, changed)
         model = Model.over_bound(root_node, old_model.threshold, old_model.name)
         scene = copy.copy(old_scene)
         scene.model = model
