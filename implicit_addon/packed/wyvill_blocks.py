@@ -82,8 +82,20 @@ def evaluate_in_blocks(el, pack, points, point_block, origins, step, n, values):
     return (f if values else None), g
 
 
-#: Points per NumPy chunk of :func:`_numpy_evaluate` (each with every ball of its block).
-POINT_CHUNK = 32768
+#: (point, ball) pairs per chunk of the NumPy twins (each point with every ball of its block).
+PAIR_CHUNK = 1 << 20
+
+
+def _chunks(point_block, count):
+    """Slices of the points holding about :data:`PAIR_CHUNK` (point, ball) pairs each."""
+    ends = np.cumsum(count[point_block])
+    cuts, a, nv = [], 0, len(point_block)
+    while a < nv:
+        base = ends[a - 1] if a else 0
+        b = max(int(np.searchsorted(ends, base + PAIR_CHUNK, side="right")), a + 1)
+        cuts.append(slice(a, b))
+        a = b
+    return cuts
 
 
 def _numpy_evaluate(el, p, point_block, start, balls, values):
@@ -92,12 +104,12 @@ def _numpy_evaluate(el, p, point_block, start, balls, values):
     f = np.zeros(nv if values else 0)
     g = np.zeros((nv, 3))
     count = np.diff(start)
-    for a in range(0, nv, POINT_CHUNK):
-        pb = point_block[a:a + POINT_CHUNK]
+    for part in _chunks(point_block, count):
+        a, pb = part.start, point_block[part]
         k = count[pb]
         pi = np.repeat(np.arange(len(pb)), k)
         e = balls[np.arange(len(pi)) - np.repeat(np.cumsum(k) - k, k) + np.repeat(start[pb], k)]
-        q = [p[a:a + POINT_CHUNK, axis][pi] - el.centers[e, axis] for axis in range(3)]
+        q = [p[part, axis][pi] - el.centers[e, axis] for axis in range(3)]
         r = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2])
         rad = el.radii[e]
         s = r / rad
@@ -152,13 +164,13 @@ def _numpy_attributes(el, p, point_block, start, balls, rest):
     rsum = np.zeros((nv if rest else 0, 3))
     best, elem = np.zeros(nv), np.full(nv, -1, dtype=np.int64)
     count = np.diff(start)
-    for a in range(0, nv, POINT_CHUNK):
-        pb = point_block[a:a + POINT_CHUNK]
+    for part in _chunks(point_block, count):
+        a, pb = part.start, point_block[part]
         m = len(pb)
         k = count[pb]
         pi = np.repeat(np.arange(m), k)
         e = balls[np.arange(len(pi)) - np.repeat(np.cumsum(k) - k, k) + np.repeat(start[pb], k)]
-        q = [p[a:a + m, axis][pi] - el.centers[e, axis] for axis in range(3)]
+        q = [p[part, axis][pi] - el.centers[e, axis] for axis in range(3)]
         t = el.weights[e] * el.kernel.value(np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) / el.radii[e])
         pos = t > 0.0
         pi, e, t, q = pi[pos], e[pos], t[pos], [x[pos] for x in q]

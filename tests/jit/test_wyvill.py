@@ -63,7 +63,11 @@ def test_block_samples_match_numpy_bitwise(mixed):
     assert all(np.array_equal(a, b) for a, b in zip(fast_pairs, ref_pairs))
 
 
-def test_vertex_values_and_gradients_match_numpy_bitwise():
+@pytest.mark.parametrize("chunk", [1 << 20, 997])
+def test_vertex_values_and_gradients_match_numpy_bitwise(chunk, monkeypatch):
+    from implicit_addon.packed import wyvill_blocks
+
+    monkeypatch.setattr(wyvill_blocks, "PAIR_CHUNK", chunk)  # the NumPy twin in one chunk, or many
     balls = Model(wyvill_blobs(60, 3, mixed=True), 0.5).root
     h = 0.09
     origins = _blocks(h)
@@ -124,9 +128,12 @@ def test_one_soft_object_meshes_the_sphere_of_half_its_radius():
     assert jit.enabled() and Lattice is not None
 
 
-@pytest.mark.parametrize("rest", [False, True])
-def test_vertex_attributes_match_numpy_bitwise_and_the_pointwise_blend(rest):
+@pytest.mark.parametrize("rest, chunk", [(False, 1 << 20), (True, 1 << 20), (True, 997)])
+def test_vertex_attributes_match_numpy_bitwise_and_the_pointwise_blend(rest, chunk, monkeypatch):
     from implicit_addon.field.attributes import AttributeAccumulator
+    from implicit_addon.packed import wyvill_blocks
+
+    monkeypatch.setattr(wyvill_blocks, "PAIR_CHUNK", chunk)
 
     balls = Model(wyvill_blobs(60, 5, mixed=True), 0.5).root
     h = 0.09
