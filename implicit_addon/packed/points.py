@@ -35,6 +35,7 @@ from .. import jit
 from ..field.bounds import Box
 from ..field.spatial import lattice_coords, lattice_grid
 from ..jit import threads
+from . import wyvill_blocks
 from .binning import BoxGrid, side_candidates
 from .blocks import block_plan, cached_pairs
 from .elements import Elements, grid_pairs, row, runs
@@ -309,6 +310,10 @@ class PointElements(Elements):
         out = np.zeros((nb, n, n, n), dtype=dtype)
         if nb == 0:
             return out
+        if wyvill_blocks.takes(self, dtype):  # the add-on's default kernel, compiled
+            fast = wyvill_blocks.block_values(self, pack, origins, step, n)
+            if fast is not None:
+                return fast
         axes = lattice_coords(origins, step, n)  # (B, 3, n)
         blo, bhi = axes[:, :, 0], axes[:, :, -1]
         local = self.local_balls(blo.min(axis=0), bhi.max(axis=0))
@@ -451,6 +456,10 @@ class PointElements(Elements):
         """
         p = np.asarray(points, dtype=np.float64)
         plan = None
+        if wyvill_blocks.takes(self):  # the add-on's default kernel, compiled (the float64 sums below)
+            fast = wyvill_blocks.evaluate_in_blocks(self, pack, p, point_block, origins, step, n, values)
+            if fast is not None:
+                return fast
         if self.kernel.name == "blender" and self.inv_linear is None:
             fast = jit.kernels() if dtype == np.float32 and not values else None
             pairs = cached_pairs(pack, origins, step, n) if fast is not None else None
@@ -519,6 +528,9 @@ class PointElements(Elements):
         its material, ties to the first) without a spatial query; falls
         back to the pointwise path.
         """
+        if wyvill_blocks.takes(self) and wyvill_blocks.accumulate_in_blocks(
+                self, pack, points, acc, unit_ids, point_block, origins, step, n, MAX_BLOCK_RANKS):
+            return  # the add-on's default kernel, compiled
         plan = block_plan(pack, point_block, origins, step, n)
         p = np.asarray(points, dtype=np.float64)
         if plan is None or len(plan[1]) > MAX_BLOCK_RANKS:
@@ -600,6 +612,10 @@ class PointElements(Elements):
             grid = lattice_grid(lo, hi) if fast is not None else None
             if grid is not None:  # the polygonizer's blocks: the same sums from compiled loops
                 return self._compiled_intervals(fast, grid, lo, hi, slo, shi)
+        if nb and wyvill_blocks.takes(self):  # the add-on's default kernel, compiled
+            fast = wyvill_blocks.intervals(self, lo, hi)
+            if fast is not None:
+                return fast
         bi, ei = grid_pairs(lo, hi, slo, shi)
         a, b = self._pair_ranges(lo, hi, bi, ei)
         return np.bincount(bi, a, minlength=nb), np.bincount(bi, b, minlength=nb)
