@@ -10,11 +10,26 @@ gives the same samples bitwise; the gradients have a NumPy twin here
 (``tests/jit/test_wyvill.py`` compares both).
 """
 
+from functools import partial
+
 import numpy as np
 
 from .. import jit
 from ..field.spatial import lattice_coords, lattice_grid
+from ..jit import threads
 from .blocks import cached_pairs
+
+#: Fewest vertices whose normals or attributes are split between threads.
+VERTEX_SPLIT = 8_192
+
+
+def _by_vertex_runs(kernel, per_vertex, rest):
+    """``kernel(*per_vertex, *rest)`` on runs of the vertices, one thread each; each of its results
+    concatenated (vertices are independent, so the arrays are the one call's)."""
+    parts = threads.even_cuts(len(per_vertex[0]), minimum=VERTEX_SPLIT)
+    out = threads.run([partial(kernel, *(x[a:b] for x in per_vertex), *rest)
+                       for a, b in zip(parts[:-1], parts[1:])])
+    return out[0] if len(out) == 1 else tuple(np.concatenate(r) for r in zip(*out))
 
 
 def takes(el, dtype=np.float32):
@@ -42,14 +57,15 @@ def block_values(el, pack, origins, step, n):
     pad = 1e-3 * (shi - slo)
     centers = np.ascontiguousarray(el.centers, dtype=np.float64)
     reach2 = (1.002 * el.radii * el.kernel.support) ** 2
-    start, ei = fast.balls.block_pairs(grid[2], grid[3], grid[0], grid[1], blo, bhi, slo - pad, shi + pad,
-                                       centers, reach2)
+    start, ei = el._compiled_block_pairs(fast, grid, blo, bhi, slo - pad, shi + pad, reach2)
     bi = np.repeat(np.arange(nb), np.diff(start))
     pack.block_cache = (origins.copy(), float(step), int(n), bi, ei)
     out = np.zeros((nb, n, n, n), dtype=np.float32)
     if len(ei):
-        fast.wyvill.block_values(out, axes, start, ei, centers, (1.0 / el.radii ** 2).astype(np.float32),
-                                 el.weights.astype(np.float32))
+        rest = (ei, centers, (1.0 / el.radii ** 2).astype(np.float32), el.weights.astype(np.float32))
+        parts = threads.cuts(np.diff(start))  # blocks are independent: runs of them, one thread each
+        threads.run([partial(fast.wyvill.block_values, out[a:b], axes[a:b], start[a:b + 1], *rest)
+                     for a, b in zip(parts[:-1], parts[1:])])
     return out
 
 
@@ -76,9 +92,11 @@ def evaluate_in_blocks(el, pack, points, point_block, origins, step, n, values):
     if fast is None:
         f, g = _numpy_evaluate(el, p, pb, start, ei, values)
     else:
-        f, g = fast.wyvill.evaluate(p, pb, start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
-                                    np.ascontiguousarray(el.radii, dtype=np.float64),
-                                    np.ascontiguousarray(el.weights, dtype=np.float64), bool(values))
+        f, g = _by_vertex_runs(fast.wyvill.evaluate, (p, pb), (
+            start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
+            np.ascontiguousarray(el.radii, dtype=np.float64),
+            np.ascontiguousarray(el.weights, dtype=np.float64),
+            bool(values)))
     return (f if values else None), g
 
 
@@ -143,11 +161,11 @@ def accumulate_in_blocks(el, pack, points, acc, unit_ids, point_block, origins, 
     if fast is None:
         wsum, csum, rsum, best, elem = _numpy_attributes(el, p, pb, start, ei, rest)
     else:
-        wsum, csum, rsum, best, elem = fast.wyvill.attributes(
-            p, pb, start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
+        wsum, csum, rsum, best, elem = _by_vertex_runs(fast.wyvill.attributes, (p, pb), (
+            start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
             np.ascontiguousarray(el.radii, dtype=np.float64),
             np.ascontiguousarray(el.weights, dtype=np.float64),
-            np.ascontiguousarray(el.colors, dtype=np.float64), rest)
+            np.ascontiguousarray(el.colors, dtype=np.float64), rest))
     acc.weight += wsum
     acc.color += csum
     if rest:

@@ -229,3 +229,25 @@ def test_shutdown_stops_the_pool_and_a_later_split_starts_another(thread_count):
     assert threads._STATE["pool"] is None
     assert threads.run([lambda: 3, lambda: 4]) == [3, 4]
     assert threads._STATE["pool"] is not pool
+
+
+def test_wyvill_blobs_on_threads_give_the_one_thread_mesh_and_attributes(thread_count, splits):
+    """The add-on's default kernel: block fill, normals and attributes split, bitwise the same."""
+    rng = np.random.default_rng(11)
+    n = 400
+    balls = Balls(rng.uniform(-6, 6, (n, 3)), rng.uniform(1.0, 2.0, n), 1.0, kernel="wyvill",
+                  colors=rng.uniform(0, 1, (n, 4)), materials=rng.integers(0, 3, n))
+    model = Model(balls, 0.5)
+    thread_count(1)
+    one = polygonize(model, resolution=128, attributes=True)
+    thread_count(2)
+    splits.clear()
+    two = polygonize(model, resolution=128, attributes=True)
+    assert splits.count(2) >= 3 and len(one.vertices) > 3 * 8_192
+    np.testing.assert_array_equal(one.vertices, two.vertices)
+    np.testing.assert_array_equal(one.faces, two.faces)
+    np.testing.assert_array_equal(one.normals, two.normals)
+    assert {"color", "material"} <= set(one.vertex_attributes) and set(one.vertex_attributes) == set(
+        two.vertex_attributes)
+    for name in one.vertex_attributes:
+        np.testing.assert_array_equal(one.vertex_attributes[name], two.vertex_attributes[name])
