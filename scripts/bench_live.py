@@ -12,7 +12,11 @@ preview Half, Live, velocity Full computed when needed) unless a case says other
 ``manual adds``
     ``--adds`` scripted ``bpy.ops.implicit.add_source(kind="POINT")`` (+ location and radius)
     on a Manual model, against one meshing of the finished model from scratch (Update Now
-    with fresh re-meshers); gate: the mesh is untouched by the adds.
+    with fresh re-meshers); gate: the mesh is untouched by the adds. The notes give, from
+    the same repetitions, what Blender's own ``bpy.ops.object.empty_add`` (+ parent and
+    location) costs for as many empties: the floor of an add through ``bpy.ops``, which
+    updates the view layer (a relations rebuild for the new object) before and after
+    every call.
 ``drag step``
     ``--blobs`` point empties; move one by half a voxel (alternately +x / -x) and
     ``view_layer.update()``: the depsgraph handler reads the scene, re-meshes incrementally
@@ -138,7 +142,7 @@ class Bench:
     def manual_adds(self):
         bpy, n = self.bpy, self.args.adds
         centers, radii = layout(n, self.args.seed)
-        adds, meshing, untouched = [], [], True
+        adds, meshing, empties, untouched = [], [], [], True
         for _ in range(self.args.reps):
             self.fresh()
             bpy.ops.implicit.add_model(with_source=True)
@@ -160,10 +164,31 @@ class Bench:
             t0 = time.perf_counter()
             bpy.ops.implicit.update()
             meshing.append(time.perf_counter() - t0)
+            verts = model.implicit.model.last_vertices
+            empties.append(self._blender_adds(centers))
         ratio = _ms(adds) / _ms(meshing)
         self.row(f"{n} scripted adds, Manual", _med(adds), f"one meshing {_med(meshing)}", f"{ratio:.2f}",
                  "< 0.5x one meshing, mesh untouched", _yes(ratio < 0.5), "PASS" if untouched else "FAIL",
-                 f"mesh untouched by the adds; {model.implicit.model.last_vertices} verts")
+                 f"mesh untouched by the adds; {verts} verts; Blender's own "
+                 f"{n} x bpy.ops.object.empty_add (+ parent, location) on the same model: {_med(empties)}")
+
+    def _blender_adds(self, centers):
+        """The floor of a scripted add: Blender's own ``empty_add`` operator, parented and placed, on a
+        fresh Manual model (every ``bpy.ops`` call updates the view layer before and after it)."""
+        bpy = self.bpy
+        self.fresh()
+        bpy.ops.implicit.add_model(with_source=True)
+        model = bpy.context.active_object
+        model.implicit.model.update_mode = "MANUAL"
+        t0 = time.perf_counter()
+        for c in centers:
+            bpy.context.view_layer.objects.active = model
+            bpy.ops.object.empty_add(type="SPHERE")
+            empty = bpy.context.active_object
+            empty.parent = model
+            empty.location = c.tolist()
+        bpy.context.view_layer.update()
+        return time.perf_counter() - t0
 
     def _drag_model(self):
         self.fresh()
