@@ -264,33 +264,19 @@ def _cell_table(cells, dims):
 
 
 @njit(cache=True, nogil=True)
-def intervals(cells, dims, origin, step, lo, hi, slo, shi, centers, inv_r2, weights):
-    """``(fmin, fmax)`` of the blob sum over grid boxes, as :meth:`.nodes.balls.Balls.interval`.
+def intervals_slab(fmin, fmax, x_begin, x_end, balls, cells, dims, origin, step, lo, hi, slo, shi, centers,
+                   inv_r2, weights):
+    """``(fmin, fmax)`` of the blob sum over grid boxes, as :meth:`.nodes.balls.Balls.interval`, added
+    into ``fmin``, ``fmax`` for the boxes of grid columns ``x_begin <= x < x_end``.
 
-    For each ball in ascending order, the boxes of the grid (``cells``, in
+    For each ball of ``balls`` in ascending order (at least those whose
+    support box reaches the slab), the boxes of the grid (``cells``, in
     ``dims`` cells from ``origin``, ``step`` wide) its support box
     ``[slo, shi]`` meets get the kernel at the nearest and farthest point of
     the box: the NumPy version's pairs, terms and summation order, without
-    the pair arrays.
-    """
-    nb = cells.shape[0]
-    fmin = np.zeros(nb)
-    fmax = np.zeros(nb)
-    every = np.arange(centers.shape[0])
-    intervals_slab(fmin, fmax, 0, dims[0], every, cells, dims, origin, step, lo, hi, slo, shi, centers,
-                   inv_r2, weights)
-    return fmin, fmax
-
-
-@njit(cache=True, nogil=True)
-def intervals_slab(fmin, fmax, x_begin, x_end, balls, cells, dims, origin, step, lo, hi, slo, shi, centers,
-                   inv_r2, weights):
-    """:func:`intervals` added into ``fmin``, ``fmax`` for the boxes of grid columns ``x_begin <= x < x_end``.
-
-    ``balls``: ascending indices of the balls to visit (at least those whose
-    support box reaches the slab). Slabs that do not overlap touch disjoint
-    boxes, and each box still sums its balls in ascending order, so slabs
-    run in parallel threads give bitwise the one call's result.
+    the pair arrays. Slabs that do not overlap touch disjoint boxes, and each
+    box still sums its balls in ascending order, so slabs run in parallel
+    threads give bitwise the result of one slab of all columns.
     """
     table = _cell_table(cells, dims)
     for q in range(balls.shape[0]):
@@ -333,25 +319,12 @@ def intervals_slab(fmin, fmax, x_begin, x_end, balls, cells, dims, origin, step,
 
 
 @njit(cache=True, nogil=True)
-def block_pairs(cells, dims, origin, step, lo, hi, slo, shi, centers, reach2):
-    """The (block, ball) pairs of :meth:`.nodes.balls.Balls.block_values`, sorted by block then ball.
-
-    A pair when the ball's (padded) support box meets the block's box of
-    lattice points ``[lo, hi]`` and its support sphere (``reach2``: squared
-    radius) the block. Returns ``(start (B + 1,), balls)``: block ``b``'s
-    balls are ``balls[start[b]:start[b + 1]]``, ascending.
-    """
-    m = centers.shape[0]
-    return block_pairs_range(cells, dims, origin, step, lo, hi, slo, shi, centers, reach2, 0, m)
-
-
-@njit(cache=True, nogil=True)
 def merge_block_lists(start_a, balls_a, start_b, balls_b):
     """One ``(start, balls)`` from two block lists whose every ball of ``a`` precedes every ball of ``b``.
 
     Block ``k``'s list is ``a``'s then ``b``'s, so it stays ascending:
     :func:`block_pairs_range` over consecutive ball ranges, merged in
-    order, is bitwise :func:`block_pairs` over all balls.
+    order, is bitwise :func:`block_pairs_range` over all balls.
     """
     nb = start_a.shape[0] - 1
     start = np.empty(nb + 1, dtype=np.int64)
@@ -372,7 +345,14 @@ def merge_block_lists(start_a, balls_a, start_b, balls_b):
 
 @njit(cache=True, nogil=True)
 def block_pairs_range(cells, dims, origin, step, lo, hi, slo, shi, centers, reach2, e_begin, e_end):
-    """:func:`block_pairs` of balls ``e_begin <= e < e_end`` only (one thread's part)."""
+    """The (block, ball) pairs of :meth:`.nodes.balls.Balls.block_values` for balls ``e_begin <= e <
+    e_end`` (one thread's part), sorted by block then ball.
+
+    A pair when the ball's (padded) support box meets the block's box of
+    lattice points ``[lo, hi]`` and its support sphere (``reach2``: squared
+    radius) the block. Returns ``(start (B + 1,), balls)``: block ``b``'s
+    balls are ``balls[start[b]:start[b + 1]]``, ascending.
+    """
     nb = cells.shape[0]
     table = _cell_table(cells, dims)
     count = np.zeros(nb + 1, dtype=np.int64)

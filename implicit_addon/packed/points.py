@@ -377,7 +377,7 @@ class PointElements(Elements):
         return out
 
     def _compiled_block_pairs(self, fast, grid, blo, bhi, slo, shi, reach2):
-        """``fast.balls.block_pairs`` over consecutive ball ranges, one thread each, merged in order."""
+        """``fast.balls.block_pairs_range`` over consecutive ball ranges, one thread each, merged in order."""
         origin, step, cells, dims = grid
         pairs = partial(fast.balls.block_pairs_range, cells, dims, origin, step, blo, bhi, slo, shi,
                         self.centers, reach2)

@@ -69,6 +69,20 @@ def block_values(el, pack, origins, step, n):
     return out
 
 
+def _block_lists(pack, origins, step, n):
+    """The last fill's per-block ball lists ``(start, balls)`` on these blocks, or None."""
+    pairs = cached_pairs(pack, origins, step, n)
+    if pairs is None:
+        return None
+    bi, ei = pairs
+    return np.searchsorted(bi, np.arange(len(np.reshape(origins, (-1, 3))) + 1)), ei
+
+
+def _ball_arrays(el):
+    """Centers, radii and weights as the compiled loops take them (float64, contiguous)."""
+    return tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (el.centers, el.radii, el.weights))
+
+
 def evaluate_in_blocks(el, pack, points, point_block, origins, step, n, values):
     """``(values or None, gradients)`` of the sum at points in the last filled blocks, float64,
     from that fill's (block, ball) pairs (None when the last fill was not on these blocks).
@@ -80,23 +94,17 @@ def evaluate_in_blocks(el, pack, points, point_block, origins, step, n, values):
     pointwise :meth:`.points.PointElements.sum_evaluate` gives the same to
     rounding (its ``einsum`` may sum ``r^2`` in another order).
     """
-    pairs = cached_pairs(pack, origins, step, n)
-    if pairs is None:
+    lists = _block_lists(pack, origins, step, n)
+    if lists is None:
         return None
-    bi, ei = pairs
-    nb = len(np.reshape(origins, (-1, 3)))
-    start = np.searchsorted(bi, np.arange(nb + 1))
+    start, ei = lists
     p = np.ascontiguousarray(points, dtype=np.float64)
     pb = np.ascontiguousarray(point_block, dtype=np.int64)
     fast = jit.kernels()
     if fast is None:
         f, g = _numpy_evaluate(el, p, pb, start, ei, values)
     else:
-        f, g = _by_vertex_runs(fast.wyvill.evaluate, (p, pb), (
-            start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
-            np.ascontiguousarray(el.radii, dtype=np.float64),
-            np.ascontiguousarray(el.weights, dtype=np.float64),
-            bool(values)))
+        f, g = _by_vertex_runs(fast.wyvill.evaluate, (p, pb), (start, ei, *_ball_arrays(el), bool(values)))
     return (f if values else None), g
 
 
@@ -146,12 +154,10 @@ def accumulate_in_blocks(el, pack, points, acc, unit_ids, point_block, origins, 
     terms of each point's block's balls (ascending), compiled or in NumPy (:func:`_numpy_attributes`,
     bitwise equal). False (nothing added) when the last fill was not on these blocks or a block
     holds more than ``max_balls`` balls (the caller's pointwise path)."""
-    pairs = cached_pairs(pack, origins, step, n)
-    if pairs is None:
+    lists = _block_lists(pack, origins, step, n)
+    if lists is None:
         return False
-    bi, ei = pairs
-    nb = len(np.reshape(origins, (-1, 3)))
-    start = np.searchsorted(bi, np.arange(nb + 1))
+    start, ei = lists
     pb = np.ascontiguousarray(point_block, dtype=np.int64)
     if len(pb) and np.diff(start)[pb].max() > max_balls:
         return False
@@ -162,10 +168,7 @@ def accumulate_in_blocks(el, pack, points, acc, unit_ids, point_block, origins, 
         wsum, csum, rsum, best, elem = _numpy_attributes(el, p, pb, start, ei, rest)
     else:
         wsum, csum, rsum, best, elem = _by_vertex_runs(fast.wyvill.attributes, (p, pb), (
-            start, ei, np.ascontiguousarray(el.centers, dtype=np.float64),
-            np.ascontiguousarray(el.radii, dtype=np.float64),
-            np.ascontiguousarray(el.weights, dtype=np.float64),
-            np.ascontiguousarray(el.colors, dtype=np.float64), rest))
+            start, ei, *_ball_arrays(el), np.ascontiguousarray(el.colors, dtype=np.float64), rest))
     acc.weight += wsum
     acc.color += csum
     if rest:

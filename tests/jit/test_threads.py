@@ -129,7 +129,7 @@ def test_split_intervals_and_pairs_equal_the_one_call(thread_count):
     slo, shi = c - 2.0, c + 2.0
     reach2 = np.full(len(c), 4.0)
     args = (grid[2], grid[3], grid[0], grid[1], lo, hi, slo, shi, np.ascontiguousarray(c), reach2)
-    start, balls = fast.balls.block_pairs(*args)
+    start, balls = fast.balls.block_pairs_range(*args, 0, len(c))
     a = fast.balls.block_pairs_range(*args, 0, 1700)
     b = fast.balls.block_pairs_range(*args, 1700, len(c))
     merged = fast.balls.merge_block_lists(*a, *b)
