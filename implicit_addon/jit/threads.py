@@ -61,7 +61,7 @@ def set_threads(count):
 def _pool():
     with _LOCK:
         if _STATE["pool"] is None:
-            # daemon workers, created on first use: nothing runs at import time
+            # created on first use (nothing runs at import time); idle workers exit at shutdown()
             _STATE["pool"] = ThreadPoolExecutor(MAX_THREADS - 1, thread_name_prefix="implicit-split")
         return _STATE["pool"]
 
